@@ -41,9 +41,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import os
-import tempfile
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -51,6 +48,7 @@ from flax import struct
 
 from vjax.fuzzy import rfdm as rfdm_lib
 from vjax.fuzzy.tsk import RuleBase, TSKParams, tsk_output
+from vjax.io import atomic_open
 
 TUTORS = ("human", "tsk")
 
@@ -387,23 +385,13 @@ def validate_session(session: TutorSession) -> None:
 def save_session(path, session: TutorSession) -> None:
     """Write a session to ``path`` (.npz) atomically (temporary file, then rename)."""
     validate_session(session)
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **{k: np.asarray(v) for k, v in dataclasses.asdict(session).items()})
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic_open(path, "wb") as f:
+        np.savez(f, **{k: np.asarray(v) for k, v in dataclasses.asdict(session).items()})
 
 
 def load_session(path) -> TutorSession:
     """Read a session written by :func:`save_session` (or any npz with the same keys)."""
-    with np.load(os.fspath(path)) as data:
+    with np.load(path) as data:
         fields = [f.name for f in dataclasses.fields(TutorSession)]
         missing = [f for f in fields if f not in data]
         if missing:

@@ -28,6 +28,13 @@ One trial point per iteration (plus, after a new best, one quadratic point):
    [(b_i - c_i) f_a + (c_i - a_i) f_b + (a_i - b_i) f_c]`` (``a_i`` where the denominator vanishes);
    if inside ``D`` and better than the worst, it replaces the worst.
 
+Defaults (``selection="biased"``, ``outside="project"``) were chosen by measurement
+(``experiments/price_variants.py``, ``docs/benchmarks.md``): on the test functions uniform selection
+with redraw fails Shekel-5 and 5-D Rosenbrock within 3000 trials where biased selection solves most
+seeds, and on the 15-parameter RFDM-2 tuning box redraw discards most reflections (they leave the box),
+so the population never beats the untuned start in 6000 trials, while projection reaches a surface
+RMSE of about 3e-3.
+
 Evaluations are counted as the sequential algorithm would spend them: a discarded trial or a
 quadratic step that is not taken costs nothing, although in the vectorised scan the objective is
 evaluated at a masked point anyway.
@@ -98,10 +105,10 @@ class ModifiedPrice:
     omega: float = 1000.0
     tolerance: float = 0.0
     population_size: int = struct.field(pytree_node=False, default=300)
-    selection: str = struct.field(pytree_node=False, default="uniform")
+    selection: str = struct.field(pytree_node=False, default="biased")
     centroid: str = struct.field(pytree_node=False, default="others")
     reflected: str = struct.field(pytree_node=False, default="random")
-    outside: str = struct.field(pytree_node=False, default="redraw")
+    outside: str = struct.field(pytree_node=False, default="project")
     initial_population: str = struct.field(pytree_node=False, default="halton")
     quadratic_step: bool = struct.field(pytree_node=False, default=True)
     name: str = struct.field(pytree_node=False, default="Price")

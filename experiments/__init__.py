@@ -1,0 +1,1 @@
+"""Experiment scripts: one per paper result or sweep. ``python -m experiments.reproduce --quick`` runs all."""

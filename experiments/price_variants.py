@@ -1,0 +1,93 @@
+"""Modified Price's algorithm: the disputed design choices measured against each other.
+
+../shared/reference/modified_price.md lists the steps where sources disagree (how the n+1 points are
+drawn, which point is reflected, whether the centroid includes it, what to do outside the box, the
+quadratic step). Starting from vjax's default, each variant changes one choice; every variant runs on
+the standard test functions (Goldstein-Price, Branin, Hartman 3 and 6, Shekel 5/7/10, Rosenbrock 5-D)
+over many seeds in one vmapped call, and the table reports the success rate (|f - f*| <= 1e-4 +
+1e-4 |f*|) and the median evaluations to success. Writes ``price_variants.csv`` and ``summary.json``.
+
+    python -m experiments.price_variants --quick
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments.common import Progress, base_parser, format_table, resumable
+from vjax.io import write_csv, write_json
+from vjax.optim import ModifiedPrice
+from vjax.optim.test_functions import TEST_FUNCTIONS
+
+VARIANTS = {
+    "default (biased, project)": {},
+    "selection=uniform": {"selection": "uniform"},
+    "outside=redraw": {"outside": "redraw"},
+    "uniform + redraw": {"selection": "uniform", "outside": "redraw"},
+    "centroid=all": {"centroid": "all"},
+    "reflected=worst": {"reflected": "worst"},
+    "reflected=worst, centroid=all": {"reflected": "worst", "centroid": "all"},
+    "initial=uniform": {"initial_population": "uniform"},
+    "no quadratic step": {"quadratic_step": False},
+}
+
+
+def evaluate_variant(settings: dict, function_name: str, seeds: int, iterations: int, seed: int) -> dict:
+    problem = TEST_FUNCTIONS[function_name]
+    optimiser = ModifiedPrice(population_size=25 * problem.num_dims, **settings)
+    bounds = problem.bounds()
+    x0 = 0.5 * (bounds[0] + bounds[1])
+    run = jax.jit(jax.vmap(lambda k: optimiser.run(k, problem.function, x0, iterations, bounds)))
+    result = run(jax.random.split(jax.random.key(seed), seeds))
+    solved_path = np.asarray(problem.solved(result.history.best_value))
+    solved = solved_path[:, -1]
+    first = np.argmax(solved_path, axis=1)
+    evaluations = np.asarray(result.history.evaluations)[np.arange(seeds), first]
+    return {
+        "success_rate": float(solved.mean()),
+        "median_evaluations_to_success": float(np.median(evaluations[solved])) if solved.any() else None,
+        "median_final_gap": float(np.median(np.asarray(result.best_value) - problem.minimum)),
+        "evaluations_budget": int(np.max(np.asarray(result.evaluations))),
+    }
+
+
+def main(argv=None):
+    parser = base_parser(__doc__.splitlines()[0], "results/price_variants")
+    args = parser.parse_args(argv)
+    progress = Progress("price_variants")
+    seeds, iterations = (6, 2000) if args.quick else (50, 20000)
+    functions = ("branin", "hartman3", "shekel5") if args.quick else tuple(TEST_FUNCTIONS)
+    rows, summary = [], {}
+    for variant, settings in VARIANTS.items():
+        for name in functions:
+            config = dict(variant=settings, function=name, seeds=seeds, iterations=iterations, seed=args.seed)
+            outcome = resumable(args.out, "".join(c if c.isalnum() else "_" for c in f"{variant}__{name}"),
+                                config, lambda: evaluate_variant(settings, name, seeds, iterations, args.seed))
+            summary.setdefault(variant, {})[name] = outcome
+            rows.append([variant, name, outcome["success_rate"], outcome["median_evaluations_to_success"],
+                         outcome["median_final_gap"]])
+        progress(f"{variant}: " + ", ".join(f"{n} {summary[variant][n]['success_rate']:.2f}" for n in functions))
+    write_csv(args.out / "price_variants.csv",
+              ["variant", "function", "success_rate", "median_evaluations_to_success", "median_final_gap"], rows)
+    write_json(args.out / "summary.json", {"seeds": seeds, "iterations": iterations, "variants": summary})
+    header = ["variant", *functions]
+    body = []
+    for variant in VARIANTS:
+        cells = []
+        for n in functions:
+            o = summary[variant][n]
+            evals = o["median_evaluations_to_success"]
+            cells.append(f"{o['success_rate']:.2f} ({'-' if evals is None else int(evals)})")
+        body.append([variant, *cells])
+    text = (f"Modified Price variants: success rate (median evaluations to success), {seeds} seeds, "
+            f"{iterations} iterations, population 25 n\n" + format_table(header, body))
+    print(text)
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,198 @@
+"""Vectorised hyperparameter sweeps of the RFDM-2 tuning (Ahmadzadeh et al., ICRA 2013, §VI).
+
+Three sweeps on the noise-free hidden-TSK tutor, each grid point run over many initial guesses or
+seeds inside one jitted, vmapped call:
+
+* GD: learning rate (alpha = step / N) x random initial guess  -- the paper's "depends drastically on
+  the initial guess", measured; one call for the whole grid;
+* CMA-ES: population size x seeds -- one call per population size (it fixes evosax's array shapes);
+* CEM: sample size x elite fraction x seeds -- one call per sample size, vmapped over elite fractions.
+
+Success = surface RMSE vs the hidden TSK <= ``--target`` (default 0.0044, the paper's best). Writes
+``sweep.csv`` (block, setting, value, success rate, median evaluations to reach the target, median
+final RMSE) and ``sweep_heatmaps.png``. Each block is stored under ``parts/`` as it finishes, so an
+interrupted sweep resumes without recomputing.
+
+    python -m experiments.sweep_fuzzy --quick
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments.common import Progress, base_parser, format_table, resumable
+from vjax import apprenticeship, tutor
+from vjax.fuzzy import RFDM2_RULES, from_vector, rfdm2_hidden_reference, rfdm2_untuned, to_vector
+from vjax.io import save_figure, write_csv, write_json
+from vjax.optim import CMAES, CrossEntropyMethod, GradientDescent
+
+
+def setup(seed: int, session_s: float):
+    rules = RFDM2_RULES
+    session = tutor.simulate_session(jax.random.key(seed), tutor.SessionConfig(duration_s=session_s), "tsk")
+    objective = apprenticeship.tuning_objective(rules, session.inputs, session.command)
+    grid = apprenticeship.comparison_grid(rules)
+    reference = rfdm2_hidden_reference()
+
+    def rmse(theta):
+        return apprenticeship.surface_rmse(from_vector(theta, rules), reference, rules, grid)
+
+    return dict(rules=rules, objective=objective, rmse=rmse, bounds=apprenticeship.parameter_bounds(rules),
+                untuned=rfdm2_untuned(), samples=session.inputs.shape[0])
+
+
+def path_statistics(result, rmse, target: float, checkpoints: int):
+    """RMSE along the best-so-far path at ``checkpoints`` iterations -> success and evaluations to target.
+
+    ``result`` is batched over runs (leading axes). Returns arrays over runs: final RMSE, success,
+    evaluations at the first checkpoint whose RMSE <= target (NaN if never).
+    """
+    best_x = result.history.best_x  # (..., I, D)
+    iterations = best_x.shape[-2]
+    index = np.unique(np.linspace(0, iterations - 1, checkpoints).round().astype(int))
+    path = jax.jit(jnp.vectorize(rmse, signature="(d)->()"))(best_x[..., index, :])
+    path = np.where(np.isfinite(np.asarray(path)), np.asarray(path), np.inf)
+    reached = path <= target
+    first = np.argmax(reached, axis=-1)
+    evaluations = np.take_along_axis(np.asarray(result.history.evaluations)[..., index], first[..., None], -1)[..., 0]
+    success = reached[..., -1] | reached.any(-1)
+    return path[..., -1], success, np.where(reached.any(-1), evaluations, np.nan)
+
+
+def summarise(final, success, evaluations):
+    return {
+        "success_rate": float(np.mean(success)),
+        "median_evaluations_to_target": float(np.nanmedian(evaluations)) if np.isfinite(evaluations).any() else None,
+        "median_final_rmse": float(np.median(final)),
+    }
+
+
+def sweep_gd(problem, steps, num_guesses, iterations, target, key):
+    guesses = apprenticeship.random_initial_guesses(key, problem["untuned"], num_guesses)
+    rates = jnp.asarray(steps) / problem["samples"]
+    objective = problem["objective"]
+
+    def one(rate, x0):
+        return GradientDescent(rate, "sgd").run(None, objective, x0, iterations, None)
+
+    result = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)))(rates, guesses)
+    final, success, evaluations = path_statistics(result, problem["rmse"], target, 60)
+    return [dict(setting="step = learning rate x N", value=float(s), **summarise(final[i], success[i], evaluations[i]))
+            for i, s in enumerate(steps)]
+
+
+def sweep_cma(problem, population, num_seeds, iterations, target, key):
+    x0 = to_vector(problem["untuned"])
+    optimiser = CMAES(initial_std=0.1, population_size=population)
+    objective, bounds = problem["objective"], problem["bounds"]
+    result = jax.jit(jax.vmap(lambda k: optimiser.run(k, objective, x0, iterations, bounds)))(
+        jax.random.split(key, num_seeds))
+    final, success, evaluations = path_statistics(result, problem["rmse"], target, 60)
+    return [dict(setting="population size", value=population, **summarise(final, success, evaluations))]
+
+
+def sweep_cem(problem, samples, fractions, num_seeds, iterations, target, key):
+    x0 = to_vector(problem["untuned"])
+    objective, bounds = problem["objective"], problem["bounds"]
+
+    def one(fraction, k):
+        return CrossEntropyMethod(initial_std=0.2, elite_fraction=fraction, num_samples=samples).run(
+            k, objective, x0, iterations, bounds)
+
+    result = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)))(
+        jnp.asarray(fractions), jax.random.split(key, num_seeds))
+    final, success, evaluations = path_statistics(result, problem["rmse"], target, 40)
+    return [dict(setting=f"samples {samples}, elite fraction", value=float(f),
+                 **summarise(final[i], success[i], evaluations[i])) for i, f in enumerate(fractions)]
+
+
+def main(argv=None):
+    parser = base_parser(__doc__.splitlines()[0], "results/sweep_fuzzy")
+    parser.add_argument("--target", type=float, default=0.0044, help="surface RMSE that counts as success")
+    args = parser.parse_args(argv)
+    progress = Progress("sweep_fuzzy")
+    if args.quick:
+        session_s, guesses, seeds = 45.0, 6, 4
+        gd_steps, gd_iterations = [0.3, 1.0, 3.0], 2000
+        populations, cma_iterations = [4, 8, 24], 600
+        cem_samples, cem_fractions, cem_iterations = [50, 100], [0.05, 0.1, 0.3], 80
+    else:
+        session_s, guesses, seeds = 240.0, 64, 16
+        gd_steps, gd_iterations = [0.03, 0.1, 0.3, 0.6, 1.0, 1.5, 2.0, 3.0], 15000
+        populations, cma_iterations = [4, 8, 16, 24, 48, 96], 10000
+        cem_samples, cem_fractions, cem_iterations = [50, 100, 200, 400], [0.05, 0.1, 0.2, 0.3], 500
+    problem = setup(args.seed, session_s)
+    keys = jax.random.split(jax.random.key(args.seed + 1), 3)
+    base = dict(seed=args.seed, session_s=session_s, target=args.target)
+    rows = []
+    gd = resumable(args.out, "gd", dict(base, steps=gd_steps, guesses=guesses, iterations=gd_iterations),
+                   lambda: sweep_gd(problem, gd_steps, guesses, gd_iterations, args.target, keys[0]), progress)
+    rows += [dict(block="GD", **r) for r in gd]
+    progress(f"GD: {len(gd_steps)} learning rates x {guesses} initial guesses done")
+    for population in populations:
+        part = resumable(args.out, f"cma_pop{population}",
+                         dict(base, population=population, seeds=seeds, iterations=cma_iterations),
+                         lambda: sweep_cma(problem, population, seeds, cma_iterations, args.target, keys[1]), progress)
+        rows += [dict(block="CMA-ES", **r) for r in part]
+        progress(f"CMA-ES population {population}: {seeds} seeds done")
+    for samples in cem_samples:
+        part = resumable(args.out, f"cem_samples{samples}",
+                         dict(base, samples=samples, fractions=cem_fractions, seeds=seeds, iterations=cem_iterations),
+                         lambda: sweep_cem(problem, samples, cem_fractions, seeds, cem_iterations, args.target, keys[2]),
+                         progress)
+        rows += [dict(block="CEM", **r) for r in part]
+        progress(f"CEM {samples} samples: {len(cem_fractions)} elite fractions x {seeds} seeds done")
+
+    fields = ["block", "setting", "value", "success_rate", "median_evaluations_to_target", "median_final_rmse"]
+    write_csv(args.out / "sweep.csv", fields, [[r[f] for f in fields] for r in rows])
+    write_json(args.out / "summary.json", {"target_rmse": args.target, "rows": rows})
+    plot(args.out, rows, cem_samples, cem_fractions)
+    body = [[r["block"], r["setting"], r["value"], r["success_rate"],
+             "-" if r["median_evaluations_to_target"] is None else int(r["median_evaluations_to_target"]),
+             r["median_final_rmse"]] for r in rows]
+    text = (f"RFDM-2 tuning sweeps (hidden-TSK tutor), success = surface RMSE <= {args.target}\n"
+            + format_table(["block", "setting", "value", "success", "evals to target", "median RMSE"], body))
+    print(text)
+    return rows
+
+
+def plot(out, rows, cem_samples, cem_fractions):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7))
+    for col, block in enumerate(("GD", "CMA-ES")):
+        sel = [r for r in rows if r["block"] == block]
+        labels = [f"{r['value']:g}" for r in sel]
+        for row, field in enumerate(("success_rate", "median_evaluations_to_target")):
+            values = np.array([[np.nan if r[field] is None else r[field] for r in sel]])
+            ax = axes[row, col]
+            im = ax.imshow(values, aspect="auto", cmap="viridis")
+            ax.set_xticks(range(len(labels)), labels)
+            ax.set_yticks([])
+            ax.set_title(f"{block}: {field.replace('_', ' ')}", fontsize=9)
+            ax.set_xlabel(sel[0]["setting"] if sel else "")
+            fig.colorbar(im, ax=ax)
+    cem = {(int(r["setting"].split()[1].rstrip(",")), r["value"]): r for r in rows if r["block"] == "CEM"}
+    for row, field in enumerate(("success_rate", "median_evaluations_to_target")):
+        values = np.array([[np.nan if cem[(s, f)][field] is None else cem[(s, f)][field] for f in cem_fractions]
+                           for s in cem_samples])
+        ax = axes[row, 2]
+        im = ax.imshow(values, aspect="auto", cmap="viridis")
+        ax.set_xticks(range(len(cem_fractions)), [f"{f:g}" for f in cem_fractions])
+        ax.set_yticks(range(len(cem_samples)), [str(s) for s in cem_samples])
+        ax.set_xlabel("elite fraction")
+        ax.set_ylabel("sample size")
+        ax.set_title(f"CEM: {field.replace('_', ' ')}", fontsize=9)
+        fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    save_figure(fig, out / "sweep_heatmaps.png", dpi=100)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

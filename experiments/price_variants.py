@@ -60,7 +60,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     progress = Progress("price_variants")
     seeds, iterations = (6, 2000) if args.quick else (50, 20000)
-    functions = ("branin", "hartman3", "shekel5") if args.quick else tuple(TEST_FUNCTIONS)
+    functions = ("hartman3", "shekel5") if args.quick else tuple(TEST_FUNCTIONS)
     rows, summary = [], {}
     for variant, settings in VARIANTS.items():
         for name in functions:

@@ -1,0 +1,65 @@
+"""Quick-mode smoke tests of the experiment scripts: files written, numbers finite, resumable."""
+
+import csv
+import json
+import math
+
+import pytest
+
+from experiments import fuzzy_tuning, price_variants, reproduce, sweep_fuzzy
+
+TINY = fuzzy_tuning.Budget(session_s=20.0, gd_iterations=60, cem_iterations=10, cem_samples=20, cma_iterations=40,
+                           price_iterations=100, price_population=40)
+
+
+def finite(value):
+    return value is not None and math.isfinite(value)
+
+
+@pytest.mark.parametrize("tutor, restarts", [("tsk", 2), ("human", 1)])
+def test_fuzzy_tuning_writes_its_results(tmp_path, monkeypatch, tutor, restarts):
+    monkeypatch.setattr(fuzzy_tuning, "QUICK", TINY)
+    summaries = fuzzy_tuning.main(["--quick", "--out", str(tmp_path), "--tutor", tutor,
+                                   "--restarts", str(restarts), "--rfdm", "both" if tutor == "tsk" else "2"])
+    for sub in ([tmp_path, tmp_path / "rfdm3"] if tutor == "tsk" else [tmp_path]):
+        for name in ("convergence.csv", "table2.csv", "summary.json", "fig3-6_parameter_convergence.png",
+                     "fig7_surfaces.png", "objective_convergence.png", "session.npz"):
+            assert (sub / name).stat().st_size > 0, name
+        summary = json.loads((sub / "summary.json").read_text())
+        assert set(summary["optimisers"]) == {"GD", "GD-Adam", "CEM", "CMA-ES", "Price"}
+        for values in summary["optimisers"].values():
+            assert finite(values["rmse_vs_ref"]) and values["evaluations"] >= values["iterations"] > 0
+            assert len(values["rmse_vs_ref_all"]) == restarts
+        with open(sub / "table2.csv") as f:
+            rows = list(csv.reader(f))
+        assert rows[0][1:5] == ["GD", "CEM", "CMA-ES", "Price"] and rows[1][0] == "Ref"
+        assert all(math.isfinite(float(v)) for v in rows[1][1:])
+        with open(sub / "convergence.csv") as f:
+            conv = list(csv.DictReader(f))
+        assert {r["optimiser"] for r in conv} == {"GD", "GD-Adam", "CEM", "CMA-ES", "Price"}
+        assert all(math.isfinite(float(r["objective"])) for r in conv)
+    assert "rfdm2" in summaries
+    assert not list(tmp_path.glob("**/.tmp-*"))
+
+
+def test_sweep_is_resumable(tmp_path, capsys):
+    rows = sweep_fuzzy.main(["--quick", "--out", str(tmp_path)])
+    assert (tmp_path / "sweep.csv").exists() and (tmp_path / "sweep_heatmaps.png").exists()
+    assert {r["block"] for r in rows} == {"GD", "CMA-ES", "CEM"}
+    assert all(0.0 <= r["success_rate"] <= 1.0 and finite(r["median_final_rmse"]) for r in rows)
+    stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "parts").iterdir()}
+    capsys.readouterr()
+    again = sweep_fuzzy.main(["--quick", "--out", str(tmp_path)])
+    assert again == rows
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "parts").iterdir()} == stamps
+    assert "already computed" in capsys.readouterr().err
+
+
+def test_price_variants_and_reproduce(tmp_path, monkeypatch):
+    monkeypatch.setattr(price_variants, "VARIANTS", {"default (biased, project)": {}, "outside=redraw": {"outside": "redraw"}})
+    summary = price_variants.main(["--quick", "--out", str(tmp_path / "pv")])
+    assert set(summary) == {"default (biased, project)", "outside=redraw"}
+    assert summary["outside=redraw"]["hartman3"]["success_rate"] == 1.0
+    monkeypatch.setattr(reproduce, "EXPERIMENTS", {"price_variants": (price_variants.main, [])})
+    assert reproduce.main(["--quick", "--out", str(tmp_path / "all")]) == 0
+    assert (tmp_path / "all" / "price_variants" / "price_variants.csv").exists()

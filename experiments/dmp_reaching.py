@@ -1,0 +1,189 @@
+"""The extended DMP on the valve-reaching task: Fig. 2 and 5 of the 2013 / chapter papers and the
+8-DoF AUV + end-effector reproduction of Carrera et al. (2014, Fig. 7-8, 10-11).
+
+* Fig. 2 (ICRA 2013): 6 synthetic demonstrations from different starts, the learned attractors drawn
+  as ellipses of their stiffness (x-y block of K_i^P), one reproduction from a new start.
+* Fig. 5 (chapter §3.5): a reproduction told to retract mid-way (decision 1, then -1 from 40 % of the
+  way): it returns along the learned path to the first attractor.
+* 8 DoF (2014 paper): 3 demonstrations in the valve frame (AUV x, y, z, yaw and end-effector x, y, z,
+  roll); reproduced for four valves at different positions of a panel (the model is learned once in
+  the valve frame and each reproduction is mapped to the world through that valve's frame).
+* Gradient refinement: the attractors are refined through the differentiable rollout so that the
+  3-D reproduction passes a via point, which no DMP library offers.
+
+Writes ``summary.json`` (final position errors, path errors to the demonstrations' mean, via-point
+miss before and after refinement) and ``fig2_reaching.png``, ``fig5_retract.png``, ``auv8dof.png``.
+
+    python -m experiments.dmp_reaching --quick
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments.common import Progress, base_parser, format_table
+from vjax.data.demonstrations import mean_demonstration, valve_reaching_demonstrations
+from vjax.dmp import DMPConfig, RolloutConfig, TargetFrame, fit_dmp, pose8_from_frame, pose8_to_frame, reproduce
+from vjax.dmp.frames import POSE8_ANGLE_DIMS, POSE8_NAMES
+from vjax.dmp.metrics import time_aligned_rmse
+from vjax.dmp.refine import refine_attractors, via_point_error
+from vjax.io import save_figure, write_json
+
+VALVES = [  # four valves on a vertical panel (world NED): position [m], yaw of the panel normal [rad]
+    TargetFrame(position=jnp.array([3.0, 0.0, 2.0]), yaw=jnp.array(0.0)),
+    TargetFrame(position=jnp.array([3.0, 0.5, 2.0]), yaw=jnp.array(0.0)),
+    TargetFrame(position=jnp.array([3.0, 0.0, 2.5]), yaw=jnp.array(0.0)),
+    TargetFrame(position=jnp.array([3.0, 0.5, 2.5]), yaw=jnp.array(0.0)),
+]
+
+
+def main(argv=None):
+    parser = base_parser(__doc__.splitlines()[0], "results/dmp_reaching")
+    args = parser.parse_args(argv)
+    progress = Progress("dmp_reaching")
+    jax.config.update("jax_enable_x64", True)
+    key3, key8, key_start = jax.random.split(jax.random.key(args.seed), 3)
+    dt = 0.01
+    # --- 3-D reaching, Fig. 2 -------------------------------------------------------------
+    times, positions = valve_reaching_demonstrations(key3, num_demos=6, num_dofs=3)
+    config = DMPConfig(num_gaussians=20, kp_min=20.0, kp_max=200.0)
+    model = fit_dmp(times, positions, config)
+    steps = int(round(1.3 * float(model.duration) / dt))
+    rollout_config = RolloutConfig(num_steps=steps, dt=dt)
+    new_start = np.array([-0.75, 0.3, -0.15])
+    reproduction = reproduce(model, new_start, rollout_config)
+    mean = mean_demonstration(positions)
+    aligned = int(round(float(model.duration) / dt))
+    summary = {
+        "reaching_3d": {
+            "final_position_error_m": float(jnp.linalg.norm(reproduction.position[-1])),
+            "path_error_to_mean_m": float(time_aligned_rmse(reproduction.position[:aligned], jnp.asarray(mean))),
+            "demonstration_starts_reproduced": [
+                float(time_aligned_rmse(reproduce(model, p[0], rollout_config).position[:aligned], jnp.asarray(p)))
+                for p in positions],
+        }
+    }
+    progress(f"3-D skill learned from 6 demonstrations; final error {summary['reaching_3d']['final_position_error_m']:.4f} m")
+    # --- Fig. 5: retract mid-way -------------------------------------------------------------
+    switch = int(0.4 * aligned)
+    decision = np.concatenate([np.ones(switch), -np.ones(steps - switch)])
+    retract = reproduce(model, new_start, rollout_config, decision=decision)
+    first_attractor = np.asarray(model.attractors[0])
+    summary["retract"] = {
+        "switch_step": switch,
+        "distance_at_switch_to_valve_m": float(jnp.linalg.norm(retract.position[switch])),
+        "final_distance_to_first_attractor_m": float(np.linalg.norm(np.asarray(retract.position[-1]) - first_attractor)),
+        "final_phase": float(retract.phase[-1]),
+    }
+    # --- gradient-based refinement through the rollout: pass a via point --------------------
+    via_step = aligned // 2
+    via_point = jnp.asarray(reproduction.position[via_step]) + jnp.array([0.0, 0.0, 0.05])
+    loss = lambda m: via_point_error(m, jnp.asarray(new_start), via_step, via_point, rollout_config)  # noqa: E731
+    refined, losses = jax.jit(lambda m: refine_attractors(m, loss, 60 if args.quick else 200, 5e-3))(model)
+    refined_path = reproduce(refined, new_start, rollout_config)
+    summary["via_point_refinement"] = {
+        "via_point_miss_before_m": float(jnp.linalg.norm(reproduction.position[via_step] - via_point)),
+        "via_point_miss_after_m": float(jnp.linalg.norm(refined_path.position[via_step] - via_point)),
+        "final_error_after_m": float(jnp.linalg.norm(refined_path.position[-1])),
+        "loss_first": float(losses[0]), "loss_last": float(losses[-1]),
+    }
+    progress(f"via point refined: miss {summary['via_point_refinement']['via_point_miss_before_m']:.4f} -> "
+             f"{summary['via_point_refinement']['via_point_miss_after_m']:.4f} m")
+    # --- 8 DoF, four valves --------------------------------------------------------------------
+    times8, local8 = valve_reaching_demonstrations(key8, num_demos=3, num_dofs=8)
+    config8 = DMPConfig(num_gaussians=20, kp_min=20.0, kp_max=200.0, angle_dims=POSE8_ANGLE_DIMS)
+    model8 = fit_dmp(times8, local8, config8)
+    steps8 = int(round(1.3 * float(model8.duration) / dt))
+    config8_rollout = RolloutConfig(num_steps=steps8, dt=dt)
+    world_paths, cases = [], []
+    rng = np.random.default_rng(args.seed)
+    for v, valve in enumerate(VALVES):
+        start_world = np.array(pose8_from_frame(jnp.asarray(local8[v % 3][0]), valve))
+        start_world[:3] += rng.uniform(-0.2, 0.2, 3)
+        start_local = np.asarray(pose8_to_frame(jnp.asarray(start_world), valve))
+        path_local = reproduce(model8, start_local, config8_rollout).position
+        path_world = pose8_from_frame(path_local, valve)
+        world_paths.append(np.asarray(path_world))
+        end_error = np.array(path_local[-1] - model8.goal)
+        end_error[list(POSE8_ANGLE_DIMS)] = np.angle(np.exp(1j * end_error[list(POSE8_ANGLE_DIMS)]))
+        cases.append({
+            "valve_position_m": [float(x) for x in valve.position],
+            "end_effector_final_error_m": float(np.linalg.norm(np.asarray(path_world[-1, 4:7]) - np.asarray(valve.position))),
+            "final_roll_error_rad": float(abs(end_error[7])),
+            "final_state_error": float(np.linalg.norm(end_error)),
+        })
+    summary["auv_8dof"] = {"dofs": list(POSE8_NAMES), "valves": cases}
+    write_json(args.out / "summary.json", summary)
+    plot(args, positions, model, reproduction, retract, switch, refined_path, via_point, local8, world_paths)
+    rows = [["3-D final error (m)", summary["reaching_3d"]["final_position_error_m"]],
+            ["3-D path error to demo mean (m)", summary["reaching_3d"]["path_error_to_mean_m"]],
+            ["retract: final distance to 1st attractor (m)", summary["retract"]["final_distance_to_first_attractor_m"]],
+            ["via point miss before -> after (m)",
+             f"{summary['via_point_refinement']['via_point_miss_before_m']:.4f} -> "
+             f"{summary['via_point_refinement']['via_point_miss_after_m']:.4f}"]]
+    rows += [[f"8-DoF valve {i + 1}: end-effector final error (m)", c["end_effector_final_error_m"]]
+             for i, c in enumerate(cases)]
+    print("DMP reaching (the papers report qualitative figures; 2014 paper: 80 % grasp success in the tank)\n"
+          + format_table(["quantity", "vjax"], rows))
+    return summary
+
+
+def plot(args, positions, model, reproduction, retract, switch, refined_path, via_point, local8, world_paths):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Ellipse
+
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for p in positions:
+        ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1)
+        ax.plot(p[0, 0], p[0, 1], "s", color="tab:green")
+    for mu, k in zip(np.asarray(model.attractors), np.asarray(model.stiffness)):
+        values, vectors = np.linalg.eigh(k[:2, :2])
+        angle = np.degrees(np.arctan2(vectors[1, -1], vectors[0, -1]))
+        scale = 0.002
+        ax.add_patch(Ellipse(mu[:2], scale * np.sqrt(values[-1]), scale * np.sqrt(values[0]), angle=angle,
+                             fill=False, color="0.3"))
+    ax.plot(reproduction.position[:, 0], reproduction.position[:, 1], color="tab:red", lw=2, label="reproduction")
+    ax.plot(refined_path.position[:, 0], refined_path.position[:, 1], "--", color="tab:purple", label="refined (via point)")
+    ax.set_xlabel("x (valve frame) [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    ax.set_title("Fig. 2: demonstrations (blue), attractors (stiffness ellipses), reproduction", fontsize=8)
+    save_figure(fig, args.out / "fig2_reaching.png", dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for p in positions:
+        ax.plot(p[:, 0], p[:, 2], color="0.6", lw=1)
+    ax.plot(retract.position[:switch, 0], retract.position[:switch, 2], color="tab:red", lw=2, label="approach")
+    ax.plot(retract.position[switch:, 0], retract.position[switch:, 2], color="tab:orange", lw=2, label="retract")
+    ax.plot(*np.asarray(model.attractors[0])[[0, 2]], "k*", ms=12, label="first attractor")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    ax.legend(fontsize=8)
+    ax.set_title("Fig. 5: retracting mid-way on the RFDM's command", fontsize=9)
+    save_figure(fig, args.out / "fig5_retract.png", dpi=100)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for path in world_paths:
+        axes[0].plot(path[:, 0], path[:, 1], lw=1.5)
+        axes[0].plot(path[:, 4], path[:, 5], "--", lw=1)
+        axes[1].plot(path[:, 1], path[:, 2], lw=1.5)
+        axes[1].plot(path[:, 5], path[:, 6], "--", lw=1)
+        axes[2].plot(path[:, 7], lw=1)
+    axes[0].set_title("top view: AUV (solid), end-effector (dashed)", fontsize=9)
+    axes[1].set_title("panel view y-z (4 valves)", fontsize=9)
+    axes[1].invert_yaxis()
+    axes[2].set_title("end-effector roll [rad]", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, args.out / "auv8dof.png", dpi=100)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

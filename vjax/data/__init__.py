@@ -1,0 +1,1 @@
+"""Demonstration data: synthetic valve-reaching demonstrations and the LASA handwriting data set."""

@@ -1,0 +1,199 @@
+"""Reproducing a learned skill: the PD-attractor mixture driven by a reversible, decision-modulated phase.
+
+Carrera et al. (2014) eq. 8-10 and Ahmadzadeh et al. (ICRA 2013) eq. 1:
+
+    xdd = sum_i h_i(t) [K_i^P (mu_i - x) - K^V xd],   t = -ln(s) / alpha,   s' = -alpha s.
+
+The decision signal r in [-1, 1] (the RFDM's output; Kormushev et al., "Robot Learning for Persistent
+Autonomy" §3.5) scales the phase: s' = -alpha r s. r = 1 runs the skill forward at full speed, 0
+waits, -1 runs the phase backward at full speed, which is the chapter's retraction
+t = t_final + ln(s') / alpha written on the same s, so switching direction any number of times is
+smooth and never resets s. The phase is integrated exactly, s_{k+1} = s_k exp(-alpha r_k dt)
+(``phase_clock="exact"``); ``"euler"`` reproduces the papers' s_{k+1} = s_k (1 - alpha r_k dt). The
+phase is clamped to [s(t_final), 1] (before the start or after the end the attractors stay put).
+
+The state integrates by semi-implicit Euler (velocity first). The rollout is one ``lax.scan`` and
+stops (the state freezes, masked) when the goal is reached within ``goal_tolerance`` with the phase at
+its end, or when an external contact flag is raised (the 2014 paper's F/T trigger).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from vjax.dmp.model import DMPModel, time_weights, wrap_angle
+
+PHASE_CLOCKS = ("exact", "euler")
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """Static reproduction settings: ``num_steps`` of ``dt`` [s], phase clock, termination tolerance [m]."""
+
+    num_steps: int = 1000
+    dt: float = 0.01
+    phase_clock: str = "exact"
+    goal_tolerance: float = 0.0  # 0 disables goal termination
+
+    def __post_init__(self):
+        if int(self.num_steps) < 1:
+            raise ValueError(f"num_steps must be >= 1, got {self.num_steps}")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a positive finite number, got {self.dt}")
+        if self.phase_clock not in PHASE_CLOCKS:
+            raise ValueError(f"unknown phase clock {self.phase_clock!r}; expected one of {PHASE_CLOCKS}")
+
+
+@struct.dataclass
+class RolloutState:
+    """Reproduction state: position ``(D,)``, velocity ``(D,)``, phase ``()``, done flag ``()``."""
+
+    position: jax.Array
+    velocity: jax.Array
+    phase: jax.Array
+    done: jax.Array
+
+
+@struct.dataclass
+class Trajectory:
+    """A reproduction: ``position (T, D)``, ``velocity (T, D)``, ``phase (T,)``, ``time (T,)`` (implicit
+    time t = -ln(s)/alpha), ``decision (T,)`` and ``done (T,)``; row k is the state after step k."""
+
+    position: jax.Array
+    velocity: jax.Array
+    phase: jax.Array
+    time: jax.Array
+    decision: jax.Array
+    done: jax.Array
+
+
+def implicit_time(model: DMPModel, phase):
+    """t = -ln(s) / alpha (eq. 9)."""
+    return -jnp.log(phase) / model.alpha
+
+
+def attractor_acceleration(model: DMPModel, position, velocity, t):
+    """Eq. 8: sum_i h_i(t) [K_i^P (mu_i - x) - K_i^V xd] for ``position, velocity (D,)`` at time ``t``.
+
+    Angle dimensions take the wrapped difference mu_i - x."""
+    h = time_weights(t, model.time_centres, model.time_width)  # (K,)
+    error = model.attractors - position  # (K, D)
+    error = jnp.where(model.angle_mask > 0, wrap_angle(error), error)
+    pull = jnp.einsum("kde,ke->kd", model.stiffness, error)
+    drag = jnp.einsum("kde,e->kd", model.damping, velocity)
+    return h @ (pull - drag)
+
+
+def advance_phase(model: DMPModel, phase, decision, dt: float, clock: str = "exact"):
+    """One phase step of s' = -alpha r s, clamped to [s(t_final), 1]."""
+    if clock == "exact":
+        new = phase * jnp.exp(-model.alpha * decision * dt)
+    else:
+        new = phase * (1.0 - model.alpha * decision * dt)
+    final = jnp.exp(-model.alpha * model.duration)
+    return jnp.clip(new, final, 1.0)
+
+
+def initial_state(model: DMPModel, position, velocity=None, phase=None) -> RolloutState:
+    position = jnp.asarray(position)
+    return RolloutState(
+        position=position,
+        velocity=jnp.zeros_like(position) if velocity is None else jnp.asarray(velocity),
+        phase=jnp.ones((), position.dtype) if phase is None else jnp.asarray(phase, position.dtype),
+        done=jnp.zeros((), bool),
+    )
+
+
+def step(model: DMPModel, state: RolloutState, decision, config: RolloutConfig, contact=False) -> RolloutState:
+    """One reproduction step (semi-implicit Euler); a finished state stays frozen."""
+    t = implicit_time(model, state.phase)
+    acceleration = attractor_acceleration(model, state.position, state.velocity, t)
+    velocity = state.velocity + config.dt * acceleration
+    position = state.position + config.dt * velocity
+    phase = advance_phase(model, state.phase, decision, config.dt, config.phase_clock)
+    done = state.done | jnp.asarray(contact)
+    if config.goal_tolerance > 0:
+        error = model.goal - position
+        error = jnp.where(model.angle_mask > 0, wrap_angle(error), error)
+        at_end = phase <= jnp.exp(-model.alpha * model.duration) * (1 + 1e-6)
+        done = done | (at_end & (jnp.linalg.norm(error) <= config.goal_tolerance))
+    new = RolloutState(position=position, velocity=velocity, phase=phase, done=done)
+    return jax.tree.map(lambda old, upd: jnp.where(state.done, old, upd), state, new)
+
+
+Decision = float | jax.Array | Callable[[RolloutState, jax.Array], jax.Array]
+
+
+def rollout(model: DMPModel, state: RolloutState, config: RolloutConfig, decision: Decision = 1.0,
+            contact=None) -> Trajectory:
+    """Reproduce the skill for ``config.num_steps`` steps from ``state``.
+
+    Args:
+      decision: a constant in [-1, 1], a sequence ``(num_steps,)``, or a function
+        ``(state, step_index) -> r`` (e.g. an RFDM evaluated on the state); clipped to [-1, 1].
+      contact: optional ``(num_steps,)`` bool, an external stop trigger (F/T contact).
+    Returns:
+      :class:`Trajectory` with ``num_steps`` rows.
+    """
+    if contact is None:
+        contact = jnp.zeros(config.num_steps, bool)
+    if callable(decision):
+        decide = decision
+        sequence = jnp.zeros(config.num_steps, state.position.dtype)
+    else:
+        sequence = jnp.broadcast_to(jnp.asarray(decision, state.position.dtype), (config.num_steps,))
+        decide = None
+
+    def body(state, inputs):
+        index, r_given, touched = inputs
+        r = decide(state, index) if decide is not None else r_given
+        r = jnp.clip(r, -1.0, 1.0)
+        new = step(model, state, r, config, touched)
+        return new, (new, r)
+
+    _, (states, decisions) = jax.lax.scan(body, state, (jnp.arange(config.num_steps), sequence, contact))
+    return Trajectory(position=states.position, velocity=states.velocity, phase=states.phase,
+                      time=implicit_time(model, states.phase), decision=decisions, done=states.done)
+
+
+def validate_decision(decision, num_steps: int) -> None:
+    """Raise ``ValueError`` for a decision signal outside [-1, 1] or of the wrong length (public boundary)."""
+    if callable(decision):
+        return
+    r = np.asarray(decision, dtype=float)
+    if r.ndim > 1 or (r.ndim == 1 and r.shape[0] != num_steps):
+        raise ValueError(f"a decision sequence must have shape ({num_steps},), got {r.shape}")
+    if not np.all(np.isfinite(r)) or np.any(np.abs(r) > 1.0):
+        raise ValueError("the decision signal must lie in [-1, 1] (1 approach, 0 wait, -1 retract); got values "
+                         f"in [{np.nanmin(r):.3g}, {np.nanmax(r):.3g}]")
+
+
+def reproduce(model: DMPModel, start, config: RolloutConfig | None = None, decision: Decision = 1.0,
+              contact=None, start_velocity=None) -> Trajectory:
+    """Public entry: validate the inputs, then :func:`rollout` from ``start (D,)`` at s = 1."""
+    config = config or RolloutConfig()
+    start = np.asarray(start, dtype=float)
+    if start.shape != (model.num_dims,):
+        raise ValueError(f"start must have shape ({model.num_dims},), got {start.shape}")
+    if not np.all(np.isfinite(start)):
+        raise ValueError("start contains NaN or inf")
+    validate_decision(decision, config.num_steps)
+    dtype = model.attractors.dtype
+    state = initial_state(model, jnp.asarray(start, dtype), None if start_velocity is None else jnp.asarray(start_velocity, dtype))
+    return _rollout_jit(model, state, config, decision, contact) if not callable(decision) else rollout(
+        model, state, config, decision, contact)
+
+
+_rollout_jit = jax.jit(rollout, static_argnums=2)
+
+
+def manipulator_command(end_effector_velocity, vehicle_velocity):
+    """Manipulator velocity command = end-effector velocity minus AUV velocity (Carrera et al. 2014 §III-F),
+    both ``(..., 3)`` in the same frame."""
+    return jnp.asarray(end_effector_velocity) - jnp.asarray(vehicle_velocity)

@@ -28,6 +28,7 @@ from vjax.data.demonstrations import mean_demonstration, valve_reaching_demonstr
 from vjax.dmp import DMPConfig, RolloutConfig, TargetFrame, fit_dmp, pose8_from_frame, pose8_to_frame, reproduce
 from vjax.dmp.frames import POSE8_ANGLE_DIMS, POSE8_NAMES
 from vjax.dmp.metrics import time_aligned_rmse
+from vjax.dmp.model import equilibrium
 from vjax.dmp.refine import refine_attractors, via_point_error
 from vjax.io import save_figure, write_json
 
@@ -70,7 +71,7 @@ def main(argv=None):
     switch = int(0.4 * aligned)
     decision = np.concatenate([np.ones(switch), -np.ones(steps - switch)])
     retract = reproduce(model, new_start, rollout_config, decision=decision)
-    first_attractor = np.asarray(model.attractors[0])
+    first_attractor = np.asarray(equilibrium(model, 0.0))  # the mixture's first attractor
     summary["retract"] = {
         "switch_step": switch,
         "distance_at_switch_to_valve_m": float(jnp.linalg.norm(retract.position[switch])),
@@ -161,7 +162,7 @@ def plot(args, positions, model, reproduction, retract, switch, refined_path, vi
         ax.plot(p[:, 0], p[:, 2], color="0.6", lw=1)
     ax.plot(retract.position[:switch, 0], retract.position[:switch, 2], color="tab:red", lw=2, label="approach")
     ax.plot(retract.position[switch:, 0], retract.position[switch:, 2], color="tab:orange", lw=2, label="retract")
-    ax.plot(*np.asarray(model.attractors[0])[[0, 2]], "k*", ms=12, label="first attractor")
+    ax.plot(*np.asarray(equilibrium(model, 0.0))[[0, 2]], "k*", ms=12, label="first attractor")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
     ax.legend(fontsize=8)

@@ -15,10 +15,12 @@ import sys
 import time
 import traceback
 
-from experiments import fuzzy_tuning, price_variants, sweep_fuzzy
+from experiments import dmp_lasa, dmp_reaching, fuzzy_tuning, price_variants, sweep_fuzzy
 from experiments.common import base_parser
 
 EXPERIMENTS = {
+    "dmp_reaching": (dmp_reaching.main, []),
+    "dmp_lasa": (dmp_lasa.main, []),
     "fuzzy_tuning": (fuzzy_tuning.main, ["--tutor", "tsk"]),
     "fuzzy_tuning_human": (fuzzy_tuning.main, ["--tutor", "human", "--rfdm", "2"]),
     "sweep_fuzzy": (sweep_fuzzy.main, []),

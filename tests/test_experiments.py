@@ -63,3 +63,30 @@ def test_price_variants_and_reproduce(tmp_path, monkeypatch):
     monkeypatch.setattr(reproduce, "EXPERIMENTS", {"price_variants": (price_variants.main, [])})
     assert reproduce.main(["--quick", "--out", str(tmp_path / "all")]) == 0
     assert (tmp_path / "all" / "price_variants" / "price_variants.csv").exists()
+
+
+def test_dmp_reaching_quick(tmp_path):
+    from experiments import dmp_reaching
+
+    summary = dmp_reaching.main(["--quick", "--out", str(tmp_path)])
+    for name in ("summary.json", "fig2_reaching.png", "fig5_retract.png", "auv8dof.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert summary["reaching_3d"]["final_position_error_m"] < 0.05
+    assert summary["retract"]["final_distance_to_first_attractor_m"] < 0.02
+    refinement = summary["via_point_refinement"]
+    assert refinement["via_point_miss_after_m"] < refinement["via_point_miss_before_m"]
+    assert len(summary["auv_8dof"]["valves"]) == 4
+    assert all(math.isfinite(v["end_effector_final_error_m"]) for v in summary["auv_8dof"]["valves"])
+
+
+def test_dmp_lasa_quick(tmp_path, monkeypatch):
+    from experiments import dmp_lasa
+
+    monkeypatch.setattr(dmp_lasa, "QUICK_SHAPES", ("Angle", "Worm"))
+    summary = dmp_lasa.main(["--quick", "--out", str(tmp_path)])
+    assert (tmp_path / "lasa.csv").exists() and (tmp_path / "lasa_shapes.png").exists()
+    rmse = summary["mean_rmse"]
+    assert set(rmse) == {"vjax-consistent", "vjax-literal", "vjax-constant", "movement_primitives-mean",
+                         "movement_primitives-own"}
+    assert all(math.isfinite(v) for v in rmse.values())
+    assert rmse["vjax-consistent"] <= rmse["vjax-constant"]

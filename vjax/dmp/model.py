@@ -123,8 +123,8 @@ class DMPModel:
 
     @property
     def goal(self) -> jax.Array:
-        """The last attractor ``(D,)``: where the skill ends."""
-        return self.attractors[..., -1, :]
+        """Where the skill ends ``(D,)``: the equilibrium of the attractor mixture at t_final."""
+        return equilibrium(self, self.duration)
 
 
 @struct.dataclass
@@ -154,6 +154,17 @@ def time_weights(t, time_centres, time_width):
     """h_i(t), eq. 1: normalised Gaussian weights ``(..., K)`` for times ``t (...)``, stable (log-sum-exp)."""
     t = jnp.asarray(t)
     return jax.nn.softmax(-0.5 * jnp.square((t[..., None] - time_centres) / time_width), axis=-1)
+
+
+def equilibrium(model: "DMPModel", t):
+    """The point where the mixture's pull vanishes at time ``t``: (sum_i h_i K_i)^-1 sum_i h_i K_i mu_i.
+
+    (For angle dimensions this is taken without wrapping, which is exact when the attractors of the
+    active Gaussians lie within pi of each other.)"""
+    h = time_weights(t, model.time_centres, model.time_width)
+    stiffness = jnp.einsum("k,kde->de", h, model.stiffness)
+    pull = jnp.einsum("k,kde,ke->d", h, model.stiffness, model.attractors)
+    return jnp.linalg.solve(stiffness, pull)
 
 
 def local_quadratic_derivatives(time, position, mask, half_window: int):

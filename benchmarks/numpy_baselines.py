@@ -38,3 +38,80 @@ def tuning_objective_numpy(thetas, inputs, targets, num_sets, table):
         residual = tsk_output_numpy(centres, widths, outputs, table, num_sets, inputs) - targets
         values[p] = 0.5 * np.sum(residual**2)
     return values
+
+
+def dmp_time_weights_numpy(t, centres, width):
+    """h_i(t) of eq. 1 (Carrera et al. 2014) for times t (N,) -> (N, K)."""
+    logits = -0.5 * ((t[:, None] - centres[None, :]) / width) ** 2
+    logits -= logits.max(axis=1, keepdims=True)
+    w = np.exp(logits)
+    return w / w.sum(axis=1, keepdims=True)
+
+
+def dmp_fit_numpy(times, positions, velocities, accelerations, num_gaussians, kp_min, kp_max, consistent=True):
+    """The extended-DMP fit (Carrera et al. 2014 eq. 1-7, plus the consistent re-estimation), written
+    with plain NumPy loops: lists of (T_m,) times and (T_m, D) arrays (already time-aligned: every
+    demonstration spans [0, t_final] after rescaling). Returns (centres, width, attractors, stiffness,
+    kv, alpha, t_final)."""
+    durations = np.array([t[-1] - t[0] for t in times])
+    t_final = durations.mean()
+    t_all, x_all, v_all, a_all = [], [], [], []
+    for t, x, v, a, d in zip(times, positions, velocities, accelerations, durations):
+        f = d / t_final
+        t_all.append((t - t[0]) / f)
+        x_all.append(x)
+        v_all.append(v * f)
+        a_all.append(a * f * f)
+    t, x, xd, xdd = (np.concatenate(z) for z in (t_all, x_all, v_all, a_all))
+    k = num_gaussians
+    centres = np.linspace(0.0, t_final, k) if k > 1 else np.array([0.5 * t_final])
+    width = t_final / k
+    h = dmp_time_weights_numpy(t, centres, width)
+    kp = 0.5 * (kp_min + kp_max)
+    kv = 2 * np.sqrt(kp)
+    y = xdd / kp + xd * kv / kp + x
+    mu = np.linalg.lstsq(h, y, rcond=None)[0]
+    dims = x.shape[1]
+    inverse_eigs, vectors = [], []
+    for i in range(k):
+        r = h[:, i:i + 1] * (y - mu[i])
+        cov = np.cov(r.T, bias=True).reshape(dims, dims)
+        cov += 1e-6 * np.trace(cov) / dims * np.eye(dims)
+        lam, vec = np.linalg.eigh(np.linalg.inv(cov))
+        inverse_eigs.append(lam)
+        vectors.append(vec)
+    lo = min(l.min() for l in inverse_eigs)
+    hi = max(l.max() for l in inverse_eigs)
+    stiffness = np.array([vec @ np.diag(kp_min + (kp_max - kp_min) * (lam - lo) / (hi - lo)) @ vec.T
+                          for lam, vec in zip(inverse_eigs, vectors)])
+    if consistent:
+        rows, rhs = [], []
+        for j in range(len(t)):
+            kp_t = np.einsum("k,kde->de", h[j], stiffness)
+            rows.append(np.concatenate([h[j, i] * stiffness[i] for i in range(k)], axis=1))
+            rhs.append(xdd[j] + kv * xd[j] + kp_t @ x[j])
+        mu = np.linalg.lstsq(np.concatenate(rows), np.concatenate(rhs), rcond=None)[0].reshape(k, dims)
+    alpha = -np.log(0.01) / t_final
+    return centres, width, mu, stiffness, kv, alpha, t_final
+
+
+def dmp_rollout_numpy(centres, width, attractors, stiffness, damping, alpha, t_final, starts, num_steps, dt):
+    """Reproduce eq. 8-10 for a batch of starts (B, D) with a Python loop over time steps (semi-implicit
+    Euler, exact phase clock, decision 1); damping (K, D, D). Returns positions (num_steps, B, D)."""
+    x = np.array(starts, dtype=float)
+    v = np.zeros_like(x)
+    s = 1.0
+    s_final = np.exp(-alpha * t_final)
+    out = np.empty((num_steps,) + x.shape)
+    for n in range(num_steps):
+        t = -np.log(s) / alpha
+        h = dmp_time_weights_numpy(np.array([t]), centres, width)[0]
+        kp_t = np.einsum("k,kde->de", h, stiffness)
+        kv_t = np.einsum("k,kde->de", h, damping)
+        pull = np.einsum("k,kde,ke->d", h, stiffness, attractors)
+        acc = pull[None] - x @ kp_t.T - v @ kv_t.T
+        v = v + dt * acc
+        x = x + dt * v
+        s = max(s * np.exp(-alpha * dt), s_final)
+        out[n] = x
+    return out

@@ -105,7 +105,7 @@ class DMPModel:
       damping: ``(K, D, D)`` K_i^V [1/s] (all equal to kV I for scalar damping).
       alpha: ``()`` canonical-system decay [1/s].
       duration: ``()`` t_final [s].
-      angle_mask: ``(D,)`` 1.0 for angle dimensions.
+      angle_dims: static tuple of the angle dimensions (wrapped differences in reproduction).
     """
 
     time_centres: jax.Array
@@ -115,7 +115,14 @@ class DMPModel:
     damping: jax.Array
     alpha: jax.Array
     duration: jax.Array
-    angle_mask: jax.Array
+    angle_dims: tuple[int, ...] = struct.field(pytree_node=False, default=())
+
+    @property
+    def angle_mask(self) -> jax.Array:
+        """``(D,)`` 1.0 for angle dimensions."""
+        mask = np.zeros(self.attractors.shape[-1])
+        mask[list(self.angle_dims)] = 1.0
+        return jnp.asarray(mask, self.attractors.dtype)
 
     @property
     def num_dims(self) -> int:
@@ -348,11 +355,9 @@ def fit_from_arrays(demos: Demonstrations, config: DMPConfig) -> DMPModel:
     damping = _damping(stiffness, config)
     if config.method == "consistent":
         attractors = _consistent_attractors(h, x, xd, xdd, mask, stiffness, damping)
-    angle = np.zeros(dims)
-    angle[list(config.angle_dims)] = 1.0
     alpha = -jnp.log(config.final_phase) / t_final
     return DMPModel(time_centres=centres, time_width=jnp.asarray(width), attractors=attractors, stiffness=stiffness,
-                    damping=damping, alpha=alpha, duration=t_final, angle_mask=jnp.asarray(angle, x.dtype))
+                    damping=damping, alpha=alpha, duration=t_final, angle_dims=tuple(config.angle_dims))
 
 
 def fit_dmp(times: Sequence, positions: Sequence, config: DMPConfig | None = None, velocities=None,

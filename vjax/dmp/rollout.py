@@ -81,13 +81,21 @@ def implicit_time(model: DMPModel, phase):
 def attractor_acceleration(model: DMPModel, position, velocity, t):
     """Eq. 8: sum_i h_i(t) [K_i^P (mu_i - x) - K_i^V xd] for ``position, velocity (D,)`` at time ``t``.
 
-    Angle dimensions take the wrapped difference mu_i - x."""
+    Evaluated in the collapsed form (sum_i h_i K_i mu_i) - (sum_i h_i K_i) x - (sum_i h_i K_i^V) xd, one
+    D x D product instead of K. Angle dimensions take the wrapped difference mu_i - x: the correction
+    sum_i h_i K_i [wrap(mu_i - x) - (mu_i - x)] only involves the (static) angle columns.
+    """
     h = time_weights(t, model.time_centres, model.time_width)  # (K,)
-    error = model.attractors - position  # (K, D)
-    error = jnp.where(model.angle_mask > 0, wrap_angle(error), error)
-    pull = jnp.einsum("kde,ke->kd", model.stiffness, error)
-    drag = jnp.einsum("kde,e->kd", model.damping, velocity)
-    return h @ (pull - drag)
+    stiffness_t = jnp.einsum("k,kde->de", h, model.stiffness)
+    damping_t = jnp.einsum("k,kde->de", h, model.damping)
+    pull = jnp.einsum("k,kde,ke->d", h, model.stiffness, model.attractors)
+    acceleration = pull - stiffness_t @ position - damping_t @ velocity
+    if model.angle_dims:
+        idx = np.asarray(model.angle_dims)
+        raw = model.attractors[:, idx] - position[idx]  # (K, A)
+        correction = (wrap_angle(raw) - raw) * h[:, None]
+        acceleration = acceleration + jnp.einsum("kda,ka->d", model.stiffness[:, :, idx], correction)
+    return acceleration
 
 
 def advance_phase(model: DMPModel, phase, decision, dt: float, clock: str = "exact"):
@@ -120,7 +128,8 @@ def step(model: DMPModel, state: RolloutState, decision, config: RolloutConfig, 
     done = state.done | jnp.asarray(contact)
     if config.goal_tolerance > 0:
         error = model.goal - position
-        error = jnp.where(model.angle_mask > 0, wrap_angle(error), error)
+        if model.angle_dims:
+            error = jnp.where(model.angle_mask > 0, wrap_angle(error), error)
         at_end = phase <= jnp.exp(-model.alpha * model.duration) * (1 + 1e-6)
         done = done | (at_end & (jnp.linalg.norm(error) <= config.goal_tolerance))
     new = RolloutState(position=position, velocity=velocity, phase=phase, done=done)

@@ -1,0 +1,70 @@
+"""The original (failure-unaware) controller: a COLA2-like 4-DoF position PID with thrust allocation.
+
+Kormushev et al., "Robot Learning for Persistent Autonomy" §4.5 (Fig. 11-12, 14): the vehicle's own
+controller regulates x, y, z and yaw; asked to move 3 m in surge with the right (starboard) surge
+thruster broken it keeps commanding that thruster, because its allocation is the pseudo-inverse of
+the *healthy* configuration matrix, and the position error grows.
+
+Control law (world-frame position error rotated into the body frame by the yaw, as COLA2's pose
+controller does): tau_d = Kp e_b + Ki int e_b - Kd [u v w r], on the DoFs (X, Y, Z, N); commands
+f = pinv(B[(X, Y, Z, N) rows]) tau_d, saturated by the thrusters. The integral is clamped (anti-windup).
+Gains were tuned here for a well-damped 3 m step of the healthy model (docs: not COLA2's values,
+which are not public in a usable form).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from vjax.auv.params import VehicleParams
+
+CONTROLLED_DOFS = (0, 1, 2, 5)  # X, Y, Z, N of the generalised force
+
+
+@dataclasses.dataclass(frozen=True)
+class PIDGains:
+    """Gains per controlled DoF (x, y, z, yaw)."""
+
+    kp: tuple[float, float, float, float] = (60.0, 60.0, 80.0, 40.0)
+    ki: tuple[float, float, float, float] = (0.5, 0.5, 8.0, 0.5)
+    kd: tuple[float, float, float, float] = (150.0, 150.0, 150.0, 40.0)
+    integral_limit: float = 20.0
+
+
+def allocation_matrix(params: VehicleParams):
+    """pinv of the healthy configuration matrix restricted to (X, Y, Z, N): ``(5, 4)``."""
+    return jnp.linalg.pinv(params.configuration[jnp.asarray(CONTROLLED_DOFS)])
+
+
+def pid_controller(params: VehicleParams, target, gains: PIDGains = PIDGains(), dt: float = 0.1):
+    """A controller for :func:`vjax.auv.integrators.simulate` holding ``target = (x, y, z, yaw)``.
+
+    Returns ``(controller, initial_memory)``; the memory is the integral of the error ``(4,)``.
+    """
+    target = jnp.asarray(target)
+    kp, ki, kd = (jnp.asarray(g, target.dtype) for g in (gains.kp, gains.ki, gains.kd))
+    allocation = allocation_matrix(params).astype(target.dtype)
+
+    def controller(integral, vehicle, time):
+        eta, nu = vehicle.eta, vehicle.nu
+        psi = eta[5]
+        c, s = jnp.cos(psi), jnp.sin(psi)
+        dx, dy = target[0] - eta[0], target[1] - eta[1]
+        error = jnp.stack([c * dx + s * dy, -s * dx + c * dy, target[2] - eta[2],
+                           jnp.mod(target[3] - psi + jnp.pi, 2 * jnp.pi) - jnp.pi])
+        integral = jnp.clip(integral + dt * error, -gains.integral_limit, gains.integral_limit)
+        velocity = jnp.stack([nu[0], nu[1], nu[2], nu[5]])
+        wrench = kp * error + ki * integral - kd * velocity
+        return integral, allocation @ wrench
+
+    return controller, jnp.zeros(4, target.dtype)
+
+
+def validate_gains(gains: PIDGains) -> None:
+    for name in ("kp", "ki", "kd"):
+        values = np.asarray(getattr(gains, name), dtype=float)
+        if values.shape != (4,) or np.any(values < 0) or not np.all(np.isfinite(values)):
+            raise ValueError(f"PID {name} must be 4 finite non-negative gains (x, y, z, yaw), got {values}")

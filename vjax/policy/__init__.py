@@ -1,0 +1,1 @@
+"""Fault-tolerant policies: Fourier-basis policies and the fault-recovery policy search (chapter §4)."""

@@ -1,0 +1,91 @@
+"""Linear policies on a Fourier basis, u = Pi(chi | theta) = theta^T Phi(chi) (Konidaris, Osentoski &
+Thomas 2011, "Value function approximation in reinforcement learning using the Fourier basis"), as in
+Kormushev et al., "Robot Learning for Persistent Autonomy" §4.4-4.5:
+
+* ``"constant"``: one value per working thruster (2 parameters with 2 working thrusters);
+* ``"time"``: phi_c(t) = cos(pi c t / T), c = 0..order (order 3: 4 per thruster, 8 in all);
+* ``"state"``: the *independent* Fourier basis of order n over k normalised state variables,
+  phi = [1, cos(pi c chi_j) for j = 1..k, c = 1..n], i.e. 1 + n k per thruster. With n = 3 and the k = 5
+  horizontal-plane variables chi = (x, y, psi, u, v) this is the chapter's 16 per thruster, 32 for two
+  working thrusters (its count fixes the reading: the coupled basis would have 4^k terms).
+
+Outputs are normalised setpoints saturated to [-1, 1] (the thrusters' range after
+:func:`vjax.auv.thrusters.setpoint_to_force`); the broken thruster gets no parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+POLICY_KINDS = ("constant", "time", "state")
+
+
+@dataclasses.dataclass(frozen=True)
+class FourierPolicy:
+    """Static structure of a policy.
+
+    Attributes:
+      kind: ``"constant"``, ``"time"`` or ``"state"``.
+      num_outputs: number of controlled (working) thrusters.
+      order: Fourier order n >= 0.
+      horizon_s: T, the time normalisation of the time basis.
+      state_low / state_high: the box that normalises chi to [0, 1] (clipped), one pair per variable.
+    """
+
+    kind: str = "state"
+    num_outputs: int = 2
+    order: int = 3
+    horizon_s: float = 60.0
+    state_low: tuple[float, ...] = (-2.0, -3.5, -np.pi, -1.0, -1.0)
+    state_high: tuple[float, ...] = (5.0, 3.5, np.pi, 1.0, 1.0)
+
+    def __post_init__(self):
+        if self.kind not in POLICY_KINDS:
+            raise ValueError(f"unknown policy kind {self.kind!r}; expected one of {POLICY_KINDS}")
+        if int(self.order) < 0:
+            raise ValueError(f"the Fourier order must be >= 0, got {self.order}")
+        if self.num_outputs < 1:
+            raise ValueError(f"num_outputs must be >= 1, got {self.num_outputs}")
+        if len(self.state_low) != len(self.state_high) or any(
+                lo >= hi for lo, hi in zip(self.state_low, self.state_high)):
+            raise ValueError("state_low and state_high must have equal length and low < high")
+
+    @property
+    def num_features(self) -> int:
+        if self.kind == "constant":
+            return 1
+        if self.kind == "time":
+            return self.order + 1
+        return 1 + self.order * len(self.state_low)
+
+    @property
+    def num_parameters(self) -> int:
+        return self.num_features * self.num_outputs
+
+
+def features(policy: FourierPolicy, observation, time):
+    """Phi ``(num_features,)`` for a state observation ``(k,)`` and a time [s]."""
+    dtype = jnp.asarray(observation).dtype
+    if policy.kind == "constant":
+        return jnp.ones(1, dtype)
+    if policy.kind == "time":
+        c = jnp.arange(policy.order + 1, dtype=dtype)
+        return jnp.cos(jnp.pi * c * time / policy.horizon_s)
+    low, high = jnp.asarray(policy.state_low, dtype), jnp.asarray(policy.state_high, dtype)
+    chi = jnp.clip((observation - low) / (high - low), 0.0, 1.0)
+    c = jnp.arange(1, policy.order + 1, dtype=dtype)
+    return jnp.concatenate([jnp.ones(1, dtype), jnp.cos(jnp.pi * chi[:, None] * c[None, :]).ravel()])
+
+
+def policy_output(policy: FourierPolicy, theta, observation, time):
+    """Setpoints ``(num_outputs,)`` in [-1, 1] = clip(theta^T Phi); ``theta (num_parameters,)``."""
+    weights = theta.reshape(policy.num_outputs, policy.num_features)
+    return jnp.clip(weights @ features(policy, observation, time), -1.0, 1.0)
+
+
+def horizontal_observation(eta, nu):
+    """chi = (x, y, psi, u, v): the horizontal-plane state the state-dependent policy sees."""
+    return jnp.stack([eta[0], eta[1], eta[5], nu[0], nu[1]])

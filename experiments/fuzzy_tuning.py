@@ -165,12 +165,13 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
     tutor.save_session(out / "session.npz", outcome["session"])
     rows = []
     for name, run in runs.items():
-        hist = run["result"].history
+        evaluations = np.asarray(run["result"].history.evaluations)
+        values = np.asarray(run["result"].history.best_value)
         n_iter = run["iterations"]
         stride = max(1, n_iter // 400)
         for r in range(restarts):
             for it in range(stride - 1, n_iter, stride):
-                rows.append([name, r, it + 1, int(hist.evaluations[r, it]), float(hist.best_value[r, it])])
+                rows.append([name, r, it + 1, int(evaluations[r, it]), float(values[r, it])])
     write_csv(out / "convergence.csv", ["optimiser", "restart", "iteration", "evaluations", "objective"], rows)
 
     names = TABLE2_NAMES + ("GD-Adam",)

@@ -1,0 +1,42 @@
+"""Sharding a population (or the repeats of an optimisation) over all local devices with ``jax.sharding``.
+
+``sharded_vmap(fn)(*args)`` is ``jax.vmap(fn)(*args)`` with the leading (batch) axis of every argument
+split over a 1-D device mesh; the batch is padded to a multiple of the device count (with copies of
+the last element) and the padding is cut off again, so the result equals the single-device one. XLA's
+SPMD partitioner runs each shard on its own device; nothing else changes in the computation.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+
+def device_mesh(devices=None) -> Mesh:
+    devices = jax.devices() if devices is None else devices
+    return Mesh(np.asarray(devices), ("batch",))
+
+
+def sharded_vmap(fn, devices=None):
+    """Like ``jax.jit(jax.vmap(fn))`` but with the batch axis sharded over ``devices`` (default: all)."""
+    mesh = device_mesh(devices)
+    count = mesh.devices.size
+    batched = jax.jit(jax.vmap(fn))
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+
+    def run(*args):
+        size = jax.tree.leaves(args)[0].shape[0]
+        padded = -(-size // count) * count
+
+        def pad(x):
+            x = jnp.asarray(x)
+            if padded > size:
+                x = jnp.concatenate([x, jnp.repeat(x[-1:], padded - size, axis=0)], axis=0)
+            return jax.device_put(x, sharding)
+
+        out = batched(*jax.tree.map(pad, args))
+        return jax.tree.map(lambda y: y[:size], out)
+
+    return run

@@ -115,3 +115,69 @@ def dmp_rollout_numpy(centres, width, attractors, stiffness, damping, alpha, t_f
         s = max(s * np.exp(-alpha * dt), s_final)
         out[n] = x
     return out
+
+
+def _skew_np(v):
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def fossen_derivative_numpy(p, eta, nu, thrust, command, health):
+    """Eq. 6 of the persistent-autonomy chapter for one vehicle, written directly from Fossen (2011);
+    ``p`` is a dict of NumPy arrays (mass, inertia, cog, cob, buoyancy, added_mass, linear, quadratic,
+    configuration, tmin, tmax, tau). Returns (eta_dot, nu_dot, thrust_dot)."""
+    m, rg, rb = p["mass"], p["cog"], p["cob"]
+    s = _skew_np(m * rg)
+    m_rb = np.block([[m * np.eye(3), -s], [s, p["inertia"] - m * _skew_np(rg) @ _skew_np(rg)]])
+    mass = m_rb + p["added_mass"]
+
+    def coriolis(mm, v):
+        a = mm[:3, :3] @ v[:3] + mm[:3, 3:] @ v[3:]
+        b = mm[3:, :3] @ v[:3] + mm[3:, 3:] @ v[3:]
+        return np.block([[np.zeros((3, 3)), -_skew_np(a)], [-_skew_np(a), -_skew_np(b)]])
+
+    phi, theta, psi = eta[3:]
+    cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
+    r = np.array([[cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st],
+                  [sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf],
+                  [-st, ct * sf, ct * cf]])
+    t = np.array([[1, sf * np.tan(theta), cf * np.tan(theta)], [0, cf, -sf], [0, sf / ct, cf / ct]])
+    w, b = 9.81 * m, p["buoyancy"]
+    g = np.array([(w - b) * st, -(w - b) * ct * sf, -(w - b) * ct * cf,
+                  -(rg[1] * w - rb[1] * b) * ct * cf + (rg[2] * w - rb[2] * b) * ct * sf,
+                  (rg[2] * w - rb[2] * b) * st + (rg[0] * w - rb[0] * b) * ct * cf,
+                  -(rg[0] * w - rb[0] * b) * ct * sf - (rg[1] * w - rb[1] * b) * st])
+    damping = np.diag(p["linear"] + p["quadratic"] * np.abs(nu))
+    force = p["configuration"] @ thrust
+    nu_dot = np.linalg.solve(mass, force - coriolis(m_rb, nu) @ nu - coriolis(p["added_mass"], nu) @ nu
+                             - damping @ nu - g)
+    eta_dot = np.concatenate([r @ nu[:3], t @ nu[3:]])
+    delivered = health * np.clip(command, p["tmin"], p["tmax"])
+    return eta_dot, nu_dot, (delivered - thrust) / p["tau"]
+
+
+def fossen_step_numpy(p, eta, nu, thrust, command, health, dt, method="semi_implicit_euler"):
+    """One step for one vehicle (RK4, or semi-implicit Euler with the exact lag)."""
+    if method == "rk4":
+        def f(e, v, th):
+            return fossen_derivative_numpy(p, e, v, th, command, health)
+        k1 = f(eta, nu, thrust)
+        k2 = f(*(x + dt / 2 * k for x, k in zip((eta, nu, thrust), k1)))
+        k3 = f(*(x + dt / 2 * k for x, k in zip((eta, nu, thrust), k2)))
+        k4 = f(*(x + dt * k for x, k in zip((eta, nu, thrust), k3)))
+        return tuple(x + dt / 6 * (a + 2 * b_ + 2 * c + d) for x, a, b_, c, d in zip((eta, nu, thrust), k1, k2, k3, k4))
+    _, nu_dot, _ = fossen_derivative_numpy(p, eta, nu, thrust, command, health)
+    nu = nu + dt * nu_dot
+    eta_dot, _, _ = fossen_derivative_numpy(p, eta, nu, thrust, command, health)
+    eta = eta + dt * eta_dot
+    delivered = health * np.clip(command, p["tmin"], p["tmax"])
+    thrust = thrust + (1 - np.exp(-dt / p["tau"])) * (delivered - thrust)
+    return eta, nu, thrust
+
+
+def numpy_vehicle_params(params):
+    """The NumPy dict of a vjax VehicleParams."""
+    a = lambda x: np.asarray(x, dtype=float)  # noqa: E731
+    return dict(mass=float(params.mass_kg), inertia=a(params.inertia_kgm2), cog=a(params.cog_m), cob=a(params.cob_m),
+                buoyancy=float(params.buoyancy_n), added_mass=a(params.added_mass), linear=a(params.linear_damping),
+                quadratic=a(params.quadratic_damping), configuration=a(params.configuration),
+                tmin=a(params.thrust_min_n), tmax=a(params.thrust_max_n), tau=float(params.thruster_time_constant_s))

@@ -101,11 +101,14 @@ def policy_controller(params: VehicleParams, policy: FourierPolicy, theta, contr
 
 
 def run_episode(params: VehicleParams, health, controller, memory, task: RecoveryTask, record: bool = False,
-                start: integrators.VehicleState | None = None, terminate: bool = True) -> EpisodeResult:
-    """Simulate ``task.horizon_s`` seconds with ``controller`` and evaluate eq. 8 inside the scan."""
+                start: integrators.VehicleState | None = None, terminate: bool = True,
+                target_xy=None) -> EpisodeResult:
+    """Simulate ``task.horizon_s`` seconds with ``controller`` and evaluate eq. 8 inside the scan.
+
+    ``target_xy`` (traced, ``(2,)``) overrides the task's target, so targets can be vmapped."""
     dtype = params.mass_kg.dtype
     config = task.simulation_config()
-    target = jnp.asarray(task.target_xy, dtype)
+    target = jnp.asarray(task.target_xy if target_xy is None else target_xy, dtype)
     target_velocity = jnp.asarray(task.target_velocity, dtype)
     inverse = fossen.mass_inverse(params)
     vehicle = integrators.initial_state(dtype=dtype) if start is None else start
@@ -143,16 +146,19 @@ def run_episode(params: VehicleParams, health, controller, memory, task: Recover
     return result
 
 
-def policy_episode(params, health, policy: FourierPolicy, theta, controlled, task: RecoveryTask, record=False):
+def policy_episode(params, health, policy: FourierPolicy, theta, controlled, task: RecoveryTask, record=False,
+                   target_xy=None):
+    """One episode of the policy ``theta`` on the damaged vehicle."""
     controller, memory = policy_controller(params, policy, theta, controlled, task)
-    return run_episode(params, health, controller, memory, task, record)
+    return run_episode(params, health, controller, memory, task, record, target_xy=target_xy)
 
 
-def recovery_objective(params: VehicleParams, health, policy: FourierPolicy, controlled, task: RecoveryTask):
+def recovery_objective(params: VehicleParams, health, policy: FourierPolicy, controlled, task: RecoveryTask,
+                       target_xy=None):
     """``objective(thetas (P, D)) -> (P,)`` eq. 8 costs, for the shared optimiser interface."""
 
     def single(theta):
-        return policy_episode(params, health, policy, theta, controlled, task).cost
+        return policy_episode(params, health, policy, theta, controlled, task, target_xy=target_xy).cost
 
     return lambda thetas: jax.vmap(single)(thetas)
 

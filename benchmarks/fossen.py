@@ -1,0 +1,103 @@
+"""Benchmark of the Girona 500 Fossen model (Kormushev et al., chapter §4, eq. 6): vehicle-steps per second.
+
+N vehicles (different initial velocities and thruster commands, one health vector each) are stepped
+S times in one jitted ``lax.scan`` of a ``vmap``ped step, for N = 1 ... 1e6, with RK4 and
+semi-implicit Euler, in float32 and float64; against a straightforward NumPy per-vehicle
+implementation of the same equations (``benchmarks/numpy_baselines.py``) measured in the same run.
+Goal on one H100: >= 1e10 vehicle-steps/s at N >= 1e5.
+
+    python -m benchmarks.fossen [--quick] [--no-report]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.common import append_report, time_call
+from benchmarks.numpy_baselines import fossen_step_numpy, numpy_vehicle_params
+from vjax.auv import fossen, integrators
+from vjax.auv.fleet import simulate_fleet
+from vjax.auv.params import cola2_params
+
+
+def batched_simulation(params, method: str, steps: int, dt: float = 0.05):
+    config = integrators.SimulationConfig(dt=dt, num_steps=steps, integrator=method)
+    inverse = fossen.mass_inverse(params)
+
+    def run(state, command, health):
+        def body(s, _):
+            return jax.vmap(lambda st, c, h: integrators.step(params, st, c, h, config, None, inverse))(
+                s, command, health), None
+        final, _ = jax.lax.scan(body, state, None, length=steps)
+        return final
+
+    return jax.jit(run)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--no-report", action="store_true")
+    args = parser.parse_args(argv)
+    sizes = [1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000, 1_000_000]
+    steps = 100
+    rows = []
+    numpy_rate = {}
+    p_np = numpy_vehicle_params(cola2_params(jnp.float64))
+    for method in ("semi_implicit_euler", "rk4"):
+        eta, nu, thrust = np.zeros(6), np.array([0.2, 0.1, 0, 0.1, 0, 0.2]), np.zeros(5)
+        command, health = np.array([-30.0, -20, 5, 5, 10]), np.ones(5)
+        count, start = 0, time.perf_counter()
+        while time.perf_counter() - start < 0.5:
+            eta, nu, thrust = fossen_step_numpy(p_np, eta, nu, thrust, command, health, 0.05, method)
+            count += 1
+        numpy_rate[method] = count / (time.perf_counter() - start)
+    for dtype_name in ("float32", "float64"):
+        if dtype_name == "float64":
+            jax.config.update("jax_enable_x64", True)
+        dtype = jnp.float32 if dtype_name == "float32" else jnp.float64
+        params = cola2_params(dtype)
+        for method in ("semi_implicit_euler", "rk4"):
+            run = batched_simulation(params, method, steps)
+            for size in sizes:
+                key = jax.random.key(size)
+                state = integrators.VehicleState(
+                    eta=jnp.zeros((size, 6), dtype), nu=0.1 * jax.random.normal(key, (size, 6), dtype),
+                    thrust=jnp.zeros((size, 5), dtype))
+                command = 40.0 * jax.random.uniform(key, (size, 5), dtype, -1.0, 1.0)
+                health = jnp.ones((size, 5), dtype)
+                seconds = time_call(run, state, command, health, repeats=2)
+                rate = size * steps / seconds
+                rows.append([dtype_name, f"vmap {method}", size, steps, seconds, rate, numpy_rate[method],
+                             rate / numpy_rate[method]])
+        for unroll in ((1,) if args.quick else (1, 5)):
+            fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(params, e, v, t, c, h, 0.05, steps, u))
+            for size in sizes:
+                key = jax.random.key(size)
+                args_ = (jnp.zeros((6, size), dtype), 0.1 * jax.random.normal(key, (6, size), dtype),
+                         jnp.zeros((5, size), dtype), 40.0 * jax.random.uniform(key, (5, size), dtype, -1.0, 1.0),
+                         jnp.ones((5, size), dtype))
+                seconds = time_call(fleet, *args_, repeats=2)
+                rate = size * steps / seconds
+                rows.append([dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
+                             numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
+        jax.config.update("jax_enable_x64", False)
+    text = append_report("fossen: vehicle-steps per second (Girona 500, 6 DoF + 5 thruster lags)"
+                         + (" [quick]" if args.quick else ""),
+                         ["dtype", "integrator", "vehicles", "steps", "s", "vehicle-steps/s", "numpy v-s/s",
+                          "speed-up"], rows,
+                         "vmap: jax.vmap of the matrix form (integrators.step) inside a lax.scan; fleet SoA: "
+                         "vjax.auv.fleet, the same equations expanded component-wise over (6, N) arrays so that XLA "
+                         "fuses a step. NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
+                         "vehicle-steps/s at N >= 1e5 (naive vmap + scan: about 4e8; the float32 compute limit "
+                         "is about 5e10).", write=not args.no_report)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

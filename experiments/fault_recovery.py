@@ -1,0 +1,187 @@
+"""Thruster-failure recovery of the Girona 500: Fig. 12-14 of Kormushev et al., "Robot Learning for
+Persistent Autonomy" §4.5.
+
+The right (starboard) surge thruster is broken and the vehicle must move 3 m in surge. Writes, under
+``--out``:
+
+* ``fig12_thruster_commands.png``: the original controller's thruster commands, healthy vs broken;
+* ``fig13_policies.png``: trajectories and velocity profiles of the time- and state-dependent
+  policies found by every optimiser over all repeats;
+* ``fig14_trajectories.png``: healthy original controller, broken original controller, learned policy;
+* ``summary.json``: per policy x optimiser ``success_rate`` (final distance < 0.2 m),
+  ``final_distance_mean``, ``final_distance_std``, ``evaluations``, ``wall_s`` (plus diverged runs),
+  and the original controller's final error with and without the failure.
+
+Policies: constant (2 parameters), time-dependent (8), state-dependent (32) Fourier policies on the two
+working horizontal thrusters; optimisers: Modified Price's, simulated annealing and differential
+evolution (the chapter's three), CMA-ES, and gradient descent (Adam) through the differentiable
+dynamics (backpropagation through time), each repeated over seeds in one vmapped call sharded over
+the local devices (the chapter repeats each 50 times). Every optimiser gets about the same number of
+episode evaluations.
+
+    python -m experiments.fault_recovery --quick
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments.common import Progress, base_parser, format_table
+from vjax.auv.params import THRUSTER_NAMES, cola2_params
+from vjax.io import save_figure, write_json
+from vjax.optim import CMAES, DifferentialEvolution, GradientDescent, ModifiedPrice, SimulatedAnnealing
+from vjax.parallel import sharded_vmap
+from vjax.policy import fault_recovery as recovery
+from vjax.policy.fourier import FourierPolicy
+
+BROKEN = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])  # right (starboard) surge thruster off
+POLICY_KINDS = ("constant", "time", "state")
+PAPER_OPTIMISERS = ("Price", "SA", "DE")
+
+
+def make_optimisers(num_parameters: int, evaluations: int) -> dict:
+    """name -> (optimiser, iterations) with about ``evaluations`` episodes each."""
+    price_population = max(num_parameters + 2, min(10 * num_parameters, evaluations // 4))
+    return {
+        "Price": (ModifiedPrice(population_size=price_population), max(1, (evaluations - price_population) * 2 // 3)),
+        "SA": (SimulatedAnnealing(initial_std=0.3, final_std=0.01, population_size=4), max(1, evaluations // 4)),
+        "DE": (DifferentialEvolution(population_size=20), max(1, evaluations // 20 - 1)),
+        "CMA-ES": (CMAES(initial_std=0.3, population_size=16), max(1, evaluations // 16)),
+        "GD-BPTT": (GradientDescent(0.02, "adam", name="GD-BPTT"), max(1, evaluations // 4)),
+    }
+
+
+def search(params, kind: str, name: str, optimiser, iterations: int, repeats: int, seed: int, task):
+    controlled = recovery.working_thrusters(BROKEN)
+    policy = FourierPolicy(kind=kind, num_outputs=len(controlled))
+    objective = recovery.recovery_objective(params, BROKEN, policy, controlled, task)
+    dim = policy.num_parameters
+    bounds = (-jnp.ones(dim), jnp.ones(dim))
+    keys = jax.random.split(jax.random.key(seed), repeats)
+    # GD starts from small random policies (from zero all repeats would be identical)
+    starts = 0.05 * jax.random.normal(jax.random.key(seed + 1), (repeats, dim)) if name == "GD-BPTT" else jnp.zeros(
+        (repeats, dim))
+    run = sharded_vmap(lambda k, x: optimiser.run(k, objective, x, iterations, bounds))
+    start = time.perf_counter()
+    result = jax.block_until_ready(run(keys, starts))
+    wall = time.perf_counter() - start
+    episodes = jax.jit(jax.vmap(lambda th: recovery.policy_episode(params, BROKEN, policy, th, controlled, task,
+                                                                    record=True)))(result.best_x)
+    return policy, result, episodes, wall
+
+
+def main(argv=None):
+    parser = base_parser(__doc__.splitlines()[0], "results/fault_recovery")
+    parser.add_argument("--repeats", type=int, default=None, help="repeats per optimiser (default 50, quick 3)")
+    args = parser.parse_args(argv)
+    progress = Progress("fault_recovery")
+    repeats = args.repeats or (3 if args.quick else 50)
+    evaluations = 160 if args.quick else 3000
+    params = cola2_params()
+    task = recovery.RecoveryTask()
+    healthy = recovery.original_controller_episode(params, jnp.ones(5), task)
+    broken = recovery.original_controller_episode(params, BROKEN, task)
+    summary = {
+        "task": {"target_xy_m": list(task.target_xy), "horizon_s": task.horizon_s, "stop_radius_m": task.stop_radius_m,
+                 "broken_thruster": THRUSTER_NAMES[1], "repeats": repeats, "evaluations_budget": evaluations},
+        "original_controller": {"final_error_healthy_m": float(healthy.final_distance),
+                                "final_error_broken_m": float(broken.final_distance)},
+        "policies": {},
+    }
+    progress(f"original controller: final error {summary['original_controller']['final_error_healthy_m']:.3f} m "
+             f"healthy, {summary['original_controller']['final_error_broken_m']:.3f} m with the right surge thruster broken")
+    traces, total_start = {}, time.perf_counter()
+    for kind in POLICY_KINDS:
+        dim = FourierPolicy(kind=kind, num_outputs=2).num_parameters
+        for name, (optimiser, iterations) in make_optimisers(dim, evaluations).items():
+            policy, result, episodes, wall = search(params, kind, name, optimiser, iterations, repeats, args.seed, task)
+            finite = np.asarray(episodes.finite)
+            distance = np.asarray(episodes.final_distance)[finite]
+            record = {
+                "parameters": dim,
+                "success_rate": float(np.mean(np.where(finite, np.asarray(episodes.final_distance) < task.stop_radius_m + 1e-6, False))),
+                "final_distance_mean": float(distance.mean()) if distance.size else None,
+                "final_distance_std": float(distance.std()) if distance.size else None,
+                "cost_mean": float(np.asarray(result.best_value)[finite].mean()) if finite.any() else None,
+                "evaluations": int(np.asarray(result.evaluations).max()),
+                "iterations": iterations,
+                "wall_s": wall,
+                "diverged_runs": int((~finite).sum()),
+            }
+            summary["policies"].setdefault(kind, {})[name] = record
+            traces[(kind, name)] = episodes
+            progress(f"{kind:8s} {name:8s} D={dim:2d}: success {record['success_rate']:.2f}, final distance "
+                     f"{record['final_distance_mean']:.3f} +- {record['final_distance_std']:.3f} m, "
+                     f"{record['evaluations']} evaluations, {wall:.1f} s")
+    summary["figure13_wall_s"] = float(sum(summary["policies"][k][n]["wall_s"] for k in POLICY_KINDS
+                                           for n in PAPER_OPTIMISERS))
+    summary["total_wall_s"] = time.perf_counter() - total_start
+    write_json(args.out / "summary.json", summary)
+    plot(args.out, healthy, broken, traces, task)
+    rows = [[k, n, r["parameters"], r["success_rate"], r["final_distance_mean"], r["final_distance_std"],
+             r["evaluations"], f"{r['wall_s']:.1f}"] for k in POLICY_KINDS for n, r in summary["policies"][k].items()]
+    print(f"Fault recovery, right surge thruster broken, 3 m surge target, {repeats} repeats "
+          f"(paper: policies reach the target where the original controller does not)\n"
+          f"original controller final error: healthy {summary['original_controller']['final_error_healthy_m']:.3f} m, "
+          f"broken {summary['original_controller']['final_error_broken_m']:.3f} m\n"
+          + format_table(["policy", "optimiser", "D", "success", "final dist", "std", "evals", "wall s"], rows, "{:.3f}")
+          + f"\nFig. 13 (3 policies x Price/SA/DE x {repeats} repeats): {summary['figure13_wall_s']:.1f} s")
+    return summary
+
+
+def plot(out, healthy, broken, traces, task):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.arange(1, task.num_steps + 1) * task.dt
+    fig, axes = plt.subplots(5, 2, figsize=(9, 9), sharex=True)
+    for col, (label, episode) in enumerate((("healthy", healthy), ("right surge broken", broken))):
+        for i in range(5):
+            axes[i, col].plot(t, np.asarray(episode.commands)[:, i], lw=1)
+            axes[i, col].set_ylabel(THRUSTER_NAMES[i], fontsize=7)
+        axes[0, col].set_title(f"original controller, {label}", fontsize=9)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    save_figure(fig, out / "fig12_thruster_commands.png", dpi=90)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    for row, kind in enumerate(("time", "state")):
+        for name in PAPER_OPTIMISERS:
+            ep = traces[(kind, name)]
+            for r in range(ep.positions.shape[0]):
+                axes[row, 0].plot(ep.positions[r, :, 0], ep.positions[r, :, 1], lw=0.6,
+                                  color={"Price": "tab:blue", "SA": "tab:orange", "DE": "tab:green"}[name],
+                                  label=name if r == 0 else None)
+                axes[row, 1].plot(ep.velocities[r, :, 0], ep.velocities[r, :, 1], lw=0.6,
+                                  color={"Price": "tab:blue", "SA": "tab:orange", "DE": "tab:green"}[name])
+        axes[row, 0].plot(*task.target_xy, "k*", ms=12)
+        axes[row, 0].set_title(f"{kind}-dependent policy: trajectories (x, y) [m]", fontsize=9)
+        axes[row, 1].set_title(f"{kind}-dependent policy: velocity profiles (vx, vy) [m/s]", fontsize=9)
+        axes[row, 0].legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, out / "fig13_policies.png", dpi=90)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(healthy.positions[:, 0], healthy.positions[:, 1], color="tab:blue", label="healthy, original controller")
+    ax.plot(broken.positions[:, 0], broken.positions[:, 1], color="tab:red", label="broken, original controller")
+    best = traces[("state", "DE")]
+    i = int(np.argmin(np.asarray(best.cost)))
+    ax.plot(best.positions[i, :, 0], best.positions[i, :, 1], color="tab:green", label="broken, learned state policy")
+    ax.plot(*task.target_xy, "k*", ms=12)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    save_figure(fig, out / "fig14_trajectories.png", dpi=90)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

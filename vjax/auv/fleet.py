@@ -1,0 +1,106 @@
+"""A fleet step: the same Fossen model (:mod:`vjax.auv.fossen`, eq. 6 of the persistent-autonomy
+chapter) for N vehicles at once, in structure-of-arrays layout and written out component by component.
+
+``vmap`` of the matrix form builds 6 x 6 matrices per vehicle and lowers their products to batched
+matrix-vector calls, each reading and writing the whole fleet: many kernels per step, memory-bound.
+Here every quantity is a length-N array and every matrix product is expanded into scalar
+multiply-adds with the (constant) parameters, skipping the entries that are exactly zero, so that
+XLA fuses a whole step into a few elementwise kernels. Semi-implicit Euler with the exact thruster
+lag (the integrator of :func:`vjax.auv.integrators.semi_implicit_euler_step`), no ocean current.
+Results agree with the matrix form to rounding (tests/test_fleet.py).
+
+Layout: ``eta (6, N)``, ``nu (6, N)``, ``thrust (5, N)``, ``command (5, N)``, ``health (5, N)``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vjax.auv.params import GRAVITY, VehicleParams, rigid_body_mass_matrix
+
+
+def _matvec(matrix: np.ndarray, vector):
+    """Expanded ``matrix @ vector`` for a concrete matrix and a list of arrays; zero entries skipped."""
+    out = []
+    for row in matrix:
+        terms = [float(c) * v for c, v in zip(row, vector) if c != 0.0]
+        out.append(sum(terms[1:], terms[0]) if terms else jnp.zeros_like(vector[0]))
+    return out
+
+
+def _cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _coriolis_times_velocity(mass: np.ndarray, nu):
+    """C(nu) nu for Fossen's skew-symmetric C of ``mass`` (eq. 3.46): [-a x nu2; -a x nu1 - b x nu2]."""
+    m_nu = _matvec(mass, nu)
+    a, b = m_nu[:3], m_nu[3:]
+    top = [-x for x in _cross(a, nu[3:])]
+    bottom = [-x - y for x, y in zip(_cross(a, nu[:3]), _cross(b, nu[3:]))]
+    return top + bottom
+
+
+def make_fleet_step(params: VehicleParams, dt: float):
+    """Return ``step(eta, nu, thrust, command, health) -> (eta, nu, thrust)`` for the fleet.
+
+    ``params`` must be concrete (its numbers are compiled in as constants)."""
+    p = jax.tree.map(lambda x: np.asarray(x, dtype=float), params)
+    with jax.ensure_compile_time_eval():
+        m_rb = np.asarray(rigid_body_mass_matrix(jax.tree.map(jnp.asarray, params)), dtype=float)
+    m_a = p.added_mass
+    inverse = np.linalg.inv(m_rb + m_a)
+    weight, buoyancy = float(p.mass_kg) * GRAVITY, float(p.buoyancy_n)
+    xg, yg, zg = p.cog_m
+    xb, yb, zb = p.cob_m
+    tau = float(p.thruster_time_constant_s)
+    blend = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0
+
+    def step(eta, nu, thrust, command, health):
+        e = [eta[i] for i in range(6)]
+        v = [nu[i] for i in range(6)]
+        f = [thrust[i] for i in range(5)]
+        sf, cf, st, ct = jnp.sin(e[3]), jnp.cos(e[3]), jnp.sin(e[4]), jnp.cos(e[4])
+        restoring = [
+            (weight - buoyancy) * st,
+            -(weight - buoyancy) * ct * sf,
+            -(weight - buoyancy) * ct * cf,
+            -(yg * weight - yb * buoyancy) * ct * cf + (zg * weight - zb * buoyancy) * ct * sf,
+            (zg * weight - zb * buoyancy) * st + (xg * weight - xb * buoyancy) * ct * cf,
+            -(xg * weight - xb * buoyancy) * ct * sf - (yg * weight - yb * buoyancy) * st,
+        ]
+        force = _matvec(p.configuration, f)
+        c_rb = _coriolis_times_velocity(m_rb, v)
+        c_a = _coriolis_times_velocity(m_a, v)
+        total = [force[i] - c_rb[i] - c_a[i] - (p.linear_damping[i] + p.quadratic_damping[i] * jnp.abs(v[i])) * v[i]
+                 - restoring[i] for i in range(6)]
+        acceleration = _matvec(inverse, total)
+        v = [v[i] + dt * acceleration[i] for i in range(6)]
+        sp, cp = jnp.sin(e[5]), jnp.cos(e[5])
+        tt = st / ct
+        linear = [
+            cp * ct * v[0] + (-sp * cf + cp * st * sf) * v[1] + (sp * sf + cp * cf * st) * v[2],
+            sp * ct * v[0] + (cp * cf + sf * st * sp) * v[1] + (-cp * sf + st * sp * cf) * v[2],
+            -st * v[0] + ct * sf * v[1] + ct * cf * v[2],
+        ]
+        angular = [v[3] + sf * tt * v[4] + cf * tt * v[5], cf * v[4] - sf * v[5], (sf * v[4] + cf * v[5]) / ct]
+        e = [e[i] + dt * d for i, d in enumerate(linear + angular)]
+        delivered = [health[i] * jnp.clip(command[i], p.thrust_min_n[i], p.thrust_max_n[i]) for i in range(5)]
+        f = [f[i] + blend * (delivered[i] - f[i]) for i in range(5)]
+        return jnp.stack(e), jnp.stack(v), jnp.stack(f)
+
+    return step
+
+
+def simulate_fleet(params: VehicleParams, eta, nu, thrust, command, health, dt: float, num_steps: int,
+                   unroll: int = 1):
+    """``num_steps`` fleet steps under constant commands in one ``lax.scan``; returns the final state."""
+    step = make_fleet_step(params, dt)
+
+    def body(carry, _):
+        return step(*carry, command, health), None
+
+    (eta, nu, thrust), _ = jax.lax.scan(body, (eta, nu, thrust), None, length=num_steps, unroll=unroll)
+    return eta, nu, thrust

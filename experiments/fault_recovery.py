@@ -118,7 +118,7 @@ def main(argv=None):
                      f"{record['final_distance_mean']:.3f} +- {record['final_distance_std']:.3f} m, "
                      f"{record['evaluations']} evaluations, {wall:.1f} s")
     summary["figure13_wall_s"] = float(sum(summary["policies"][k][n]["wall_s"] for k in POLICY_KINDS
-                                           for n in PAPER_OPTIMISERS))
+                                           for n in PAPER_OPTIMISERS))  # compilation included
     summary["total_wall_s"] = time.perf_counter() - total_start
     write_json(args.out / "summary.json", summary)
     plot(args.out, healthy, broken, traces, task)
@@ -153,6 +153,8 @@ def plot(out, healthy, broken, traces, task):
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 8))
     for row, kind in enumerate(("time", "state")):
+        if (kind, PAPER_OPTIMISERS[0]) not in traces:
+            continue
         for name in PAPER_OPTIMISERS:
             ep = traces[(kind, name)]
             for r in range(ep.positions.shape[0]):
@@ -172,9 +174,10 @@ def plot(out, healthy, broken, traces, task):
     fig, ax = plt.subplots(figsize=(6, 5))
     ax.plot(healthy.positions[:, 0], healthy.positions[:, 1], color="tab:blue", label="healthy, original controller")
     ax.plot(broken.positions[:, 0], broken.positions[:, 1], color="tab:red", label="broken, original controller")
-    best = traces[("state", "DE")]
+    kind = "state" if ("state", "DE") in traces else next(iter(traces))[0]
+    best = traces[(kind, "DE")]
     i = int(np.argmin(np.asarray(best.cost)))
-    ax.plot(best.positions[i, :, 0], best.positions[i, :, 1], color="tab:green", label="broken, learned state policy")
+    ax.plot(best.positions[i, :, 0], best.positions[i, :, 1], color="tab:green", label=f"broken, learned {kind} policy")
     ax.plot(*task.target_xy, "k*", ms=12)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

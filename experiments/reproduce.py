@@ -15,7 +15,15 @@ import sys
 import time
 import traceback
 
-from experiments import dmp_lasa, dmp_reaching, fuzzy_tuning, price_variants, sweep_fuzzy
+from experiments import (
+    dmp_lasa,
+    dmp_reaching,
+    failure_atlas,
+    fault_recovery,
+    fuzzy_tuning,
+    price_variants,
+    sweep_fuzzy,
+)
 from experiments.common import base_parser
 
 EXPERIMENTS = {
@@ -25,6 +33,8 @@ EXPERIMENTS = {
     "fuzzy_tuning_human": (fuzzy_tuning.main, ["--tutor", "human", "--rfdm", "2"]),
     "sweep_fuzzy": (sweep_fuzzy.main, []),
     "price_variants": (price_variants.main, []),
+    "fault_recovery": (fault_recovery.main, []),
+    "failure_atlas": (failure_atlas.main, []),
 }
 
 

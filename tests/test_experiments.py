@@ -90,3 +90,28 @@ def test_dmp_lasa_quick(tmp_path, monkeypatch):
                          "movement_primitives-own"}
     assert all(math.isfinite(v) for v in rmse.values())
     assert rmse["vjax-consistent"] <= rmse["vjax-constant"]
+
+
+def test_fault_recovery_quick(tmp_path, monkeypatch):
+    from experiments import fault_recovery
+
+    monkeypatch.setattr(fault_recovery, "POLICY_KINDS", ("time",))
+    summary = fault_recovery.main(["--quick", "--repeats", "2", "--out", str(tmp_path)])
+    for name in ("summary.json", "fig12_thruster_commands.png", "fig13_policies.png", "fig14_trajectories.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    original = summary["original_controller"]
+    assert original["final_error_healthy_m"] < 0.2 < original["final_error_broken_m"]
+    records = summary["policies"]["time"]
+    assert set(records) == {"Price", "SA", "DE", "CMA-ES", "GD-BPTT"}
+    for r in records.values():
+        assert 0.0 <= r["success_rate"] <= 1.0 and r["evaluations"] > 0 and r["diverged_runs"] == 0
+        assert math.isfinite(r["final_distance_mean"])
+
+
+def test_failure_atlas_quick(tmp_path):
+    from experiments import failure_atlas
+
+    reachable = failure_atlas.main(["--quick", "--out", str(tmp_path)])
+    assert reachable.shape == (8,)
+    rows = list(csv.DictReader(open(tmp_path / "atlas.csv")))
+    assert len(rows) == 8 and all(math.isfinite(float(r["final_distance_m"])) for r in rows)

@@ -1,0 +1,106 @@
+"""Fourier policies, the eq. 8 cost with its 0.2 m stop, policy search, and sharding over 8 devices."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vjax.auv.params import cola2_params
+from vjax.optim import CMAES
+from vjax.policy import fault_recovery as recovery
+from vjax.policy.fourier import FourierPolicy, features
+
+BROKEN = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])
+
+
+def test_parameter_counts_match_the_chapter():
+    assert FourierPolicy(kind="constant", num_outputs=2).num_parameters == 2
+    assert FourierPolicy(kind="time", num_outputs=2, order=3).num_parameters == 8
+    assert FourierPolicy(kind="state", num_outputs=2, order=3).num_parameters == 32
+    assert recovery.working_thrusters(BROKEN) == (0, 4)
+
+
+def test_fourier_features():
+    policy = FourierPolicy(kind="time", order=3, horizon_s=60.0)
+    np.testing.assert_allclose(features(policy, jnp.zeros(5), 20.0),
+                               [1.0, np.cos(np.pi / 3), np.cos(2 * np.pi / 3), np.cos(np.pi)], atol=1e-6)
+    state = FourierPolicy(kind="state", order=2, state_low=(0.0, 0.0), state_high=(2.0, 4.0))
+    np.testing.assert_allclose(features(state, jnp.array([1.0, 4.0]), 0.0), [1.0, 0.0, -1.0, -1.0, 1.0], atol=1e-6)
+
+
+def test_cost_stops_accumulating_within_the_stop_radius():
+    params = cola2_params()
+    # a task whose target is the start: reached at the first step, so the cost is one step of distance
+    task = recovery.RecoveryTask(target_xy=(0.0, 0.0), horizon_s=5.0)
+    policy = FourierPolicy(kind="constant", num_outputs=2)
+    result = recovery.policy_episode(params, BROKEN, policy, jnp.array([0.8, 0.5]), (0, 4), task)
+    assert bool(result.reached) and float(result.end_time) == pytest.approx(task.dt)
+    assert float(result.cost) < 0.01
+    far = recovery.policy_episode(params, BROKEN, policy, jnp.zeros(2), (0, 4), recovery.RecoveryTask(horizon_s=5.0))
+    assert not bool(far.reached)
+    assert float(far.cost) == pytest.approx(3.0 * 5.0, rel=0.01)  # it sits 3 m away for 5 s, at rest
+
+
+def test_policy_search_beats_the_original_controller():
+    params = cola2_params()
+    task = recovery.RecoveryTask()
+    policy = FourierPolicy(kind="time", num_outputs=2)
+    objective = recovery.recovery_objective(params, BROKEN, policy, (0, 4), task)
+    result = jax.jit(lambda k: CMAES(initial_std=0.3, population_size=8).run(
+        k, objective, jnp.zeros(8), 12, (-jnp.ones(8), jnp.ones(8))))(jax.random.key(0))
+    episode = recovery.policy_episode(params, BROKEN, policy, result.best_x, (0, 4), task)
+    original = recovery.original_controller_episode(params, BROKEN, task, record=False)
+    assert float(episode.final_distance) < 0.2 < float(original.final_distance)
+
+
+def test_gradient_through_the_episode_matches_finite_differences():
+    jax.config.update("jax_enable_x64", True)
+    try:
+        params = cola2_params(jnp.float64)
+        task = recovery.RecoveryTask(horizon_s=8.0)
+        policy = FourierPolicy(kind="time", num_outputs=2)
+        cost = lambda th: recovery.policy_episode(params, BROKEN, policy, th, (0, 4), task).cost  # noqa: E731
+        theta = jnp.array([0.3, -0.1, 0.05, 0.02, 0.2, 0.1, -0.05, 0.0], jnp.float64)
+        grad = jax.grad(cost)(theta)
+        for i in (0, 3, 5):
+            e = jnp.zeros(8, jnp.float64).at[i].set(1e-6)
+            fd = (cost(theta + e) - cost(theta - e)) / 2e-6
+            assert float(grad[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-8)
+    finally:
+        jax.config.update("jax_enable_x64", False)
+
+
+SHARDING_SCRIPT = textwrap.dedent("""
+    import jax, jax.numpy as jnp, numpy as np
+    assert jax.device_count() == 8, jax.devices()
+    from vjax.auv.params import cola2_params
+    from vjax.optim import CMAES
+    from vjax.parallel import sharded_vmap
+    from vjax.policy import fault_recovery as recovery
+    from vjax.policy.fourier import FourierPolicy
+    params = cola2_params()
+    task = recovery.RecoveryTask(horizon_s=10.0)
+    policy = FourierPolicy(kind="constant", num_outputs=2)
+    objective = recovery.recovery_objective(params, jnp.array([1.0, 0, 1, 1, 1]), policy, (0, 4), task)
+    run = lambda k: CMAES(initial_std=0.3, population_size=6).run(k, objective, jnp.zeros(2), 4, (-jnp.ones(2), jnp.ones(2)))
+    keys = jax.random.split(jax.random.key(0), 11)  # not a multiple of 8: padding is exercised
+    sharded = sharded_vmap(run)(keys)
+    single = jax.jit(jax.vmap(run))(keys)
+    assert sharded.best_value.shape == (11,)
+    np.testing.assert_allclose(sharded.best_value, single.best_value, rtol=1e-6)
+    np.testing.assert_allclose(sharded.best_x, single.best_x, rtol=1e-5, atol=1e-6)
+    print("OK", len(sharded.best_value.sharding.device_set) if hasattr(sharded.best_value, "sharding") else 0)
+""")
+
+
+def test_sharded_repeats_equal_single_device_on_8_cpu_devices():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=8", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", SHARDING_SCRIPT], env=env, capture_output=True, text=True,
+                         timeout=600, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.startswith("OK")

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import os
 import sys
 import time
 from pathlib import Path
+
+import jax
 
 from vjax.io import read_json, write_json
 
@@ -64,3 +67,14 @@ def format_table(header, rows, float_format: str = "{:.4f}") -> str:
 def ensure_dir(path: Path) -> Path:
     os.makedirs(path, exist_ok=True)
     return path
+
+
+@contextlib.contextmanager
+def float64():
+    """Run a block with jax_enable_x64 on, restoring the previous setting afterwards."""
+    previous = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_x64", previous)

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, format_table, resumable
+from experiments.common import Progress, base_parser, float64, format_table, resumable
 from vjax.data import lasa
 from vjax.data.demonstrations import mean_demonstration
 from vjax.dmp import (
@@ -112,10 +112,14 @@ def evaluate_shape(name: str) -> dict:
 
 
 def main(argv=None):
+    with float64():  # tight least-squares fits and long rollouts
+        return _main(argv)
+
+
+def _main(argv=None):
     parser = base_parser(__doc__.splitlines()[0], "results/dmp_lasa")
     args = parser.parse_args(argv)
     progress = Progress("dmp_lasa")
-    jax.config.update("jax_enable_x64", True)
     names = list(QUICK_SHAPES) if args.quick else lasa.shape_names()
     per_shape = {}
     for i, name in enumerate(names):

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, format_table
+from experiments.common import Progress, base_parser, float64, format_table
 from vjax.data.demonstrations import mean_demonstration, valve_reaching_demonstrations
 from vjax.dmp import DMPConfig, RolloutConfig, TargetFrame, fit_dmp, pose8_from_frame, pose8_to_frame, reproduce
 from vjax.dmp.frames import POSE8_ANGLE_DIMS, POSE8_NAMES
@@ -41,10 +41,14 @@ VALVES = [  # four valves on a vertical panel (world NED): position [m], yaw of 
 
 
 def main(argv=None):
+    with float64():  # tight least-squares fits and long rollouts
+        return _main(argv)
+
+
+def _main(argv=None):
     parser = base_parser(__doc__.splitlines()[0], "results/dmp_reaching")
     args = parser.parse_args(argv)
     progress = Progress("dmp_reaching")
-    jax.config.update("jax_enable_x64", True)
     key3, key8, key_start = jax.random.split(jax.random.key(args.seed), 3)
     dt = 0.01
     # --- 3-D reaching, Fig. 2 -------------------------------------------------------------

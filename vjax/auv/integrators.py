@@ -107,7 +107,7 @@ def simulate(params: VehicleParams, state: VehicleState, controller, controller_
 
     def body(carry, k):
         vehicle, memory = carry
-        time = k * config.dt
+        time = k.astype(state.eta.dtype) * config.dt
         memory, command = controller(memory, vehicle, time)
         vehicle = step(params, vehicle, command, health, config, current_ned, inverse)
         return (vehicle, memory), (vehicle, command)

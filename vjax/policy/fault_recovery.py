@@ -119,7 +119,7 @@ def run_episode(params: VehicleParams, health, controller, memory, task: Recover
 
     def body(carry, k):
         vehicle, memory, cost, done, end_velocity, end_time = carry
-        memory, command = controller(memory, vehicle, k * task.dt)
+        memory, command = controller(memory, vehicle, k.astype(dtype) * task.dt)
         new = integrators.step(params, vehicle, command, health, config, None, inverse)
         if terminate:
             new = jax.tree.map(lambda old, upd: jnp.where(done, old, upd), vehicle, new)
@@ -127,7 +127,7 @@ def run_episode(params: VehicleParams, health, controller, memory, task: Recover
         cost = cost + jnp.where(done, 0.0, task.dt * distance)
         arrived = (~done) & (distance < task.stop_radius_m) if terminate else jnp.zeros((), bool)
         end_velocity = jnp.where(arrived, ned_velocity(new), end_velocity)
-        end_time = jnp.where(arrived, (k + 1) * task.dt, end_time)
+        end_time = jnp.where(arrived, (k + 1).astype(dtype) * task.dt, end_time)
         done = done | arrived
         out = (new.eta[:2], ned_velocity(new), command) if record else None
         return (new, memory, cost, done, end_velocity, end_time), out

@@ -229,3 +229,19 @@ def test_bad_input_is_rejected(model):
         fit_dmp([t[::-1]], [x])
     with pytest.raises(ValueError, match="dt"):
         RolloutConfig(dt=float("nan"))
+
+
+def test_contact_flag_and_goal_tolerance_stop_the_reproduction(model):
+    steps = 400
+    contact = np.zeros(steps, bool)
+    contact[150:] = True  # the F/T sensor touches the valve at step 150
+    start = np.asarray(model.attractors[0])
+    traj = reproduce(model, start, RolloutConfig(num_steps=steps, dt=0.01), contact=jnp.asarray(contact))
+    assert not bool(traj.done[149]) and bool(traj.done[150])
+    np.testing.assert_array_equal(np.asarray(traj.position[150:]), np.broadcast_to(traj.position[150], (250, 3)))
+    long = int(2.0 * float(model.duration) / 0.01)
+    goal = reproduce(model, start, RolloutConfig(num_steps=long, dt=0.01, goal_tolerance=0.01))
+    first = int(np.argmax(np.asarray(goal.done)))
+    assert bool(goal.done[-1]) and 0 < first < long - 1
+    assert float(jnp.linalg.norm(goal.position[first] - model.goal)) <= 0.01
+    np.testing.assert_array_equal(np.asarray(goal.position[-1]), np.asarray(goal.position[first]))

@@ -77,7 +77,11 @@ def search(params, kind: str, name: str, optimiser, iterations: int, repeats: in
 def main(argv=None):
     parser = base_parser(__doc__.splitlines()[0], "results/fault_recovery")
     parser.add_argument("--repeats", type=int, default=None, help="repeats per optimiser (default 50, quick 3)")
+    parser.add_argument("--optimisers", nargs="+", default=None,
+                        choices=("Price", "SA", "DE", "CMA-ES", "GD-BPTT"), help="run only these optimisers")
     args = parser.parse_args(argv)
+    if args.repeats is not None and args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
     progress = Progress("fault_recovery")
     repeats = args.repeats or (3 if args.quick else 50)
     evaluations = 160 if args.quick else 3000
@@ -98,6 +102,8 @@ def main(argv=None):
     for kind in POLICY_KINDS:
         dim = FourierPolicy(kind=kind, num_outputs=2).num_parameters
         for name, (optimiser, iterations) in make_optimisers(dim, evaluations).items():
+            if args.optimisers and name not in args.optimisers:
+                continue
             policy, result, episodes, wall = search(params, kind, name, optimiser, iterations, repeats, args.seed, task)
             finite = np.asarray(episodes.finite)
             distance = np.asarray(episodes.final_distance)[finite]
@@ -118,7 +124,7 @@ def main(argv=None):
                      f"{record['final_distance_mean']:.3f} +- {record['final_distance_std']:.3f} m, "
                      f"{record['evaluations']} evaluations, {wall:.1f} s")
     summary["figure13_wall_s"] = float(sum(summary["policies"][k][n]["wall_s"] for k in POLICY_KINDS
-                                           for n in PAPER_OPTIMISERS))  # compilation included
+                                           for n in PAPER_OPTIMISERS if n in summary["policies"][k]))  # incl. compile
     summary["total_wall_s"] = time.perf_counter() - total_start
     write_json(args.out / "summary.json", summary)
     plot(args.out, healthy, broken, traces, task)
@@ -153,9 +159,9 @@ def plot(out, healthy, broken, traces, task):
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 8))
     for row, kind in enumerate(("time", "state")):
-        if (kind, PAPER_OPTIMISERS[0]) not in traces:
-            continue
         for name in PAPER_OPTIMISERS:
+            if (kind, name) not in traces:
+                continue
             ep = traces[(kind, name)]
             for r in range(ep.positions.shape[0]):
                 axes[row, 0].plot(ep.positions[r, :, 0], ep.positions[r, :, 1], lw=0.6,
@@ -174,8 +180,8 @@ def plot(out, healthy, broken, traces, task):
     fig, ax = plt.subplots(figsize=(6, 5))
     ax.plot(healthy.positions[:, 0], healthy.positions[:, 1], color="tab:blue", label="healthy, original controller")
     ax.plot(broken.positions[:, 0], broken.positions[:, 1], color="tab:red", label="broken, original controller")
-    kind = "state" if ("state", "DE") in traces else next(iter(traces))[0]
-    best = traces[(kind, "DE")]
+    kind, name = ("state", "DE") if ("state", "DE") in traces else next(iter(traces))
+    best = traces[(kind, name)]
     i = int(np.argmin(np.asarray(best.cost)))
     ax.plot(best.positions[i, :, 0], best.positions[i, :, 1], color="tab:green", label=f"broken, learned {kind} policy")
     ax.plot(*task.target_xy, "k*", ms=12)

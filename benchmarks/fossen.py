@@ -43,8 +43,10 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--no-report", action="store_true")
+    parser.add_argument("--sizes", type=int, nargs="+", default=None, help="fleet sizes N (default 1 ... 1e6)")
+    parser.add_argument("--dtypes", nargs="+", default=("float32", "float64"), choices=("float32", "float64"))
     args = parser.parse_args(argv)
-    sizes = [1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000, 1_000_000]
+    sizes = args.sizes or ([1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000, 1_000_000])
     steps = 100
     rows = []
     numpy_rate = {}
@@ -57,7 +59,7 @@ def main(argv=None):
             eta, nu, thrust = fossen_step_numpy(p_np, eta, nu, thrust, command, health, 0.05, method)
             count += 1
         numpy_rate[method] = count / (time.perf_counter() - start)
-    for dtype_name in ("float32", "float64"):
+    for dtype_name in args.dtypes:
         if dtype_name == "float64":
             jax.config.update("jax_enable_x64", True)
         dtype = jnp.float32 if dtype_name == "float32" else jnp.float64

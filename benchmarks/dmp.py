@@ -22,7 +22,7 @@ import numpy as np
 from benchmarks.common import append_report, time_call
 from benchmarks.numpy_baselines import dmp_fit_numpy, dmp_rollout_numpy
 from vjax.data.demonstrations import valve_reaching_demonstrations
-from vjax.dmp import DMPConfig, RolloutConfig, fit_from_arrays, initial_state, prepare_demonstrations, rollout
+from vjax.dmp import DMPConfig, RolloutConfig, fit_from_arrays, fit_many, initial_state, prepare_demonstrations, rollout
 from vjax.dmp.frames import POSE8_ANGLE_DIMS
 
 
@@ -30,14 +30,17 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--no-report", action="store_true")
+    parser.add_argument("--fit-sizes", type=int, nargs="+", default=None, help="skills per fit call")
+    parser.add_argument("--skip-rollouts", action="store_true")
     args = parser.parse_args(argv)
     config = DMPConfig(num_gaussians=20, kp_min=20.0, kp_max=200.0, angle_dims=POSE8_ANGLE_DIMS)
     times, positions = valve_reaching_demonstrations(jax.random.key(0), num_demos=3, num_dofs=8, dt=0.05,
                                                      duration_range_s=(9.95, 9.95))
     demos = prepare_demonstrations(times, positions, config=config)
-    fit_sizes = [1, 10, 100] if args.quick else [1, 10, 100, 1000, 10_000]
+    fit_sizes = args.fit_sizes or ([1, 10, 100] if args.quick else [1, 10, 100, 1000, 10_000, 100_000])
     rows = []
     fit_batch = jax.jit(jax.vmap(lambda d: fit_from_arrays(d, config)))
+    fit_chunked = jax.jit(lambda d: fit_many(d, config, 1024))  # bounded memory above 1e4 skills
     single = [np.asarray(a) for a in (demos.time, demos.position, demos.velocity, demos.acceleration)]
     start = time.perf_counter()
     numpy_fits = 3
@@ -46,15 +49,18 @@ def main(argv=None):
     numpy_fit_s = (time.perf_counter() - start) / numpy_fits
     for size in fit_sizes:
         batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (size,) + x.shape), demos)
-        seconds = time_call(fit_batch, batch, repeats=2)
+        seconds = time_call(fit_batch if size <= 10_000 else fit_chunked, batch, repeats=1, min_seconds=0.0)
         rows.append([size, seconds, size / seconds, numpy_fit_s * size, 1 / numpy_fit_s, numpy_fit_s * size / seconds])
     text = append_report("dmp: fits per second (8 DoF, K = 20, 3 demos x 200 samples, consistent)"
                          + (" [quick]" if args.quick else ""),
                          ["skills", "vjax s", "vjax fits/s", "numpy s (est.)", "numpy fits/s", "speed-up"], rows,
-                         "NumPy timed on one skill and scaled linearly (a loop over skills).",
+                         "NumPy timed on one skill and scaled linearly (a loop over skills). Above 1e4 skills "
+                         "the fit runs in chunks of 1024 (vjax.dmp.fit_many).",
                          write=not args.no_report)
     print(text)
 
+    if args.skip_rollouts:
+        return
     model = fit_from_arrays(demos, config)
     steps = 1000
     rollout_config = RolloutConfig(num_steps=steps, dt=0.01)

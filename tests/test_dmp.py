@@ -245,3 +245,15 @@ def test_contact_flag_and_goal_tolerance_stop_the_reproduction(model):
     assert bool(goal.done[-1]) and 0 < first < long - 1
     assert float(jnp.linalg.norm(goal.position[first] - model.goal)) <= 0.01
     np.testing.assert_array_equal(np.asarray(goal.position[-1]), np.asarray(goal.position[first]))
+
+
+def test_chunked_fit_equals_vmapped_fit(demos):
+    from vjax.dmp import fit_many
+
+    config = DMPConfig(num_gaussians=6)
+    base = prepare_demonstrations(*demos, config=config)
+    batch = jax.tree.map(lambda x: jnp.stack([x, x + 0.5 * (x.ndim == 3), x]), base)
+    chunked = fit_many(batch, config, chunk_size=2)  # 3 skills in chunks of 2: a remainder chunk
+    vmapped = jax.vmap(lambda d: fit_from_arrays(d, config))(batch)
+    np.testing.assert_allclose(chunked.attractors, vmapped.attractors, atol=1e-9)
+    np.testing.assert_allclose(chunked.stiffness, vmapped.stiffness, atol=1e-7)

@@ -377,3 +377,10 @@ def fit_dmp(times: Sequence, positions: Sequence, config: DMPConfig | None = Non
 
 
 _fit_jit = jax.jit(fit_from_arrays, static_argnums=1)
+
+
+def fit_many(demos: Demonstrations, config: DMPConfig, chunk_size: int = 1024) -> DMPModel:
+    """Fit a batch of skills ``demos`` (every leaf with a leading axis B) in chunks of ``chunk_size``
+    (``lax.map`` over vmapped chunks), so memory stays bounded for very large B (the consistent solve
+    holds an (N, D, K D) design matrix per skill). Jittable with ``config`` and ``chunk_size`` static."""
+    return jax.lax.map(lambda d: fit_from_arrays(d, config), demos, batch_size=chunk_size)

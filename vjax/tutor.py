@@ -11,12 +11,13 @@ The simulation (all pure JAX, deterministic given a PRNG key, sampled every ``dt
 * **Arm**: the end-effector follows a reaching trajectory that approaches the valve and backs off
   again (minimum-jerk profile of the distance between ``max_distance_m`` and ``min_distance_m``, one
   cycle every ``reach_period_s``), along a fixed approach direction.
-* **Valve**: ``episodes_per_minute`` oscillation episodes (they may overlap), each with a start time, a duration, an amplitude in
-  ``[0, 1.3 max_amplitude_m]`` (the estimate saturates), a frequency in ``frequency_range_hz`` and one Cartesian axis (x, y or z),
-  under a smooth sin^2 envelope.
+* **Valve**: ``episodes_per_minute`` oscillation episodes (they may overlap), each with a start
+  time, a duration, an amplitude in ``[0, 1.3 max_amplitude_m]`` (the estimate saturates), a
+  frequency in ``frequency_range_hz`` and one Cartesian axis (x, y or z), under a smooth sin^2 envelope.
 * **Sensor** (the Optitrack / camera of the papers): each sample is lost with ``drop_probability``, and
-  ``dropouts_per_minute`` longer drop-outs of ``dropout_range_s`` remove whole intervals; every received
-  sample also carries a random latency in ``latency_range_s``.
+  ``dropouts_per_minute`` longer drop-outs of ``dropout_range_s`` remove whole intervals (half of them
+  start inside an oscillation episode, so every combination of movement and delay is demonstrated);
+  every received sample also carries a random latency in ``latency_range_s``.
 * **Sensor delay input**: the age of the newest received measurement, (time since it arrived +
   its latency) / ``max_delay_s``, clipped to [0, 1].
 * **Relative movement estimator** (the "frame of received data"): the robot knows its own
@@ -41,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np

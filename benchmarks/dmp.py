@@ -49,12 +49,12 @@ def main(argv=None):
     numpy_fit_s = (time.perf_counter() - start) / numpy_fits
     for size in fit_sizes:
         batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (size,) + x.shape), demos)
-        seconds = time_call(fit_batch if size <= 10_000 else fit_chunked, batch, repeats=1, min_seconds=0.0)
+        seconds = time_call(fit_batch if size <= 1024 else fit_chunked, batch, repeats=1, min_seconds=0.0)
         rows.append([size, seconds, size / seconds, numpy_fit_s * size, 1 / numpy_fit_s, numpy_fit_s * size / seconds])
     text = append_report("dmp: fits per second (8 DoF, K = 20, 3 demos x 200 samples, consistent)"
                          + (" [quick]" if args.quick else ""),
                          ["skills", "vjax s", "vjax fits/s", "numpy s (est.)", "numpy fits/s", "speed-up"], rows,
-                         "NumPy timed on one skill and scaled linearly (a loop over skills). Above 1e4 skills "
+                         "NumPy timed on one skill and scaled linearly (a loop over skills). Above 1024 skills "
                          "the fit runs in chunks of 1024 (vjax.dmp.fit_many).",
                          write=not args.no_report)
     print(text)

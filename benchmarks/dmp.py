@@ -49,7 +49,13 @@ def main(argv=None):
     numpy_fit_s = (time.perf_counter() - start) / numpy_fits
     for size in fit_sizes:
         batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (size,) + x.shape), demos)
-        seconds = time_call(fit_batch if size <= 1024 else fit_chunked, batch, repeats=1, min_seconds=0.0)
+        if size <= 1024:
+            seconds = time_call(fit_batch, batch, repeats=2)
+        else:  # compile once, then time a single call (a warm-up call would double a long run)
+            compiled = fit_chunked.lower(batch).compile()
+            start = time.perf_counter()
+            jax.block_until_ready(compiled(batch))
+            seconds = time.perf_counter() - start
         rows.append([size, seconds, size / seconds, numpy_fit_s * size, 1 / numpy_fit_s, numpy_fit_s * size / seconds])
     text = append_report("dmp: fits per second (8 DoF, K = 20, 3 demos x 200 samples, consistent)"
                          + (" [quick]" if args.quick else ""),

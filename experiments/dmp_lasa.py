@@ -111,12 +111,8 @@ def evaluate_shape(name: str) -> dict:
     return result
 
 
+@float64()  # tight least-squares fits and long rollouts
 def main(argv=None):
-    with float64():  # tight least-squares fits and long rollouts
-        return _main(argv)
-
-
-def _main(argv=None):
     parser = base_parser(__doc__.splitlines()[0], "results/dmp_lasa")
     args = parser.parse_args(argv)
     progress = Progress("dmp_lasa")

@@ -40,12 +40,8 @@ VALVES = [  # four valves on a vertical panel (world NED): position [m], yaw of 
 ]
 
 
+@float64()  # tight least-squares fits and long rollouts
 def main(argv=None):
-    with float64():  # tight least-squares fits and long rollouts
-        return _main(argv)
-
-
-def _main(argv=None):
     parser = base_parser(__doc__.splitlines()[0], "results/dmp_reaching")
     args = parser.parse_args(argv)
     progress = Progress("dmp_reaching")

@@ -18,7 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vjax.auv.params import GRAVITY, VehicleParams, rigid_body_mass_matrix
+from vjax.auv.fossen import restoring_forces
+from vjax.auv.params import VehicleParams, rigid_body_mass_matrix
 
 
 def _matvec(matrix: np.ndarray, vector):
@@ -52,9 +53,6 @@ def make_fleet_step(params: VehicleParams, dt: float):
         m_rb = np.asarray(rigid_body_mass_matrix(jax.tree.map(jnp.asarray, params)), dtype=float)
     m_a = p.added_mass
     inverse = np.linalg.inv(m_rb + m_a)
-    weight, buoyancy = float(p.mass_kg) * GRAVITY, float(p.buoyancy_n)
-    xg, yg, zg = p.cog_m
-    xb, yb, zb = p.cob_m
     tau = float(p.thruster_time_constant_s)
     blend = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0
 
@@ -62,15 +60,8 @@ def make_fleet_step(params: VehicleParams, dt: float):
         e = [eta[i] for i in range(6)]
         v = [nu[i] for i in range(6)]
         f = [thrust[i] for i in range(5)]
+        restoring = restoring_forces(params, eta)  # elementwise in eta: works on (6, N) as it is
         sf, cf, st, ct = jnp.sin(e[3]), jnp.cos(e[3]), jnp.sin(e[4]), jnp.cos(e[4])
-        restoring = [
-            (weight - buoyancy) * st,
-            -(weight - buoyancy) * ct * sf,
-            -(weight - buoyancy) * ct * cf,
-            -(yg * weight - yb * buoyancy) * ct * cf + (zg * weight - zb * buoyancy) * ct * sf,
-            (zg * weight - zb * buoyancy) * st + (xg * weight - xb * buoyancy) * ct * cf,
-            -(xg * weight - xb * buoyancy) * ct * sf - (yg * weight - yb * buoyancy) * st,
-        ]
         force = _matvec(p.configuration, f)
         c_rb = _coriolis_times_velocity(m_rb, v)
         c_a = _coriolis_times_velocity(m_a, v)

@@ -12,10 +12,8 @@ over many seeds in one vmapped call, and the table reports the success rate (|f 
 
 from __future__ import annotations
 
-import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from experiments.common import Progress, base_parser, format_table, resumable

@@ -44,6 +44,7 @@ def pid_controller(params: VehicleParams, target, gains: PIDGains = PIDGains(), 
 
     Returns ``(controller, initial_memory)``; the memory is the integral of the error ``(4,)``.
     """
+    validate_gains(gains)
     target = jnp.asarray(target)
     kp, ki, kd = (jnp.asarray(g, target.dtype) for g in (gains.kp, gains.ki, gains.kd))
     allocation = allocation_matrix(params).astype(target.dtype)

@@ -13,7 +13,6 @@ restoring vector of weight, buoyancy and their centres (eq. 4.6).
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from vjax.auv.params import VehicleParams, rigid_body_mass_matrix, skew
@@ -104,5 +103,3 @@ def kinetic_energy(params: VehicleParams, nu):
 def mass_inverse(params: VehicleParams):
     return jnp.linalg.inv(rigid_body_mass_matrix(params) + params.added_mass)
 
-
-jax_body_acceleration = jax.jit(body_acceleration, static_argnames="restoring")

@@ -19,7 +19,6 @@ while the arm reaches, its motion starting later than the AUV's.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from vjax.dmp.model import wrap_angle
@@ -93,6 +92,3 @@ def mean_demonstration(positions, num_points: int = 200):
         resampled.append(np.stack([np.interp(t_new, t_old, p[:, d]) for d in range(p.shape[1])], axis=1))
     return np.mean(resampled, axis=0)
 
-
-def as_jax(times, positions):
-    return [jnp.asarray(t) for t in times], [jnp.asarray(p) for p in positions]

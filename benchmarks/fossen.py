@@ -22,6 +22,7 @@ from benchmarks.common import append_report, time_call
 from benchmarks.numpy_baselines import fossen_step_numpy, numpy_vehicle_params
 from vjax.auv import fossen, integrators
 from vjax.auv.fleet import simulate_fleet
+from vjax.auv.fused import simulate_fleet_fused
 from vjax.auv.params import cola2_params
 
 
@@ -88,6 +89,24 @@ def main(argv=None):
                 rate = size * steps / seconds
                 rows.append([dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
                              numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
+        if jax.default_backend() == "gpu":  # interpret mode elsewhere: correct, not a speed
+            for size in sizes:
+                key = jax.random.key(size)
+                args_ = (jnp.zeros((6, size), dtype), 0.1 * jax.random.normal(key, (6, size), dtype),
+                         jnp.zeros((5, size), dtype), 40.0 * jax.random.uniform(key, (5, size), dtype, -1.0, 1.0),
+                         jnp.ones((5, size), dtype))
+                reference = simulate_fleet(params, *args_, 0.05, steps)
+                got = jax.jit(lambda *a: simulate_fleet_fused(params, *a, 0.05, steps, block_size=128))(*args_)
+                difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(got, reference))
+                if not difference < (1e-3 if dtype_name == "float32" else 1e-9):
+                    raise AssertionError(f"fused kernel differs from the XLA fleet by {difference} at N={size}")
+                for fused_steps in (steps, 10 * steps):
+                    fused = jax.jit(lambda e, v, t, c, h, s=fused_steps: simulate_fleet_fused(
+                        params, e, v, t, c, h, 0.05, s, block_size=128))
+                    seconds = time_call(fused, *args_, repeats=2)
+                    rate = size * fused_steps / seconds
+                    rows.append([dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
+                                 numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
         jax.config.update("jax_enable_x64", False)
     text = append_report("fossen: vehicle-steps per second (Girona 500, 6 DoF + 5 thruster lags)"
                          + (" [quick]" if args.quick else ""),
@@ -95,7 +114,7 @@ def main(argv=None):
                           "speed-up"], rows,
                          "vmap: jax.vmap of the matrix form (integrators.step) inside a lax.scan; fleet SoA: "
                          "vjax.auv.fleet, the same equations expanded component-wise over (6, N) arrays so that XLA "
-                         "fuses a step. NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
+                         "fuses a step; fused Pallas: vjax.auv.fused, all steps of a block of vehicles in one GPU kernel, the state in registers (GPU only). NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
                          "vehicle-steps/s at N >= 1e5 (naive vmap + scan: about 4e8; the float32 compute limit "
                          "is about 5e10).", write=not args.no_report)
     print(text)

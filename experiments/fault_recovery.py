@@ -55,10 +55,22 @@ def make_optimisers(num_parameters: int, evaluations: int) -> dict:
     }
 
 
-def search(params, kind: str, name: str, optimiser, iterations: int, repeats: int, seed: int, task):
+def choose_engine(requested: str, optimiser_name: str) -> str:
+    """The episode engine: ``fused`` (one Pallas kernel per evaluation) on a GPU, else ``fleet``;
+    gradient descent needs a differentiable one (``fleet`` unless ``matrix`` is asked for)."""
+    if requested == "auto":
+        requested = "fused" if jax.default_backend() == "gpu" else "fleet"
+    if optimiser_name == "GD-BPTT" and requested == "fused":
+        return "fleet"
+    return requested
+
+
+def search(params, kind: str, name: str, optimiser, iterations: int, repeats: int, seed: int, task,
+           engine: str = "auto"):
     controlled = recovery.working_thrusters(BROKEN)
     policy = FourierPolicy(kind=kind, num_outputs=len(controlled))
-    objective = recovery.recovery_objective(params, BROKEN, policy, controlled, task)
+    objective = recovery.recovery_objective(params, BROKEN, policy, controlled, task,
+                                            engine=choose_engine(engine, name))
     dim = policy.num_parameters
     bounds = (-jnp.ones(dim), jnp.ones(dim))
     keys = jax.random.split(jax.random.key(seed), repeats)
@@ -79,6 +91,8 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=None, help="repeats per optimiser (default 50, quick 3)")
     parser.add_argument("--optimisers", nargs="+", default=None,
                         choices=("Price", "SA", "DE", "CMA-ES", "GD-BPTT"), help="run only these optimisers")
+    parser.add_argument("--engine", default="auto", choices=("auto", "matrix", "fleet", "fused"),
+                        help="episode engine (vjax.policy.recovery_fleet); auto: fused on a GPU, else fleet")
     args = parser.parse_args(argv)
     if args.repeats is not None and args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
@@ -104,7 +118,8 @@ def main(argv=None):
         for name, (optimiser, iterations) in make_optimisers(dim, evaluations).items():
             if args.optimisers and name not in args.optimisers:
                 continue
-            policy, result, episodes, wall = search(params, kind, name, optimiser, iterations, repeats, args.seed, task)
+            policy, result, episodes, wall = search(params, kind, name, optimiser, iterations, repeats, args.seed, task,
+                                                  args.engine)
             finite = np.asarray(episodes.finite)
             distance = np.asarray(episodes.final_distance)[finite]
             record = {
@@ -117,6 +132,7 @@ def main(argv=None):
                 "iterations": iterations,
                 "wall_s": wall,
                 "diverged_runs": int((~finite).sum()),
+                "engine": choose_engine(args.engine, name),
             }
             summary["policies"].setdefault(kind, {})[name] = record
             traces[(kind, name)] = episodes

@@ -2,8 +2,9 @@
 
 ``sharded_vmap(fn)(*args)`` is ``jax.vmap(fn)(*args)`` with the leading (batch) axis of every argument
 split over a 1-D device mesh; the batch is padded to a multiple of the device count (with copies of
-the last element) and the padding is cut off again, so the result equals the single-device one. XLA's
-SPMD partitioner runs each shard on its own device; nothing else changes in the computation.
+the last element) and the padding is cut off again, so the result equals the single-device one. Each
+device runs ``vmap(fn)`` on its shard (``jax.shard_map``), so kernels XLA cannot partition itself
+(the Pallas episode of :mod:`vjax.policy.recovery_fleet`) are split too; nothing else changes.
 """
 
 from __future__ import annotations
@@ -23,8 +24,9 @@ def sharded_vmap(fn, devices=None):
     """Like ``jax.jit(jax.vmap(fn))`` but with the batch axis sharded over ``devices`` (default: all)."""
     mesh = device_mesh(devices)
     count = mesh.devices.size
-    batched = jax.jit(jax.vmap(fn))
-    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    spec = PartitionSpec("batch")
+    batched = jax.jit(jax.shard_map(jax.vmap(fn), mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
+    sharding = NamedSharding(mesh, spec)
 
     def run(*args):
         size = jax.tree.leaves(args)[0].shape[0]

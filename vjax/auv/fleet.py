@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vjax.auv.fossen import restoring_forces
+from vjax.auv.fossen import restoring_components
 from vjax.auv.params import VehicleParams, rigid_body_mass_matrix
 
 
@@ -44,25 +44,33 @@ def _coriolis_times_velocity(mass: np.ndarray, nu):
     return top + bottom
 
 
-def make_fleet_step(params: VehicleParams, dt: float):
-    """Return ``step(eta, nu, thrust, command, health) -> (eta, nu, thrust)`` for the fleet.
-
-    ``params`` must be concrete (its numbers are compiled in as constants)."""
-    p = jax.tree.map(lambda x: np.asarray(x, dtype=float), params)
+def fleet_constants(params: VehicleParams) -> tuple[VehicleParams, np.ndarray, np.ndarray]:
+    """Concrete ``params`` as Python floats (weakly typed: they take the state's dtype, and a Pallas
+    kernel can close over them), M_RB and (M_RB + M_A)^-1 as NumPy arrays."""
+    arrays = jax.tree.map(lambda x: np.asarray(x, dtype=float), params)
     with jax.ensure_compile_time_eval():
         m_rb = np.asarray(rigid_body_mass_matrix(jax.tree.map(jnp.asarray, params)), dtype=float)
-    m_a = p.added_mass
-    inverse = np.linalg.inv(m_rb + m_a)
-    tau = float(p.thruster_time_constant_s)
-    blend = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0
+    constants = jax.tree.map(lambda x: x.tolist(), arrays)
+    return constants, m_rb, np.linalg.inv(m_rb + arrays.added_mass)
+
+
+def make_component_step(params: VehicleParams, dt: float):
+    """Return ``step(eta, nu, thrust, command, health) -> (eta, nu, thrust)`` over *lists* of arrays
+    (6, 6, 5, 5 and 5 components, each of one common shape, e.g. ``(N,)``): the form that both the
+    XLA fleet step and the Pallas kernels of :mod:`vjax.auv.fused` run. ``health`` entries may be floats.
+
+    ``params`` must be concrete (its numbers are compiled in as constants)."""
+    p, m_rb, inverse = fleet_constants(params)
+    m_a = np.asarray(p.added_mass)
+    configuration = np.asarray(p.configuration)
+    tau = p.thruster_time_constant_s
+    blend = float(1.0 - np.exp(-dt / tau)) if tau > 0 else 1.0
 
     def step(eta, nu, thrust, command, health):
-        e = [eta[i] for i in range(6)]
-        v = [nu[i] for i in range(6)]
-        f = [thrust[i] for i in range(5)]
-        restoring = restoring_forces(params, eta)  # elementwise in eta: works on (6, N) as it is
+        e, v, f = list(eta), list(nu), list(thrust)
+        restoring = restoring_components(p, e[3], e[4])
         sf, cf, st, ct = jnp.sin(e[3]), jnp.cos(e[3]), jnp.sin(e[4]), jnp.cos(e[4])
-        force = _matvec(p.configuration, f)
+        force = _matvec(configuration, f)
         c_rb = _coriolis_times_velocity(m_rb, v)
         c_a = _coriolis_times_velocity(m_a, v)
         total = [force[i] - c_rb[i] - c_a[i] - (p.linear_damping[i] + p.quadratic_damping[i] * jnp.abs(v[i])) * v[i]
@@ -80,6 +88,18 @@ def make_fleet_step(params: VehicleParams, dt: float):
         e = [e[i] + dt * d for i, d in enumerate(linear + angular)]
         delivered = [health[i] * jnp.clip(command[i], p.thrust_min_n[i], p.thrust_max_n[i]) for i in range(5)]
         f = [f[i] + blend * (delivered[i] - f[i]) for i in range(5)]
+        return e, v, f
+
+    return step
+
+
+def make_fleet_step(params: VehicleParams, dt: float):
+    """Return ``step(eta, nu, thrust, command, health) -> (eta, nu, thrust)`` for the fleet in the
+    ``(6, N)`` / ``(5, N)`` layout. ``params`` must be concrete."""
+    component_step = make_component_step(params, dt)
+
+    def step(eta, nu, thrust, command, health):
+        e, v, f = component_step(list(eta), list(nu), list(thrust), list(command), list(health))
         return jnp.stack(e), jnp.stack(v), jnp.stack(f)
 
     return step

@@ -55,20 +55,26 @@ def damping_matrix(params: VehicleParams, nu_r):
     return jnp.diag(params.linear_damping + params.quadratic_damping * jnp.abs(nu_r))
 
 
-def restoring_forces(params: VehicleParams, eta):
-    """g(eta) (Fossen 2011, eq. 4.6): weight W at the centre of gravity, buoyancy B at the centre of buoyancy."""
+def restoring_components(params: VehicleParams, phi, theta) -> list:
+    """The six components of g(eta) (Fossen 2011, eq. 4.6) for roll ``phi`` and pitch ``theta`` of any
+    common shape: weight W at the centre of gravity, buoyancy B at the centre of buoyancy."""
     w, b = params.weight_n, params.buoyancy_n
     xg, yg, zg = params.cog_m
     xb, yb, zb = params.cob_m
-    sf, cf, st, ct = jnp.sin(eta[3]), jnp.cos(eta[3]), jnp.sin(eta[4]), jnp.cos(eta[4])
-    return jnp.stack([
+    sf, cf, st, ct = jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta)
+    return [
         (w - b) * st,
         -(w - b) * ct * sf,
         -(w - b) * ct * cf,
         -(yg * w - yb * b) * ct * cf + (zg * w - zb * b) * ct * sf,
         (zg * w - zb * b) * st + (xg * w - xb * b) * ct * cf,
         -(xg * w - xb * b) * ct * sf - (yg * w - yb * b) * st,
-    ])
+    ]
+
+
+def restoring_forces(params: VehicleParams, eta):
+    """g(eta) ``(6, ...)`` for ``eta (6, ...)``."""
+    return jnp.stack(restoring_components(params, eta[3], eta[4]))
 
 
 def body_acceleration(params: VehicleParams, eta, nu, force, current_ned=None, mass_inverse=None,

@@ -154,8 +154,17 @@ def policy_episode(params, health, policy: FourierPolicy, theta, controlled, tas
 
 
 def recovery_objective(params: VehicleParams, health, policy: FourierPolicy, controlled, task: RecoveryTask,
-                       target_xy=None):
-    """``objective(thetas (P, D)) -> (P,)`` eq. 8 costs, for the shared optimiser interface."""
+                       target_xy=None, engine: str = "matrix"):
+    """``objective(thetas (P, D)) -> (P,)`` eq. 8 costs, for the shared optimiser interface.
+
+    ``engine``: ``"matrix"`` (``vmap`` of :func:`policy_episode`), or ``"fleet"`` / ``"fused"`` (the
+    component form of :mod:`vjax.policy.recovery_fleet`: same costs to rounding, much faster; ``"fused"``
+    is one Pallas kernel per evaluation, not differentiable; both need a concrete ``params``)."""
+    if engine != "matrix":
+        from vjax.policy.recovery_fleet import fleet_episodes  # it builds on this module
+
+        return lambda thetas: fleet_episodes(params, health, policy, thetas, controlled, task, target_xy,
+                                             engine).cost
 
     def single(theta):
         return policy_episode(params, health, policy, theta, controlled, task, target_xy=target_xy).cost

@@ -89,3 +89,30 @@ def policy_output(policy: FourierPolicy, theta, observation, time):
 def horizontal_observation(eta, nu):
     """chi = (x, y, psi, u, v): the horizontal-plane state the state-dependent policy sees."""
     return jnp.stack([eta[0], eta[1], eta[5], nu[0], nu[1]])
+
+
+def policy_output_components(policy: FourierPolicy, theta: list, observation: list, time) -> list:
+    """:func:`policy_output` over lists of arrays of one shape (one entry per parameter / state
+    variable, e.g. ``(N,)`` lanes): the form that the fleet and fused recovery episodes run.
+
+    ``theta``: ``num_parameters`` arrays (row-major ``(num_outputs, num_features)``); ``observation``:
+    the ``k`` state variables; ``time`` [s]. Returns ``num_outputs`` setpoints in [-1, 1]."""
+    if len(theta) != policy.num_parameters:
+        raise ValueError(f"the policy has {policy.num_parameters} parameters, got {len(theta)}")
+    if policy.kind == "constant":
+        phi = [1.0]
+    elif policy.kind == "time":
+        phi = [jnp.cos(jnp.pi * float(c) * time / policy.horizon_s) for c in range(policy.order + 1)]
+    else:
+        phi = [1.0]
+        for value, low, high in zip(observation, policy.state_low, policy.state_high):
+            chi = jnp.clip((value - low) / (high - low), 0.0, 1.0)
+            phi += [jnp.cos(jnp.pi * chi * float(c)) for c in range(1, policy.order + 1)]
+    outputs = []
+    for o in range(policy.num_outputs):
+        weights = theta[o * policy.num_features:(o + 1) * policy.num_features]
+        total = weights[0] * phi[0]
+        for w, f in zip(weights[1:], phi[1:]):
+            total = total + w * f
+        outputs.append(jnp.clip(total, -1.0, 1.0))
+    return outputs

@@ -1,0 +1,95 @@
+"""Benchmark of the fault-recovery episode (Kormushev et al., chapter §4, eq. 8; 60 s at dt = 0.1 s,
+600 steps): episodes per second for P policies, and a sequential optimiser's iterations per second.
+
+Three engines of the same episode (vjax.policy.fault_recovery / recovery_fleet): ``matrix`` (vmap of
+the matrix form, the reference), ``fleet`` (component form, XLA) and ``fused`` (one Pallas kernel per
+evaluation; GPU only, skipped elsewhere). The second table runs Modified Price's (one trial per
+iteration, the chapter's optimiser) for 50 repeats in one vmapped call, as experiments/fault_recovery
+does, and gives the time per iteration: this is what bounds the Fig. 13 experiment.
+
+    python -m benchmarks.fault_recovery [--quick] [--no-report]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+
+from benchmarks.common import append_report, time_call
+from vjax.auv.params import cola2_params
+from vjax.optim import ModifiedPrice
+from vjax.policy import fault_recovery as recovery
+from vjax.policy.fourier import FourierPolicy
+
+BROKEN = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])
+CONTROLLED = (0, 4)
+
+
+def engines() -> tuple[str, ...]:
+    return ("matrix", "fleet", "fused") if jax.default_backend() == "gpu" else ("matrix", "fleet")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--no-report", action="store_true")
+    parser.add_argument("--sizes", type=int, nargs="+", default=None, help="policies per call P")
+    args = parser.parse_args(argv)
+    sizes = args.sizes or ([1, 64, 1024] if args.quick else [1, 64, 1024, 16_384, 131_072])
+    params, task = cola2_params(), recovery.RecoveryTask()
+    policy = FourierPolicy(kind="state", num_outputs=2)
+    rows, baseline, reference = [], {}, {}
+    for size in sizes:
+        thetas = 0.3 * jax.random.normal(jax.random.key(size), (size, policy.num_parameters))
+        for engine in engines():
+            objective = jax.jit(recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine))
+            costs = objective(thetas)
+            reference.setdefault(size, costs)
+            difference = float(jnp.max(jnp.abs(costs - reference[size]) / jnp.abs(reference[size])))
+            seconds = time_call(objective, thetas, repeats=2, min_seconds=0.1)
+            baseline.setdefault(size, seconds)
+            rows.append([engine, size, task.num_steps, seconds, size / seconds, size * task.num_steps / seconds,
+                         baseline[size] / seconds, difference])
+    text = append_report("fault_recovery: eq. 8 episodes (600 steps, state policy, right surge broken)"
+                         + (" [quick]" if args.quick else ""),
+                         ["engine", "policies", "steps", "s", "episodes/s", "vehicle-steps/s", "vs matrix", "cost rel. diff"],
+                         rows,
+                         "matrix: vmap of the matrix-form episode (reference); fleet: component form in XLA; "
+                         "fused: the whole episode in one Pallas kernel (GPU only). cost rel. diff: the largest "
+                         "relative difference of the float32 costs from the matrix engine's (same policies).", write=not args.no_report)
+    print(text)
+
+    repeats, counts = 50, ((10, 50) if args.quick else (50, 300))
+    rows, baseline = [], None
+    bounds = (-jnp.ones(policy.num_parameters), jnp.ones(policy.num_parameters))
+    optimiser = ModifiedPrice(population_size=320)
+    keys = jax.random.split(jax.random.key(0), repeats)
+    starts = jnp.zeros((repeats, policy.num_parameters))
+    for engine in engines():
+        objective = recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine)
+        seconds, first = [], 0.0
+        for iterations in counts:
+            run = jax.jit(jax.vmap(lambda k, x, o=objective, n=iterations: optimiser.run(k, o, x, n, bounds).best_value))
+            start = time.perf_counter()
+            jax.block_until_ready(run(keys, starts))
+            first = max(first, time.perf_counter() - start)
+            seconds.append(time_call(run, keys, starts, repeats=1, min_seconds=0.0))
+        per_iteration = (seconds[1] - seconds[0]) / (counts[1] - counts[0])
+        baseline = baseline or per_iteration
+        rows.append([engine, repeats, counts[1], first, seconds[1], 1e3 * per_iteration, baseline / per_iteration])
+    text = append_report("fault_recovery: Modified Price, 50 repeats in one vmapped call (state policy)"
+                         + (" [quick]" if args.quick else ""),
+                         ["engine", "repeats", "iterations", "first call s", "s", "ms/iteration", "vs matrix"], rows,
+                         f"first call: the longest first call (compilation included); ms/iteration = the difference of "
+                         f"{counts[1]} and {counts[0]} iterations (so the 320-point initial population drops out). An "
+                         "iteration is one trial episode per repeat (plus a quadratic point after a new best): its "
+                         "time is the sequential latency of an episode.",
+                         write=not args.no_report)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -29,11 +29,15 @@ from vjax.optim import CMAES
 from vjax.parallel import sharded_vmap
 from vjax.policy import fault_recovery as recovery
 from vjax.policy.fourier import FourierPolicy
+from vjax.policy.recovery_fleet import choose_engine
 
 
 def main(argv=None):
     parser = base_parser(__doc__.splitlines()[0], "results/failure_atlas")
+    parser.add_argument("--engine", default="auto", choices=("auto", "matrix", "fleet", "fused"),
+                        help="episode engine (vjax.policy.recovery_fleet); auto: fused on a GPU, else fleet")
     args = parser.parse_args(argv)
+    engine = choose_engine(args.engine)
     progress = Progress("failure_atlas")
     if args.quick:
         thrusters, healths, generations = (1, 4), (0.0, 0.5), 8
@@ -55,7 +59,7 @@ def main(argv=None):
     bounds = (-jnp.ones(dim), jnp.ones(dim))
 
     def cell(key, health_row, target_xy):
-        objective = recovery.recovery_objective(params, health_row, policy, controlled, task, target_xy)
+        objective = recovery.recovery_objective(params, health_row, policy, controlled, task, target_xy, engine)
         result = optimiser.run(key, objective, jnp.zeros(dim), generations, bounds)
         episode = recovery.policy_episode(params, health_row, policy, result.best_x, controlled, task,
                                           target_xy=target_xy)

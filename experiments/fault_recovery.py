@@ -37,6 +37,7 @@ from vjax.optim import CMAES, DifferentialEvolution, GradientDescent, ModifiedPr
 from vjax.parallel import sharded_vmap
 from vjax.policy import fault_recovery as recovery
 from vjax.policy.fourier import FourierPolicy
+from vjax.policy.recovery_fleet import choose_engine
 
 BROKEN = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])  # right (starboard) surge thruster off
 POLICY_KINDS = ("constant", "time", "state")
@@ -55,22 +56,12 @@ def make_optimisers(num_parameters: int, evaluations: int) -> dict:
     }
 
 
-def choose_engine(requested: str, optimiser_name: str) -> str:
-    """The episode engine: ``fused`` (one Pallas kernel per evaluation) on a GPU, else ``fleet``;
-    gradient descent needs a differentiable one (``fleet`` unless ``matrix`` is asked for)."""
-    if requested == "auto":
-        requested = "fused" if jax.default_backend() == "gpu" else "fleet"
-    if optimiser_name == "GD-BPTT" and requested == "fused":
-        return "fleet"
-    return requested
-
-
 def search(params, kind: str, name: str, optimiser, iterations: int, repeats: int, seed: int, task,
            engine: str = "auto"):
     controlled = recovery.working_thrusters(BROKEN)
     policy = FourierPolicy(kind=kind, num_outputs=len(controlled))
     objective = recovery.recovery_objective(params, BROKEN, policy, controlled, task,
-                                            engine=choose_engine(engine, name))
+                                            engine=choose_engine(engine, name == "GD-BPTT"))
     dim = policy.num_parameters
     bounds = (-jnp.ones(dim), jnp.ones(dim))
     keys = jax.random.split(jax.random.key(seed), repeats)
@@ -132,7 +123,7 @@ def main(argv=None):
                 "iterations": iterations,
                 "wall_s": wall,
                 "diverged_runs": int((~finite).sum()),
-                "engine": choose_engine(args.engine, name),
+                "engine": choose_engine(args.engine, name == "GD-BPTT"),
             }
             summary["policies"].setdefault(kind, {})[name] = record
             traces[(kind, name)] = episodes

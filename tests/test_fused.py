@@ -81,7 +81,7 @@ def test_fleet_targets_and_health_per_lane_and_vmap(params):
                                                                           target_xy=g).cost, (0, 0, 0)),
                          (0, None, None))(thetas, health, targets)
     for engine in ("fleet", "fused"):
-        objective = lambda t, e=engine: fleet_episodes(params, health, policy, t, controlled, task,  # noqa: E731
+        objective = lambda t, e=engine: fleet_episodes(params, health, policy, t, controlled, task,
                                                        targets, engine=e, block_size=4).cost
         np.testing.assert_allclose(jax.vmap(objective)(thetas), reference, rtol=1e-9)
 

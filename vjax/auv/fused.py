@@ -16,7 +16,7 @@ interpret mode (correct, slow): use them for tests there, the XLA forms for work
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp

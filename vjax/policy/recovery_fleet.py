@@ -42,6 +42,16 @@ def _ned_velocity(eta, nu):
             sp * ct * u + (cp * cf + sf * st * sp) * v + (-cp * sf + st * sp * cf) * w]
 
 
+def choose_engine(requested: str = "auto", differentiable: bool = False) -> str:
+    """Resolve an engine name: ``"auto"`` is ``"fused"`` on a GPU and ``"fleet"`` elsewhere (Pallas
+    only interprets on a CPU); where gradients are needed ``"fused"`` becomes ``"fleet"``."""
+    if requested not in ENGINES + ("auto", "matrix"):
+        raise ValueError(f"unknown engine {requested!r}; expected auto, matrix, fleet or fused")
+    if requested == "auto":
+        requested = "fused" if jax.default_backend() == "gpu" else "fleet"
+    return "fleet" if differentiable and requested == "fused" else requested
+
+
 def make_episode(params: VehicleParams, policy: FourierPolicy, controlled: tuple[int, ...], task: RecoveryTask,
                  gains: original.PIDGains = original.PIDGains(), unroll: int = 1):
     """Return ``episode(theta, health, target) -> [cost, final_distance, reached, end_time, finite]``

@@ -70,11 +70,14 @@ def search(params, kind: str, name: str, optimiser, iterations: int, repeats: in
         (repeats, dim))
     run = sharded_vmap(lambda k, x: optimiser.run(k, objective, x, iterations, bounds))
     start = time.perf_counter()
-    result = jax.block_until_ready(run(keys, starts))
+    compiled = run.compile(keys, starts)
+    compile_s = time.perf_counter() - start
+    start = time.perf_counter()
+    result = jax.block_until_ready(compiled(keys, starts))
     wall = time.perf_counter() - start
     episodes = jax.jit(jax.vmap(lambda th: recovery.policy_episode(params, BROKEN, policy, th, controlled, task,
                                                                     record=True)))(result.best_x)
-    return policy, result, episodes, wall
+    return policy, result, episodes, wall, compile_s
 
 
 def main(argv=None):
@@ -109,8 +112,8 @@ def main(argv=None):
         for name, (optimiser, iterations) in make_optimisers(dim, evaluations).items():
             if args.optimisers and name not in args.optimisers:
                 continue
-            policy, result, episodes, wall = search(params, kind, name, optimiser, iterations, repeats, args.seed, task,
-                                                  args.engine)
+            policy, result, episodes, wall, compile_s = search(params, kind, name, optimiser, iterations, repeats,
+                                                               args.seed, task, args.engine)
             finite = np.asarray(episodes.finite)
             distance = np.asarray(episodes.final_distance)[finite]
             record = {
@@ -122,6 +125,7 @@ def main(argv=None):
                 "evaluations": int(np.asarray(result.evaluations).max()),
                 "iterations": iterations,
                 "wall_s": wall,
+                "compile_s": compile_s,
                 "diverged_runs": int((~finite).sum()),
                 "engine": choose_engine(args.engine, name == "GD-BPTT"),
             }
@@ -129,20 +133,23 @@ def main(argv=None):
             traces[(kind, name)] = episodes
             progress(f"{kind:8s} {name:8s} D={dim:2d}: success {record['success_rate']:.2f}, final distance "
                      f"{record['final_distance_mean']:.3f} +- {record['final_distance_std']:.3f} m, "
-                     f"{record['evaluations']} evaluations, {wall:.1f} s")
-    summary["figure13_wall_s"] = float(sum(summary["policies"][k][n]["wall_s"] for k in POLICY_KINDS
-                                           for n in PAPER_OPTIMISERS if n in summary["policies"][k]))  # incl. compile
+                     f"{record['evaluations']} evaluations, {wall:.1f} s (+ {compile_s:.1f} s compiling)")
+    figure13 = [summary["policies"][k][n] for k in POLICY_KINDS for n in PAPER_OPTIMISERS if n in summary["policies"][k]]
+    summary["figure13_wall_s"] = float(sum(r["wall_s"] for r in figure13))  # the searches themselves
+    summary["figure13_compile_s"] = float(sum(r["compile_s"] for r in figure13))
     summary["total_wall_s"] = time.perf_counter() - total_start
     write_json(args.out / "summary.json", summary)
     plot(args.out, healthy, broken, traces, task)
     rows = [[k, n, r["parameters"], r["success_rate"], r["final_distance_mean"], r["final_distance_std"],
-             r["evaluations"], f"{r['wall_s']:.1f}"] for k in POLICY_KINDS for n, r in summary["policies"][k].items()]
+             r["evaluations"], f"{r['wall_s']:.1f}", f"{r['compile_s']:.1f}"] for k in POLICY_KINDS for n, r in summary["policies"][k].items()]
     print(f"Fault recovery, right surge thruster broken, 3 m surge target, {repeats} repeats "
           f"(paper: policies reach the target where the original controller does not)\n"
           f"original controller final error: healthy {summary['original_controller']['final_error_healthy_m']:.3f} m, "
           f"broken {summary['original_controller']['final_error_broken_m']:.3f} m\n"
-          + format_table(["policy", "optimiser", "D", "success", "final dist", "std", "evals", "wall s"], rows, "{:.3f}")
-          + f"\nFig. 13 (3 policies x Price/SA/DE x {repeats} repeats): {summary['figure13_wall_s']:.1f} s")
+          + format_table(["policy", "optimiser", "D", "success", "final dist", "std", "evals", "wall s", "compile s"], rows,
+                          "{:.3f}")
+          + f"\nFig. 13 (3 policies x Price/SA/DE x {repeats} repeats): {summary['figure13_wall_s']:.1f} s searching "
+            f"+ {summary['figure13_compile_s']:.1f} s compiling (goal for the whole experiment: < 60 s on one H100)")
     return summary
 
 

@@ -21,24 +21,38 @@ def device_mesh(devices=None) -> Mesh:
 
 
 def sharded_vmap(fn, devices=None):
-    """Like ``jax.jit(jax.vmap(fn))`` but with the batch axis sharded over ``devices`` (default: all)."""
+    """Like ``jax.jit(jax.vmap(fn))`` but with the batch axis sharded over ``devices`` (default: all).
+
+    ``sharded_vmap(fn).compile(*args)`` compiles ahead of time for arguments shaped like ``args`` and
+    returns the compiled callable, so that compilation and running can be timed apart."""
     mesh = device_mesh(devices)
     count = mesh.devices.size
     spec = PartitionSpec("batch")
     batched = jax.jit(jax.shard_map(jax.vmap(fn), mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
     sharding = NamedSharding(mesh, spec)
 
-    def run(*args):
+    def pad(args):
         size = jax.tree.leaves(args)[0].shape[0]
         padded = -(-size // count) * count
 
-        def pad(x):
+        def one(x):
             x = jnp.asarray(x)
             if padded > size:
                 x = jnp.concatenate([x, jnp.repeat(x[-1:], padded - size, axis=0)], axis=0)
             return jax.device_put(x, sharding)
 
-        out = batched(*jax.tree.map(pad, args))
-        return jax.tree.map(lambda y: y[:size], out)
+        return size, jax.tree.map(one, args)
 
+    def with_padding(call):
+        def run(*args):
+            size, padded = pad(args)
+            return jax.tree.map(lambda y: y[:size], call(*padded))
+
+        return run
+
+    def compile(*args):
+        return with_padding(batched.lower(*pad(args)[1]).compile())
+
+    run = with_padding(batched)
+    run.compile = compile
     return run

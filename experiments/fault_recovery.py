@@ -186,7 +186,8 @@ def plot(out, healthy, broken, traces, task):
         axes[row, 0].plot(*task.target_xy, "k*", ms=12)
         axes[row, 0].set_title(f"{kind}-dependent policy: trajectories (x, y) [m]", fontsize=9)
         axes[row, 1].set_title(f"{kind}-dependent policy: velocity profiles (vx, vy) [m/s]", fontsize=9)
-        axes[row, 0].legend(fontsize=7)
+        if axes[row, 0].get_legend_handles_labels()[0]:
+            axes[row, 0].legend(fontsize=7)
     fig.tight_layout()
     save_figure(fig, out / "fig13_policies.png", dpi=90)
     plt.close(fig)

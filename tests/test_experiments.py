@@ -106,7 +106,9 @@ def test_fault_recovery_quick(tmp_path, monkeypatch):
     for r in records.values():
         assert 0.0 <= r["success_rate"] <= 1.0 and r["evaluations"] > 0 and r["diverged_runs"] == 0
         assert math.isfinite(r["final_distance_mean"]) and r["compile_s"] > 0 and r["wall_s"] > 0
-    assert records["GD-BPTT"]["engine"] == "fleet" and records["DE"]["engine"] == "fleet"  # no GPU in CI
+    from vjax.policy.recovery_fleet import choose_engine
+
+    assert records["GD-BPTT"]["engine"] == "fleet" and records["DE"]["engine"] == choose_engine("auto")
 
 
 def test_failure_atlas_quick(tmp_path):

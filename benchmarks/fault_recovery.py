@@ -76,7 +76,7 @@ def main(argv=None):
             start = time.perf_counter()
             jax.block_until_ready(run(keys, starts))
             first = max(first, time.perf_counter() - start)
-            seconds.append(time_call(run, keys, starts, repeats=1, min_seconds=0.0))
+            seconds.append(time_call(run, keys, starts, repeats=2, min_seconds=0.0))
         per_iteration = (seconds[1] - seconds[0]) / (counts[1] - counts[0])
         baseline = baseline or per_iteration
         rows.append([engine, repeats, counts[1], first, seconds[1], 1e3 * per_iteration, baseline / per_iteration])

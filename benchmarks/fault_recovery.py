@@ -37,6 +37,8 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--no-report", action="store_true")
     parser.add_argument("--sizes", type=int, nargs="+", default=None, help="policies per call P")
+    parser.add_argument("--price-iterations", type=int, nargs=2, default=None, metavar=("FEW", "MANY"),
+                        help="the two Modified Price run lengths whose difference gives ms/iteration")
     args = parser.parse_args(argv)
     sizes = args.sizes or ([1, 64, 1024] if args.quick else [1, 64, 1024, 16_384, 131_072])
     params, task = cola2_params(), recovery.RecoveryTask()
@@ -62,7 +64,9 @@ def main(argv=None):
                          "relative difference of the float32 costs from the matrix engine's (same policies).", write=not args.no_report)
     print(text)
 
-    repeats, counts = 50, ((10, 50) if args.quick else (50, 300))
+    repeats, counts = 50, args.price_iterations or ((10, 50) if args.quick else (50, 300))
+    if not 0 < counts[0] < counts[1]:
+        parser.error(f"--price-iterations must be 0 < FEW < MANY, got {counts}")
     rows, baseline = [], None
     bounds = (-jnp.ones(policy.num_parameters), jnp.ones(policy.num_parameters))
     optimiser = ModifiedPrice(population_size=320)

@@ -69,7 +69,7 @@ def main(argv=None):
         parser.error(f"--price-iterations must be 0 < FEW < MANY, got {counts}")
     rows, baseline = [], None
     bounds = (-jnp.ones(policy.num_parameters), jnp.ones(policy.num_parameters))
-    optimiser = ModifiedPrice(population_size=320)
+    optimiser = ModifiedPrice(population_size=40)  # small: the initial population is not what is timed
     keys = jax.random.split(jax.random.key(0), repeats)
     starts = jnp.zeros((repeats, policy.num_parameters))
     for engine in engines():
@@ -88,7 +88,7 @@ def main(argv=None):
                          + (" [quick]" if args.quick else ""),
                          ["engine", "repeats", "iterations", "first call s", "s", "ms/iteration", "vs matrix"], rows,
                          f"first call: the longest first call (compilation included); ms/iteration = the difference of "
-                         f"{counts[1]} and {counts[0]} iterations (so the 320-point initial population drops out). An "
+                         f"{counts[1]} and {counts[0]} iterations (so the 40-point initial population drops out). An "
                          "iteration is one trial episode per repeat (plus a quadratic point after a new best): its "
                          "time is the sequential latency of an episode.",
                          write=not args.no_report)

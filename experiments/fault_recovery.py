@@ -25,6 +25,7 @@ episode evaluations.
 from __future__ import annotations
 
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -58,10 +59,11 @@ def make_optimisers(num_parameters: int, evaluations: int) -> dict:
 
 def search(params, kind: str, name: str, optimiser, iterations: int, repeats: int, seed: int, task,
            engine: str = "auto"):
+    """Run ``repeats`` searches in one call; returns (policy, result, episodes, wall_s, compile_s, engine)."""
+    engine = choose_engine(engine, name == "GD-BPTT")
     controlled = recovery.working_thrusters(BROKEN)
     policy = FourierPolicy(kind=kind, num_outputs=len(controlled))
-    objective = recovery.recovery_objective(params, BROKEN, policy, controlled, task,
-                                            engine=choose_engine(engine, name == "GD-BPTT"))
+    objective = recovery.recovery_objective(params, BROKEN, policy, controlled, task, engine=engine)
     dim = policy.num_parameters
     bounds = (-jnp.ones(dim), jnp.ones(dim))
     keys = jax.random.split(jax.random.key(seed), repeats)
@@ -70,14 +72,21 @@ def search(params, kind: str, name: str, optimiser, iterations: int, repeats: in
         (repeats, dim))
     run = sharded_vmap(lambda k, x: optimiser.run(k, objective, x, iterations, bounds))
     start = time.perf_counter()
-    compiled = run.compile(keys, starts)
+    try:
+        compiled = run.compile(keys, starts)
+    except Exception as error:  # a GPU toolchain whose Pallas/Triton lowering rejects the kernel
+        if engine != "fused":
+            raise
+        warnings.warn(f"the fused (Pallas) engine did not compile ({type(error).__name__}: {str(error)[:300]}); "
+                      "falling back to the fleet engine", stacklevel=2)
+        return search(params, kind, name, optimiser, iterations, repeats, seed, task, "fleet")
     compile_s = time.perf_counter() - start
     start = time.perf_counter()
     result = jax.block_until_ready(compiled(keys, starts))
     wall = time.perf_counter() - start
     episodes = jax.jit(jax.vmap(lambda th: recovery.policy_episode(params, BROKEN, policy, th, controlled, task,
                                                                     record=True)))(result.best_x)
-    return policy, result, episodes, wall, compile_s
+    return policy, result, episodes, wall, compile_s, engine
 
 
 def main(argv=None):
@@ -112,7 +121,7 @@ def main(argv=None):
         for name, (optimiser, iterations) in make_optimisers(dim, evaluations).items():
             if args.optimisers and name not in args.optimisers:
                 continue
-            policy, result, episodes, wall, compile_s = search(params, kind, name, optimiser, iterations, repeats,
+            policy, result, episodes, wall, compile_s, engine = search(params, kind, name, optimiser, iterations, repeats,
                                                                args.seed, task, args.engine)
             finite = np.asarray(episodes.finite)
             distance = np.asarray(episodes.final_distance)[finite]
@@ -127,7 +136,7 @@ def main(argv=None):
                 "wall_s": wall,
                 "compile_s": compile_s,
                 "diverged_runs": int((~finite).sum()),
-                "engine": choose_engine(args.engine, name == "GD-BPTT"),
+                "engine": engine,
             }
             summary["policies"].setdefault(kind, {})[name] = record
             traces[(kind, name)] = episodes

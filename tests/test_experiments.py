@@ -118,3 +118,21 @@ def test_failure_atlas_quick(tmp_path):
     assert reachable.shape == (8,)
     rows = list(csv.DictReader(open(tmp_path / "atlas.csv")))
     assert len(rows) == 8 and all(math.isfinite(float(r["final_distance_m"])) for r in rows)
+
+
+def test_fault_recovery_falls_back_when_the_fused_kernel_does_not_compile(monkeypatch):
+    from experiments import fault_recovery
+    from vjax.auv.params import cola2_params
+    from vjax.optim import DifferentialEvolution
+    from vjax.policy import recovery_fleet
+    from vjax.policy.fault_recovery import RecoveryTask
+
+    def unsupported(*args, **kwargs):
+        raise NotImplementedError("no Triton lowering for this primitive")
+
+    monkeypatch.setattr(recovery_fleet, "elementwise_rollout", unsupported)
+    with pytest.warns(UserWarning, match="falling back to the fleet engine"):
+        *_, wall, compile_s, engine = fault_recovery.search(
+            cola2_params(), "constant", "DE", DifferentialEvolution(population_size=4), 2, 2, 0,
+            RecoveryTask(horizon_s=2.0), engine="fused")
+    assert engine == "fleet" and wall > 0 and compile_s > 0

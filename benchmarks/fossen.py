@@ -40,6 +40,14 @@ def batched_simulation(params, method: str, steps: int, dt: float = 0.05):
     return jax.jit(run)
 
 
+def fleet_inputs(size: int, dtype):
+    """(eta, nu, thrust, command, health) for ``size`` vehicles in the fleet layout: random velocities
+    and commands [N], healthy thrusters."""
+    key = jax.random.key(size)
+    return (jnp.zeros((6, size), dtype), 0.1 * jax.random.normal(key, (6, size), dtype), jnp.zeros((5, size), dtype),
+            40.0 * jax.random.uniform(key, (5, size), dtype, -1.0, 1.0), jnp.ones((5, size), dtype))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
@@ -68,12 +76,8 @@ def main(argv=None):
         for method in ("semi_implicit_euler", "rk4"):
             run = batched_simulation(params, method, steps)
             for size in sizes:
-                key = jax.random.key(size)
-                state = integrators.VehicleState(
-                    eta=jnp.zeros((size, 6), dtype), nu=0.1 * jax.random.normal(key, (size, 6), dtype),
-                    thrust=jnp.zeros((size, 5), dtype))
-                command = 40.0 * jax.random.uniform(key, (size, 5), dtype, -1.0, 1.0)
-                health = jnp.ones((size, 5), dtype)
+                eta, nu, thrust, command, health = (x.T for x in fleet_inputs(size, dtype))  # (N, 6) / (N, 5)
+                state = integrators.VehicleState(eta=eta, nu=nu, thrust=thrust)
                 seconds = time_call(run, state, command, health, repeats=2)
                 rate = size * steps / seconds
                 rows.append([dtype_name, f"vmap {method}", size, steps, seconds, rate, numpy_rate[method],
@@ -81,29 +85,21 @@ def main(argv=None):
         for unroll in ((1,) if args.quick else (1, 5)):
             fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(params, e, v, t, c, h, 0.05, steps, u))
             for size in sizes:
-                key = jax.random.key(size)
-                args_ = (jnp.zeros((6, size), dtype), 0.1 * jax.random.normal(key, (6, size), dtype),
-                         jnp.zeros((5, size), dtype), 40.0 * jax.random.uniform(key, (5, size), dtype, -1.0, 1.0),
-                         jnp.ones((5, size), dtype))
-                seconds = time_call(fleet, *args_, repeats=2)
+                seconds = time_call(fleet, *fleet_inputs(size, dtype), repeats=2)
                 rate = size * steps / seconds
                 rows.append([dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
                              numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
         if jax.default_backend() == "gpu":  # interpret mode elsewhere: correct, not a speed
+            fused = {s: jax.jit(lambda *a, s=s: simulate_fleet_fused(params, *a, 0.05, s, block_size=128))
+                     for s in (steps, 10 * steps)}
             for size in sizes:
-                key = jax.random.key(size)
-                args_ = (jnp.zeros((6, size), dtype), 0.1 * jax.random.normal(key, (6, size), dtype),
-                         jnp.zeros((5, size), dtype), 40.0 * jax.random.uniform(key, (5, size), dtype, -1.0, 1.0),
-                         jnp.ones((5, size), dtype))
+                args_ = fleet_inputs(size, dtype)
                 reference = simulate_fleet(params, *args_, 0.05, steps)
-                got = jax.jit(lambda *a: simulate_fleet_fused(params, *a, 0.05, steps, block_size=128))(*args_)
-                difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(got, reference))
+                difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(fused[steps](*args_), reference))
                 if not difference < (1e-3 if dtype_name == "float32" else 1e-9):
                     raise AssertionError(f"fused kernel differs from the XLA fleet by {difference} at N={size}")
-                for fused_steps in (steps, 10 * steps):
-                    fused = jax.jit(lambda e, v, t, c, h, s=fused_steps: simulate_fleet_fused(
-                        params, e, v, t, c, h, 0.05, s, block_size=128))
-                    seconds = time_call(fused, *args_, repeats=2)
+                for fused_steps, run in fused.items():
+                    seconds = time_call(run, *args_, repeats=2)
                     rate = size * fused_steps / seconds
                     rows.append([dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
                                  numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
@@ -114,7 +110,8 @@ def main(argv=None):
                           "speed-up"], rows,
                          "vmap: jax.vmap of the matrix form (integrators.step) inside a lax.scan; fleet SoA: "
                          "vjax.auv.fleet, the same equations expanded component-wise over (6, N) arrays so that XLA "
-                         "fuses a step; fused Pallas: vjax.auv.fused, all steps of a block of vehicles in one GPU kernel, the state in registers (GPU only). NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
+                         "fuses a step; fused Pallas: vjax.auv.fused, all steps of a block of vehicles in one GPU kernel, the "
+                         "state in registers (GPU only). NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
                          "vehicle-steps/s at N >= 1e5 (naive vmap + scan: about 4e8; the float32 compute limit "
                          "is about 5e10).", write=not args.no_report)
     print(text)

@@ -121,8 +121,8 @@ def main(argv=None):
         for name, (optimiser, iterations) in make_optimisers(dim, evaluations).items():
             if args.optimisers and name not in args.optimisers:
                 continue
-            policy, result, episodes, wall, compile_s, engine = search(params, kind, name, optimiser, iterations, repeats,
-                                                               args.seed, task, args.engine)
+            _, result, episodes, wall, compile_s, engine = search(
+                params, kind, name, optimiser, iterations, repeats, args.seed, task, args.engine)
             finite = np.asarray(episodes.finite)
             distance = np.asarray(episodes.final_distance)[finite]
             record = {
@@ -150,7 +150,8 @@ def main(argv=None):
     write_json(args.out / "summary.json", summary)
     plot(args.out, healthy, broken, traces, task)
     rows = [[k, n, r["parameters"], r["success_rate"], r["final_distance_mean"], r["final_distance_std"],
-             r["evaluations"], f"{r['wall_s']:.1f}", f"{r['compile_s']:.1f}"] for k in POLICY_KINDS for n, r in summary["policies"][k].items()]
+             r["evaluations"], f"{r['wall_s']:.1f}", f"{r['compile_s']:.1f}"]
+            for k in POLICY_KINDS for n, r in summary["policies"][k].items()]
     print(f"Fault recovery, right surge thruster broken, 3 m surge target, {repeats} repeats "
           f"(paper: policies reach the target where the original controller does not)\n"
           f"original controller final error: healthy {summary['original_controller']['final_error_healthy_m']:.3f} m, "

@@ -12,7 +12,6 @@ over many seeds in one vmapped call, and the table reports the success rate (|f 
 
 from __future__ import annotations
 
-
 import jax
 import numpy as np
 

@@ -44,6 +44,18 @@ def _coriolis_times_velocity(mass: np.ndarray, nu):
     return top + bottom
 
 
+def body_to_ned_components(trig, vector) -> list:
+    """R_b^n ``vector`` component-wise (the rotation of :func:`vjax.auv.fossen.rotation_matrix`), with
+    ``trig = (sin phi, cos phi, sin theta, cos theta, sin psi, cos psi)`` and ``vector`` 3 arrays."""
+    sf, cf, st, ct, sp, cp = trig
+    x, y, z = vector
+    return [
+        cp * ct * x + (-sp * cf + cp * st * sf) * y + (sp * sf + cp * cf * st) * z,
+        sp * ct * x + (cp * cf + sf * st * sp) * y + (-cp * sf + st * sp * cf) * z,
+        -st * x + ct * sf * y + ct * cf * z,
+    ]
+
+
 def fleet_constants(params: VehicleParams) -> tuple[VehicleParams, np.ndarray, np.ndarray]:
     """Concrete ``params`` as Python floats (weakly typed: they take the state's dtype, and a Pallas
     kernel can close over them), M_RB and (M_RB + M_A)^-1 as NumPy arrays."""
@@ -77,13 +89,8 @@ def make_component_step(params: VehicleParams, dt: float):
                  - restoring[i] for i in range(6)]
         acceleration = _matvec(inverse, total)
         v = [v[i] + dt * acceleration[i] for i in range(6)]
-        sp, cp = jnp.sin(e[5]), jnp.cos(e[5])
         tt = st / ct
-        linear = [
-            cp * ct * v[0] + (-sp * cf + cp * st * sf) * v[1] + (sp * sf + cp * cf * st) * v[2],
-            sp * ct * v[0] + (cp * cf + sf * st * sp) * v[1] + (-cp * sf + st * sp * cf) * v[2],
-            -st * v[0] + ct * sf * v[1] + ct * cf * v[2],
-        ]
+        linear = body_to_ned_components((sf, cf, st, ct, jnp.sin(e[5]), jnp.cos(e[5])), v[:3])
         angular = [v[3] + sf * tt * v[4] + cf * tt * v[5], cf * v[4] - sf * v[5], (sf * v[4] + cf * v[5]) / ct]
         e = [e[i] + dt * d for i, d in enumerate(linear + angular)]
         delivered = [health[i] * jnp.clip(command[i], p.thrust_min_n[i], p.thrust_max_n[i]) for i in range(5)]

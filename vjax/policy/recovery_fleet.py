@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vjax.auv import controller as original
-from vjax.auv.fleet import fleet_constants, make_component_step
+from vjax.auv.fleet import body_to_ned_components, fleet_constants, make_component_step
 from vjax.auv.fused import elementwise_rollout
 from vjax.auv.params import VehicleParams
 from vjax.policy.fault_recovery import HORIZONTAL_THRUSTERS, EpisodeResult, RecoveryTask
@@ -34,12 +34,9 @@ _STATE = 6 + 6 + 5 + 4  # eta, nu, thrust, PID integral
 
 
 def _ned_velocity(eta, nu):
-    """The first two rows of R(eta) nu[:3]: (north, east) velocity [m/s]."""
-    sf, cf, st, ct, sp, cp = (jnp.sin(eta[3]), jnp.cos(eta[3]), jnp.sin(eta[4]), jnp.cos(eta[4]), jnp.sin(eta[5]),
-                              jnp.cos(eta[5]))
-    u, v, w = nu[0], nu[1], nu[2]
-    return [cp * ct * u + (-sp * cf + cp * st * sf) * v + (sp * sf + cp * cf * st) * w,
-            sp * ct * u + (cp * cf + sf * st * sp) * v + (-cp * sf + st * sp * cf) * w]
+    """The (north, east) velocity [m/s]: the first two rows of R(eta) nu[:3]."""
+    trig = [f(angle) for angle in eta[3:6] for f in (jnp.sin, jnp.cos)]
+    return body_to_ned_components(trig, nu[:3])[:2]
 
 
 def choose_engine(requested: str = "auto", differentiable: bool = False) -> str:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import traceback
 
 import jax
 import jax.numpy as jnp
@@ -43,12 +44,17 @@ def main(argv=None):
     sizes = args.sizes or ([1, 64, 1024] if args.quick else [1, 64, 1024, 16_384, 131_072])
     params, task = cola2_params(), recovery.RecoveryTask()
     policy = FourierPolicy(kind="state", num_outputs=2)
-    rows, baseline, reference = [], {}, {}
+    rows, baseline, reference, failures = [], {}, {}, set()
     for size in sizes:
         thetas = 0.3 * jax.random.normal(jax.random.key(size), (size, policy.num_parameters))
         for engine in engines():
             objective = jax.jit(recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine))
-            costs = objective(thetas)
+            try:
+                costs = objective(thetas)
+            except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel: report it
+                traceback.print_exc()
+                failures.add(f"{engine} failed: {type(error).__name__}: {str(error)[:300]}")
+                continue
             reference.setdefault(size, costs)
             difference = float(jnp.max(jnp.abs(costs - reference[size]) / jnp.abs(reference[size])))
             seconds = time_call(objective, thetas, repeats=2, min_seconds=0.1)
@@ -61,7 +67,8 @@ def main(argv=None):
                          rows,
                          "matrix: vmap of the matrix-form episode (reference); fleet: component form in XLA; "
                          "fused: the whole episode in one Pallas kernel (GPU only). cost rel. diff: the largest "
-                         "relative difference of the float32 costs from the matrix engine's (same policies).", write=not args.no_report)
+                         "relative difference of the float32 costs from the matrix engine's (same policies)."
+                         + "".join(f" {f}" for f in sorted(failures)), write=not args.no_report)
     print(text)
 
     repeats, counts = 50, args.price_iterations or ((10, 50) if args.quick else (50, 300))
@@ -73,6 +80,8 @@ def main(argv=None):
     keys = jax.random.split(jax.random.key(0), repeats)
     starts = jnp.zeros((repeats, policy.num_parameters))
     for engine in engines():
+        if any(f.startswith(engine + " ") for f in failures):
+            continue
         objective = recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine)
         seconds, first = [], 0.0
         for iterations in counts:

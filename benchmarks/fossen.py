@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import traceback
 
 import jax
 import jax.numpy as jnp
@@ -57,7 +58,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     sizes = args.sizes or ([1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000, 1_000_000])
     steps = 100
-    rows = []
+    rows, failures = [], []
     numpy_rate = {}
     p_np = numpy_vehicle_params(cola2_params(jnp.float64))
     for method in ("semi_implicit_euler", "rk4"):
@@ -90,19 +91,23 @@ def main(argv=None):
                 rows.append([dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
                              numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
         if jax.default_backend() == "gpu":  # interpret mode elsewhere: correct, not a speed
-            fused = {s: jax.jit(lambda *a, s=s: simulate_fleet_fused(params, *a, 0.05, s, block_size=128))
-                     for s in (steps, 10 * steps)}
-            for size in sizes:
-                args_ = fleet_inputs(size, dtype)
-                reference = simulate_fleet(params, *args_, 0.05, steps)
-                difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(fused[steps](*args_), reference))
-                if not difference < (1e-3 if dtype_name == "float32" else 1e-9):
-                    raise AssertionError(f"fused kernel differs from the XLA fleet by {difference} at N={size}")
-                for fused_steps, run in fused.items():
-                    seconds = time_call(run, *args_, repeats=2)
-                    rate = size * fused_steps / seconds
-                    rows.append([dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
-                                 numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
+            try:
+                fused = {s: jax.jit(lambda *a, s=s: simulate_fleet_fused(params, *a, 0.05, s, block_size=128))
+                         for s in (steps, 10 * steps)}
+                for size in sizes:
+                    args_ = fleet_inputs(size, dtype)
+                    reference = simulate_fleet(params, *args_, 0.05, steps)
+                    difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(fused[steps](*args_), reference))
+                    if not difference < (1e-3 if dtype_name == "float32" else 1e-9):
+                        raise AssertionError(f"fused kernel differs from the XLA fleet by {difference} at N={size}")
+                    for fused_steps, run in fused.items():
+                        seconds = time_call(run, *args_, repeats=2)
+                        rate = size * fused_steps / seconds
+                        rows.append([dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
+                                     numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
+            except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel: report it
+                traceback.print_exc()
+                failures.append(f"fused Pallas ({dtype_name}) failed: {type(error).__name__}: {str(error)[:300]}")
         jax.config.update("jax_enable_x64", False)
     text = append_report("fossen: vehicle-steps per second (Girona 500, 6 DoF + 5 thruster lags)"
                          + (" [quick]" if args.quick else ""),
@@ -113,7 +118,7 @@ def main(argv=None):
                          "fuses a step; fused Pallas: vjax.auv.fused, all steps of a block of vehicles in one GPU kernel, the "
                          "state in registers (GPU only). NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
                          "vehicle-steps/s at N >= 1e5 (naive vmap + scan: about 4e8; the float32 compute limit "
-                         "is about 5e10).", write=not args.no_report)
+                         "is about 5e10)." + "".join(f" {f}" for f in failures), write=not args.no_report)
     print(text)
 
 

@@ -116,3 +116,18 @@ def test_fleet_episode_bad_input(params):
         elementwise_rollout(lambda x: x, [jnp.zeros(4)], 1, block_size=12)
     with pytest.raises(ValueError, match="1-D arrays of one length"):
         elementwise_rollout(lambda x: x, [jnp.zeros(4), jnp.zeros(5)], 2)
+
+
+def test_kernels_lower_to_triton_for_a_gpu(params):
+    """Without a GPU, lower both kernels for CUDA (not interpreted): Pallas's Triton lowering must
+    accept them and emit one Triton custom call. Catches API or lowering errors CI cannot run."""
+    eta, nu, thrust = jnp.zeros((6, 40)), jnp.zeros((6, 40)), jnp.zeros((5, 40))
+    command, health = jnp.ones((5, 40)), jnp.ones((5, 40))
+    rollout = jax.jit(lambda *a: simulate_fleet_fused(params, *a, 0.05, 10, interpret=False))
+    policy = FourierPolicy(kind="state", num_outputs=2)
+    episodes = jax.jit(lambda th: fleet_episodes(params, jnp.array(BROKEN), policy, th, (0, 4),
+                                                 recovery.RecoveryTask(), engine="fused", interpret=False))
+    for function, args in ((rollout, (eta, nu, thrust, command, health)),
+                           (episodes, (jnp.zeros((8, policy.num_parameters)),))):
+        text = function.trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+        assert text.count("custom_call @__gpu$xla.gpu.triton") == 1

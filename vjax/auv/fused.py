@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as pallas_triton
 
 from vjax.auv.fleet import make_component_step
 from vjax.auv.params import VehicleParams
@@ -68,7 +69,7 @@ def elementwise_rollout(body: Callable[[list], list], inputs: Sequence[jax.Array
     spec = pl.BlockSpec((block,), lambda i: (i,))
     kwargs = {}
     if not interpret:
-        kwargs["compiler_params"] = pl.triton.CompilerParams(num_warps=max(1, min(4, block // 32)), num_stages=1)
+        kwargs["compiler_params"] = pallas_triton.CompilerParams(num_warps=max(1, min(4, block // 32)), num_stages=1)
     outputs = pl.pallas_call(
         kernel,
         out_shape=[jax.ShapeDtypeStruct((padded,), dtype)] * num_outputs,

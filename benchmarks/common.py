@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime
 import os
 import platform
+import sys
 import time
 
 import jax
@@ -34,6 +35,13 @@ def time_call(fn, *args, repeats: int = 3, min_seconds: float = 0.2):
                 break
         best = min(best, elapsed / count)
     return best
+
+
+def add_row(rows: list, row: list) -> None:
+    """Append ``row`` to ``rows`` and print it at once (to stderr), so that a run cut off by a time
+    limit still shows what it had measured."""
+    rows.append(row)
+    print("  ".join(f"{x:.4g}" if isinstance(x, float) else str(x) for x in row), file=sys.stderr, flush=True)
 
 
 def append_report(title: str, header, rows, notes: str = "", write: bool = True) -> str:

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import append_report, time_call
+from benchmarks.common import add_row, append_report, time_call
 from benchmarks.numpy_baselines import dmp_fit_numpy, dmp_rollout_numpy
 from vjax.data.demonstrations import valve_reaching_demonstrations
 from vjax.dmp import DMPConfig, RolloutConfig, fit_from_arrays, fit_many, initial_state, prepare_demonstrations, rollout
@@ -56,7 +56,7 @@ def main(argv=None):
             start = time.perf_counter()
             jax.block_until_ready(compiled(batch))
             seconds = time.perf_counter() - start
-        rows.append([size, seconds, size / seconds, numpy_fit_s * size, 1 / numpy_fit_s, numpy_fit_s * size / seconds])
+        add_row(rows, [size, seconds, size / seconds, numpy_fit_s * size, 1 / numpy_fit_s, numpy_fit_s * size / seconds])
     text = append_report("dmp: fits per second (8 DoF, K = 20, 3 demos x 200 samples, consistent)"
                          + (" [quick]" if args.quick else ""),
                          ["skills", "vjax s", "vjax fits/s", "numpy s (est.)", "numpy fits/s", "speed-up"], rows,
@@ -82,7 +82,7 @@ def main(argv=None):
         dmp_rollout_numpy(m.time_centres, m.time_width, m.attractors, m.stiffness, m.damping, float(m.alpha),
                           float(m.duration), starts[:numpy_size], steps, 0.01)
         numpy_s = (time.perf_counter() - start) * size / numpy_size
-        rows.append([size, steps, seconds, size / seconds, size * steps / seconds, numpy_s, size / numpy_s,
+        add_row(rows, [size, steps, seconds, size / seconds, size * steps / seconds, numpy_s, size / numpy_s,
                      numpy_s / seconds])
     text = append_report("dmp: 8-DoF rollouts of 1,000 steps per second (K = 20)" + (" [quick]" if args.quick else ""),
                          ["rollouts", "steps", "vjax s", "rollouts/s", "steps/s", "numpy s", "numpy rollouts/s",

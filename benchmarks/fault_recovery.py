@@ -19,7 +19,7 @@ import traceback
 import jax
 import jax.numpy as jnp
 
-from benchmarks.common import append_report, time_call
+from benchmarks.common import add_row, append_report, time_call
 from vjax.auv.params import cola2_params
 from vjax.optim import ModifiedPrice
 from vjax.policy import fault_recovery as recovery
@@ -59,7 +59,7 @@ def main(argv=None):
             difference = float(jnp.max(jnp.abs(costs - reference[size]) / jnp.abs(reference[size])))
             seconds = time_call(objective, thetas, repeats=2, min_seconds=0.1)
             baseline.setdefault(size, seconds)
-            rows.append([engine, size, task.num_steps, seconds, size / seconds, size * task.num_steps / seconds,
+            add_row(rows, [engine, size, task.num_steps, seconds, size / seconds, size * task.num_steps / seconds,
                          baseline[size] / seconds, difference])
     text = append_report("fault_recovery: eq. 8 episodes (600 steps, state policy, right surge broken)"
                          + (" [quick]" if args.quick else ""),
@@ -92,7 +92,7 @@ def main(argv=None):
             seconds.append(time_call(run, keys, starts, repeats=2, min_seconds=0.0))
         per_iteration = (seconds[1] - seconds[0]) / (counts[1] - counts[0])
         baseline = baseline or per_iteration
-        rows.append([engine, repeats, counts[1], first, seconds[1], 1e3 * per_iteration, baseline / per_iteration])
+        add_row(rows, [engine, repeats, counts[1], first, seconds[1], 1e3 * per_iteration, baseline / per_iteration])
     text = append_report("fault_recovery: Modified Price, 50 repeats in one vmapped call (state policy)"
                          + (" [quick]" if args.quick else ""),
                          ["engine", "repeats", "iterations", "first call s", "s", "ms/iteration", "vs matrix"], rows,

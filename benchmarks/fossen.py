@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import append_report, time_call
+from benchmarks.common import add_row, append_report, time_call
 from benchmarks.numpy_baselines import fossen_step_numpy, numpy_vehicle_params
 from vjax.auv import fossen, integrators
 from vjax.auv.fleet import simulate_fleet
@@ -81,14 +81,14 @@ def main(argv=None):
                 state = integrators.VehicleState(eta=eta, nu=nu, thrust=thrust)
                 seconds = time_call(run, state, command, health, repeats=2)
                 rate = size * steps / seconds
-                rows.append([dtype_name, f"vmap {method}", size, steps, seconds, rate, numpy_rate[method],
+                add_row(rows, [dtype_name, f"vmap {method}", size, steps, seconds, rate, numpy_rate[method],
                              rate / numpy_rate[method]])
         for unroll in ((1,) if args.quick else (1, 5)):
             fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(params, e, v, t, c, h, 0.05, steps, u))
             for size in sizes:
                 seconds = time_call(fleet, *fleet_inputs(size, dtype), repeats=2)
                 rate = size * steps / seconds
-                rows.append([dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
+                add_row(rows, [dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
                              numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
         if jax.default_backend() == "gpu":  # interpret mode elsewhere: correct, not a speed
             try:
@@ -103,7 +103,7 @@ def main(argv=None):
                     for fused_steps, run in fused.items():
                         seconds = time_call(run, *args_, repeats=2)
                         rate = size * fused_steps / seconds
-                        rows.append([dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
+                        add_row(rows, [dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
                                      numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
             except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel: report it
                 traceback.print_exc()

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import append_report, time_call
+from benchmarks.common import add_row, append_report, time_call
 from benchmarks.numpy_baselines import tuning_objective_numpy
 from vjax import apprenticeship, tutor
 from vjax.fuzzy import RFDM2_RULES, rfdm2_untuned, to_vector
@@ -52,7 +52,7 @@ def main(argv=None):
             numpy_s = time.perf_counter() - start
         else:
             numpy_s = float("nan")
-        rows.append([size, num_samples, jax_s, size / jax_s, numpy_s, size / numpy_s if numpy_s == numpy_s else "-",
+        add_row(rows, [size, num_samples, jax_s, size / jax_s, numpy_s, size / numpy_s if numpy_s == numpy_s else "-",
                      numpy_s / jax_s if numpy_s == numpy_s else "-"])
     text = append_report(
         "fuzzy_tuning: objective evaluations per second (RFDM-2, eq. 4)" + (" [quick]" if args.quick else ""),

@@ -17,7 +17,9 @@ working horizontal thrusters; optimisers: Modified Price's, simulated annealing 
 evolution (the chapter's three), CMA-ES, and gradient descent (Adam) through the differentiable
 dynamics (backpropagation through time), each repeated over seeds in one vmapped call sharded over
 the local devices (the chapter repeats each 50 times). Every optimiser gets about the same number of
-episode evaluations.
+episode evaluations. Each finished run is stored at once under ``--out``/parts (its best policies,
+times and engine); a rerun with the same settings on the same device reuses it and replays the
+episodes, so an interrupted experiment resumes where it stopped.
 
     python -m experiments.fault_recovery --quick
 """
@@ -31,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, format_table
+from experiments.common import Progress, base_parser, format_table, resumable
 from vjax.auv.params import THRUSTER_NAMES, cola2_params
 from vjax.io import save_figure, write_json
 from vjax.optim import CMAES, DifferentialEvolution, GradientDescent, ModifiedPrice, SimulatedAnnealing
@@ -84,9 +86,15 @@ def search(params, kind: str, name: str, optimiser, iterations: int, repeats: in
     start = time.perf_counter()
     result = jax.block_until_ready(compiled(keys, starts))
     wall = time.perf_counter() - start
-    episodes = jax.jit(jax.vmap(lambda th: recovery.policy_episode(params, BROKEN, policy, th, controlled, task,
-                                                                    record=True)))(result.best_x)
-    return policy, result, episodes, wall, compile_s, engine
+    return policy, result, best_episodes(params, kind, result.best_x, task), wall, compile_s, engine
+
+
+def best_episodes(params, kind: str, best_x, task):
+    """Recorded episodes (trajectories included) of the policies ``best_x (R, D)`` of one kind."""
+    controlled = recovery.working_thrusters(BROKEN)
+    policy = FourierPolicy(kind=kind, num_outputs=len(controlled))
+    return jax.jit(jax.vmap(lambda th: recovery.policy_episode(params, BROKEN, policy, th, controlled, task,
+                                                               record=True)))(jnp.asarray(best_x))
 
 
 def main(argv=None):
@@ -121,8 +129,23 @@ def main(argv=None):
         for name, (optimiser, iterations) in make_optimisers(dim, evaluations).items():
             if args.optimisers and name not in args.optimisers:
                 continue
-            _, result, episodes, wall, compile_s, engine = search(
-                params, kind, name, optimiser, iterations, repeats, args.seed, task, args.engine)
+            fresh = {}
+
+            def run_search(kind=kind, name=name, optimiser=optimiser, iterations=iterations):
+                _, result, fresh["episodes"], wall, compile_s, engine = search(
+                    params, kind, name, optimiser, iterations, repeats, args.seed, task, args.engine)
+                return {"best_x": np.asarray(result.best_x).tolist(), "best_value": np.asarray(result.best_value).tolist(),
+                        "evaluations": int(np.asarray(result.evaluations).max()), "wall_s": wall,
+                        "compile_s": compile_s, "engine": engine}
+
+            # each run is stored under OUT/parts as soon as it ends: an interrupted experiment resumes there
+            part = resumable(args.out, f"run_{kind}_{name}",
+                             {"kind": kind, "optimiser": name, "iterations": iterations, "repeats": repeats,
+                              "seed": args.seed, "engine": choose_engine(args.engine, name == "GD-BPTT"),
+                              "device": jax.devices()[0].device_kind, "task": repr(task)}, run_search, progress)
+            episodes = fresh["episodes"] if "episodes" in fresh else best_episodes(params, kind, part["best_x"], task)
+            wall, compile_s, engine = part["wall_s"], part["compile_s"], part["engine"]
+            best_value = np.asarray(part["best_value"], dtype=float)
             finite = np.asarray(episodes.finite)
             distance = np.asarray(episodes.final_distance)[finite]
             record = {
@@ -130,8 +153,8 @@ def main(argv=None):
                 "success_rate": float(np.mean(np.where(finite, np.asarray(episodes.final_distance) < task.stop_radius_m + 1e-6, False))),
                 "final_distance_mean": float(distance.mean()) if distance.size else None,
                 "final_distance_std": float(distance.std()) if distance.size else None,
-                "cost_mean": float(np.asarray(result.best_value)[finite].mean()) if finite.any() else None,
-                "evaluations": int(np.asarray(result.evaluations).max()),
+                "cost_mean": float(best_value[finite].mean()) if finite.any() else None,
+                "evaluations": part["evaluations"],
                 "iterations": iterations,
                 "wall_s": wall,
                 "compile_s": compile_s,

@@ -111,6 +111,24 @@ def test_fault_recovery_quick(tmp_path, monkeypatch):
     assert records["GD-BPTT"]["engine"] == "fleet" and records["DE"]["engine"] == choose_engine("auto")
 
 
+def test_fault_recovery_resumes_finished_runs(tmp_path, monkeypatch):
+    from experiments import fault_recovery
+
+    monkeypatch.setattr(fault_recovery, "POLICY_KINDS", ("constant",))
+    argv = ["--quick", "--repeats", "2", "--optimisers", "DE", "--out", str(tmp_path)]
+    first = fault_recovery.main(argv)
+    assert (tmp_path / "parts" / "run_constant_DE.json").exists()
+
+    def no_search(*args, **kwargs):
+        raise AssertionError("a finished run was searched again")
+
+    monkeypatch.setattr(fault_recovery, "search", no_search)
+    second = fault_recovery.main(argv)  # from the stored part; the episodes are replayed from best_x
+    assert second["policies"] == first["policies"]
+    with pytest.raises(AssertionError, match="searched again"):  # another seed is another run
+        fault_recovery.main([*argv[:-2], "--seed", "1", "--out", str(tmp_path)])
+
+
 def test_failure_atlas_quick(tmp_path):
     from experiments import failure_atlas
 

@@ -7,10 +7,11 @@ import os
 import platform
 import sys
 import time
+import traceback
 
 import jax
 
-from experiments.common import format_table
+from experiments.common import error_summary, format_table
 
 DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "benchmarks.md")
 
@@ -42,6 +43,13 @@ def add_row(rows: list, row: list) -> None:
     limit still shows what it had measured."""
     rows.append(row)
     print("  ".join(f"{x:.4g}" if isinstance(x, float) else str(x) for x in row), file=sys.stderr, flush=True)
+
+
+def report_failure(failures: dict, key: str, error: BaseException) -> None:
+    """Print the traceback of a variant that failed (a Pallas kernel a toolchain rejects, say) and
+    record ``failures[key]`` for the report's notes, instead of ending the benchmark."""
+    traceback.print_exc()
+    failures[key] = f"{key} failed: {error_summary(error)}."
 
 
 def append_report(title: str, header, rows, notes: str = "", write: bool = True) -> str:

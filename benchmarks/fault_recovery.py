@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import argparse
 import time
-import traceback
 
 import jax
 import jax.numpy as jnp
 
-from benchmarks.common import add_row, append_report, time_call
+from benchmarks.common import add_row, append_report, report_failure, time_call
 from vjax.auv.params import cola2_params
 from vjax.optim import ModifiedPrice
 from vjax.policy import fault_recovery as recovery
@@ -44,16 +43,17 @@ def main(argv=None):
     sizes = args.sizes or ([1, 64, 1024] if args.quick else [1, 64, 1024, 16_384, 131_072])
     params, task = cola2_params(), recovery.RecoveryTask()
     policy = FourierPolicy(kind="state", num_outputs=2)
-    rows, baseline, reference, failures = [], {}, {}, set()
+    rows, baseline, reference, failures = [], {}, {}, {}
     for size in sizes:
         thetas = 0.3 * jax.random.normal(jax.random.key(size), (size, policy.num_parameters))
         for engine in engines():
+            if engine in failures:
+                continue
             objective = jax.jit(recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine))
             try:
                 costs = objective(thetas)
-            except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel: report it
-                traceback.print_exc()
-                failures.add(f"{engine} failed: {type(error).__name__}: {str(error)[:300]}")
+            except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel
+                report_failure(failures, engine, error)
                 continue
             reference.setdefault(size, costs)
             difference = float(jnp.max(jnp.abs(costs - reference[size]) / jnp.abs(reference[size])))
@@ -68,7 +68,7 @@ def main(argv=None):
                          "matrix: vmap of the matrix-form episode (reference); fleet: component form in XLA; "
                          "fused: the whole episode in one Pallas kernel (GPU only). cost rel. diff: the largest "
                          "relative difference of the float32 costs from the matrix engine's (same policies)."
-                         + "".join(f" {f}" for f in sorted(failures)), write=not args.no_report)
+                         + "".join(f" {f}" for f in failures.values()), write=not args.no_report)
     print(text)
 
     repeats, counts = 50, args.price_iterations or ((10, 50) if args.quick else (50, 300))
@@ -80,7 +80,7 @@ def main(argv=None):
     keys = jax.random.split(jax.random.key(0), repeats)
     starts = jnp.zeros((repeats, policy.num_parameters))
     for engine in engines():
-        if any(f.startswith(engine + " ") for f in failures):
+        if engine in failures:
             continue
         objective = recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine)
         seconds, first = [], 0.0

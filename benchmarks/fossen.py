@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import argparse
 import time
-import traceback
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import add_row, append_report, time_call
+from benchmarks.common import add_row, append_report, report_failure, time_call
 from benchmarks.numpy_baselines import fossen_step_numpy, numpy_vehicle_params
 from vjax.auv import fossen, integrators
 from vjax.auv.fleet import simulate_fleet
@@ -58,7 +57,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     sizes = args.sizes or ([1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000, 1_000_000])
     steps = 100
-    rows, failures = [], []
+    rows, failures = [], {}
     numpy_rate = {}
     p_np = numpy_vehicle_params(cola2_params(jnp.float64))
     for method in ("semi_implicit_euler", "rk4"):
@@ -105,9 +104,8 @@ def main(argv=None):
                         rate = size * fused_steps / seconds
                         add_row(rows, [dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
                                      numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
-            except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel: report it
-                traceback.print_exc()
-                failures.append(f"fused Pallas ({dtype_name}) failed: {type(error).__name__}: {str(error)[:300]}")
+            except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel
+                report_failure(failures, f"fused Pallas ({dtype_name})", error)
         jax.config.update("jax_enable_x64", False)
     text = append_report("fossen: vehicle-steps per second (Girona 500, 6 DoF + 5 thruster lags)"
                          + (" [quick]" if args.quick else ""),
@@ -118,7 +116,7 @@ def main(argv=None):
                          "fuses a step; fused Pallas: vjax.auv.fused, all steps of a block of vehicles in one GPU kernel, the "
                          "state in registers (GPU only). NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
                          "vehicle-steps/s at N >= 1e5 (naive vmap + scan: about 4e8; the float32 compute limit "
-                         "is about 5e10)." + "".join(f" {f}" for f in failures), write=not args.no_report)
+                         "is about 5e10)." + "".join(f" {f}" for f in failures.values()), write=not args.no_report)
     print(text)
 
 

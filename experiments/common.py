@@ -55,6 +55,11 @@ def resumable(out: Path, name: str, config: dict, compute, progress: Progress | 
     return result
 
 
+def error_summary(error: BaseException, limit: int = 300) -> str:
+    """``"TypeName: message"``, the message cut to ``limit`` characters (for warnings and report notes)."""
+    return f"{type(error).__name__}: {str(error)[:limit]}"
+
+
 def format_table(header, rows, float_format: str = "{:.4f}") -> str:
     """A plain-text table (numbers formatted with ``float_format``)."""
     cells = [[float_format.format(c) if isinstance(c, float) else str(c) for c in row] for row in rows]

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, format_table, resumable
+from experiments.common import Progress, base_parser, error_summary, format_table, resumable
 from vjax.auv.params import THRUSTER_NAMES, cola2_params
 from vjax.io import save_figure, write_json
 from vjax.optim import CMAES, DifferentialEvolution, GradientDescent, ModifiedPrice, SimulatedAnnealing
@@ -61,7 +61,7 @@ def make_optimisers(num_parameters: int, evaluations: int) -> dict:
 
 def search(params, kind: str, name: str, optimiser, iterations: int, repeats: int, seed: int, task,
            engine: str = "auto"):
-    """Run ``repeats`` searches in one call; returns (policy, result, episodes, wall_s, compile_s, engine)."""
+    """Run ``repeats`` searches in one call; returns (result, wall_s, compile_s, engine)."""
     engine = choose_engine(engine, name == "GD-BPTT")
     controlled = recovery.working_thrusters(BROKEN)
     policy = FourierPolicy(kind=kind, num_outputs=len(controlled))
@@ -79,14 +79,14 @@ def search(params, kind: str, name: str, optimiser, iterations: int, repeats: in
     except Exception as error:  # a GPU toolchain whose Pallas/Triton lowering rejects the kernel
         if engine != "fused":
             raise
-        warnings.warn(f"the fused (Pallas) engine did not compile ({type(error).__name__}: {str(error)[:300]}); "
+        warnings.warn(f"the fused (Pallas) engine did not compile ({error_summary(error)}); "
                       "falling back to the fleet engine", stacklevel=2)
         return search(params, kind, name, optimiser, iterations, repeats, seed, task, "fleet")
     compile_s = time.perf_counter() - start
     start = time.perf_counter()
     result = jax.block_until_ready(compiled(keys, starts))
     wall = time.perf_counter() - start
-    return policy, result, best_episodes(params, kind, result.best_x, task), wall, compile_s, engine
+    return result, wall, compile_s, engine
 
 
 def best_episodes(params, kind: str, best_x, task):
@@ -129,10 +129,8 @@ def main(argv=None):
         for name, (optimiser, iterations) in make_optimisers(dim, evaluations).items():
             if args.optimisers and name not in args.optimisers:
                 continue
-            fresh = {}
-
             def run_search(kind=kind, name=name, optimiser=optimiser, iterations=iterations):
-                _, result, fresh["episodes"], wall, compile_s, engine = search(
+                result, wall, compile_s, engine = search(
                     params, kind, name, optimiser, iterations, repeats, args.seed, task, args.engine)
                 return {"best_x": np.asarray(result.best_x).tolist(), "best_value": np.asarray(result.best_value).tolist(),
                         "evaluations": int(np.asarray(result.evaluations).max()), "wall_s": wall,
@@ -143,7 +141,7 @@ def main(argv=None):
                              {"kind": kind, "optimiser": name, "iterations": iterations, "repeats": repeats,
                               "seed": args.seed, "engine": choose_engine(args.engine, name == "GD-BPTT"),
                               "device": jax.devices()[0].device_kind, "task": repr(task)}, run_search, progress)
-            episodes = fresh["episodes"] if "episodes" in fresh else best_episodes(params, kind, part["best_x"], task)
+            episodes = best_episodes(params, kind, part["best_x"], task)  # fresh or resumed alike
             wall, compile_s, engine = part["wall_s"], part["compile_s"], part["engine"]
             best_value = np.asarray(part["best_value"], dtype=float)
             finite = np.asarray(episodes.finite)

@@ -48,12 +48,65 @@ def fleet_inputs(size: int, dtype):
             40.0 * jax.random.uniform(key, (5, size), dtype, -1.0, 1.0), jnp.ones((5, size), dtype))
 
 
+VARIANTS = ("fused", "fleet", "vmap")
+
+
+def measure_vmap(rows, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
+    """jax.vmap of the matrix form inside a lax.scan, both integrators."""
+    dtype = params.mass_kg.dtype
+    for method in ("semi_implicit_euler", "rk4"):
+        run = batched_simulation(params, method, steps)
+        for size in sizes:
+            eta, nu, thrust, command, health = (x.T for x in fleet_inputs(size, dtype))  # (N, 6) / (N, 5)
+            state = integrators.VehicleState(eta=eta, nu=nu, thrust=thrust)
+            seconds = time_call(run, state, command, health, repeats=2)
+            rate = size * steps / seconds
+            add_row(rows, [dtype_name, f"vmap {method}", size, steps, seconds, rate, numpy_rate[method],
+                         rate / numpy_rate[method]])
+
+
+def measure_fleet(rows, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
+    """The component-wise (structure-of-arrays) fleet step in a lax.scan, semi-implicit Euler."""
+    for unroll in ((1,) if quick else (1, 5)):
+        fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(params, e, v, t, c, h, 0.05, steps, u))
+        for size in sizes:
+            seconds = time_call(fleet, *fleet_inputs(size, params.mass_kg.dtype), repeats=2)
+            rate = size * steps / seconds
+            add_row(rows, [dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
+                         numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
+
+
+def measure_fused(rows, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
+    """All steps of a block of vehicles in one Pallas kernel (GPU only: interpret mode elsewhere is
+    correct, not a speed), checked against the XLA fleet first."""
+    if jax.default_backend() != "gpu":
+        return
+    try:
+        fused = {s: jax.jit(lambda *a, s=s: simulate_fleet_fused(params, *a, 0.05, s, block_size=128))
+                 for s in (steps, 10 * steps)}
+        for size in sizes:
+            args = fleet_inputs(size, params.mass_kg.dtype)
+            reference = simulate_fleet(params, *args, 0.05, steps)
+            difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(fused[steps](*args), reference))
+            if not difference < (1e-3 if dtype_name == "float32" else 1e-9):
+                raise AssertionError(f"fused kernel differs from the XLA fleet by {difference} at N={size}")
+            for fused_steps, run in fused.items():
+                seconds = time_call(run, *args, repeats=2)
+                rate = size * fused_steps / seconds
+                add_row(rows, [dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
+                             numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
+    except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel
+        report_failure(failures, f"fused Pallas ({dtype_name})", error)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--no-report", action="store_true")
     parser.add_argument("--sizes", type=int, nargs="+", default=None, help="fleet sizes N (default 1 ... 1e6)")
     parser.add_argument("--dtypes", nargs="+", default=("float32", "float64"), choices=("float32", "float64"))
+    parser.add_argument("--variants", nargs="+", default=VARIANTS, choices=VARIANTS,
+                        help="engines to time, in this order (fused runs on a GPU only)")
     args = parser.parse_args(argv)
     sizes = args.sizes or ([1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000, 1_000_000])
     steps = 100
@@ -73,39 +126,9 @@ def main(argv=None):
             jax.config.update("jax_enable_x64", True)
         dtype = jnp.float32 if dtype_name == "float32" else jnp.float64
         params = cola2_params(dtype)
-        for method in ("semi_implicit_euler", "rk4"):
-            run = batched_simulation(params, method, steps)
-            for size in sizes:
-                eta, nu, thrust, command, health = (x.T for x in fleet_inputs(size, dtype))  # (N, 6) / (N, 5)
-                state = integrators.VehicleState(eta=eta, nu=nu, thrust=thrust)
-                seconds = time_call(run, state, command, health, repeats=2)
-                rate = size * steps / seconds
-                add_row(rows, [dtype_name, f"vmap {method}", size, steps, seconds, rate, numpy_rate[method],
-                             rate / numpy_rate[method]])
-        for unroll in ((1,) if args.quick else (1, 5)):
-            fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(params, e, v, t, c, h, 0.05, steps, u))
-            for size in sizes:
-                seconds = time_call(fleet, *fleet_inputs(size, dtype), repeats=2)
-                rate = size * steps / seconds
-                add_row(rows, [dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
-                             numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
-        if jax.default_backend() == "gpu":  # interpret mode elsewhere: correct, not a speed
-            try:
-                fused = {s: jax.jit(lambda *a, s=s: simulate_fleet_fused(params, *a, 0.05, s, block_size=128))
-                         for s in (steps, 10 * steps)}
-                for size in sizes:
-                    args_ = fleet_inputs(size, dtype)
-                    reference = simulate_fleet(params, *args_, 0.05, steps)
-                    difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(fused[steps](*args_), reference))
-                    if not difference < (1e-3 if dtype_name == "float32" else 1e-9):
-                        raise AssertionError(f"fused kernel differs from the XLA fleet by {difference} at N={size}")
-                    for fused_steps, run in fused.items():
-                        seconds = time_call(run, *args_, repeats=2)
-                        rate = size * fused_steps / seconds
-                        add_row(rows, [dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
-                                     numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
-            except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel
-                report_failure(failures, f"fused Pallas ({dtype_name})", error)
+        for variant in args.variants:
+            measure = {"vmap": measure_vmap, "fleet": measure_fleet, "fused": measure_fused}[variant]
+            measure(rows, failures, params, dtype_name, sizes, steps, numpy_rate, args.quick)
         jax.config.update("jax_enable_x64", False)
     text = append_report("fossen: vehicle-steps per second (Girona 500, 6 DoF + 5 thruster lags)"
                          + (" [quick]" if args.quick else ""),

@@ -5,9 +5,11 @@ Three engines of the same episode (vjax.policy.fault_recovery / recovery_fleet):
 the matrix form, the reference), ``fleet`` (component form, XLA) and ``fused`` (one Pallas kernel per
 evaluation; GPU only, skipped elsewhere). The second table runs Modified Price's (one trial per
 iteration, the chapter's optimiser) for 50 repeats in one vmapped call, as experiments/fault_recovery
-does, and gives the time per iteration: this is what bounds the Fig. 13 experiment.
+does, and gives the time per iteration: this is what bounds the Fig. 13 experiment. The third times
+the backpropagation-through-time gradient of 50 policies (GD-BPTT's iteration) on the differentiable
+engines, the fleet one at several loop unroll factors.
 
-    python -m benchmarks.fault_recovery [--quick] [--no-report]
+    python -m benchmarks.fault_recovery [--quick] [--no-report] [--unrolls 1 2]
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from vjax.auv.params import cola2_params
 from vjax.optim import ModifiedPrice
 from vjax.policy import fault_recovery as recovery
 from vjax.policy.fourier import FourierPolicy
+from vjax.policy.recovery_fleet import fleet_episodes
 
 BROKEN = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])
 CONTROLLED = (0, 4)
@@ -37,6 +40,8 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--no-report", action="store_true")
     parser.add_argument("--sizes", type=int, nargs="+", default=None, help="policies per call P")
+    parser.add_argument("--unrolls", type=int, nargs="+", default=(1, 2),
+                        help="lax.fori_loop unroll factors of the fleet episode timed for the BPTT gradient")
     parser.add_argument("--price-iterations", type=int, nargs=2, default=None, metavar=("FEW", "MANY"),
                         help="the two Modified Price run lengths whose difference gives ms/iteration")
     args = parser.parse_args(argv)
@@ -101,6 +106,36 @@ def main(argv=None):
                          "iteration is one trial episode per repeat (plus a quadratic point after a new best): its "
                          "time is the sequential latency of an episode.",
                          write=not args.no_report)
+    print(text)
+    gradient_table(params, task, policy, repeats, args.unrolls, args.no_report)
+
+
+def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool) -> None:
+    """The gradient of the summed eq. 8 cost of ``repeats`` policies through the 600-step episode
+    (backpropagation through time, what GD-BPTT pays per iteration), matrix engine and fleet engine at
+    several ``fori_loop`` unroll factors (the fused kernel has no VJP)."""
+    thetas = 0.3 * jax.random.normal(jax.random.key(1), (repeats, policy.num_parameters))
+    variants = {"matrix": jax.value_and_grad(lambda th: recovery.recovery_objective(
+        params, BROKEN, policy, CONTROLLED, task)(th).sum())}
+    for unroll in unrolls:
+        variants[f"fleet, unroll {unroll}"] = jax.value_and_grad(lambda th, u=unroll: fleet_episodes(
+            params, BROKEN, policy, th, CONTROLLED, task, engine="fleet", unroll=u).cost.sum())
+    rows, baseline, reference = [], None, None
+    for name, fn in variants.items():
+        fn = jax.jit(fn)
+        start = time.perf_counter()
+        value, gradient = jax.block_until_ready(fn(thetas))
+        first = time.perf_counter() - start
+        reference = gradient if reference is None else reference
+        difference = float(jnp.max(jnp.abs(gradient - reference)) / jnp.max(jnp.abs(reference)))
+        seconds = time_call(fn, thetas, repeats=2, min_seconds=0.1)
+        baseline = baseline or seconds
+        add_row(rows, [name, repeats, task.num_steps, first, 1e3 * seconds, baseline / seconds, difference])
+    text = append_report("fault_recovery: BPTT gradient of the eq. 8 cost (600 steps, state policy)",
+                         ["engine", "policies", "steps", "first call s", "ms/gradient", "vs matrix", "grad rel. diff"],
+                         rows, "ms/gradient: one value_and_grad of the summed cost of all policies (GD-BPTT's "
+                         "iteration, its repeats vmapped); grad rel. diff: the largest difference from the matrix "
+                         "engine's gradient relative to its largest entry.", write=not no_report)
     print(text)
 
 

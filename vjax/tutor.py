@@ -51,6 +51,7 @@ from flax import struct
 from vjax.fuzzy import rfdm as rfdm_lib
 from vjax.fuzzy.tsk import RuleBase, TSKParams, tsk_output
 from vjax.io import atomic_open
+from vjax.numerics import matmul
 
 TUTORS = ("human", "tsk")
 
@@ -172,7 +173,7 @@ def _valve_motion(t, episodes):
     active = (local >= 0) & (local <= 1)
     envelope = jnp.where(active, jnp.sin(jnp.pi * jnp.clip(local, 0, 1)) ** 2, 0.0)
     wave = amplitude * envelope * jnp.sin(2 * jnp.pi * frequency * (t[:, None] - start))
-    displacement = wave @ jax.nn.one_hot(axis, 3)
+    displacement = matmul(wave, jax.nn.one_hot(axis, 3))
     true_amplitude = jnp.sqrt(jnp.sum(jnp.square(amplitude * envelope), axis=-1))
     return displacement, true_amplitude
 

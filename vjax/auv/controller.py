@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vjax.auv.params import VehicleParams
+from vjax.numerics import matmul
 
 CONTROLLED_DOFS = (0, 1, 2, 5)  # X, Y, Z, N of the generalised force
 
@@ -59,7 +60,7 @@ def pid_controller(params: VehicleParams, target, gains: PIDGains = PIDGains(), 
         integral = jnp.clip(integral + dt * error, -gains.integral_limit, gains.integral_limit)
         velocity = jnp.stack([nu[0], nu[1], nu[2], nu[5]])
         wrench = kp * error + ki * integral - kd * velocity
-        return integral, allocation @ wrench
+        return integral, matmul(allocation, wrench)
 
     return controller, jnp.zeros(4, target.dtype)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from vjax.auv.params import VehicleParams, rigid_body_mass_matrix, skew
+from vjax.numerics import matmul
 
 
 def rotation_matrix(phi, theta, psi):
@@ -44,8 +45,8 @@ def kinematics_matrix(eta):
 
 def coriolis_matrix(mass, nu):
     """C(nu) for a symmetric mass matrix ``(6, 6)`` in skew-symmetric form (Fossen 2011, eq. 3.46)."""
-    a = mass[:3, :3] @ nu[:3] + mass[:3, 3:] @ nu[3:]
-    b = mass[3:, :3] @ nu[:3] + mass[3:, 3:] @ nu[3:]
+    a = matmul(mass[:3, :3], nu[:3]) + matmul(mass[:3, 3:], nu[3:])
+    b = matmul(mass[3:, :3], nu[:3]) + matmul(mass[3:, 3:], nu[3:])
     zero = jnp.zeros((3, 3), nu.dtype)
     return jnp.block([[zero, -skew(a)], [-skew(a), -skew(b)]])
 
@@ -93,17 +94,17 @@ def body_acceleration(params: VehicleParams, eta, nu, force, current_ned=None, m
         nu_r = nu
     else:
         r = rotation_matrix(eta[3], eta[4], eta[5])
-        nu_r = nu - jnp.concatenate([r.T @ current_ned, jnp.zeros(3, nu.dtype)])
-    total = (force - coriolis_matrix(m_rb, nu) @ nu - coriolis_matrix(params.added_mass, nu_r) @ nu_r
-             - damping_matrix(params, nu_r) @ nu_r)
+        nu_r = nu - jnp.concatenate([matmul(r.T, current_ned), jnp.zeros(3, nu.dtype)])
+    total = (force - matmul(coriolis_matrix(m_rb, nu), nu) - matmul(coriolis_matrix(params.added_mass, nu_r), nu_r)
+             - matmul(damping_matrix(params, nu_r), nu_r))
     if restoring:
         total = total - restoring_forces(params, eta)
-    return mass_inverse @ total
+    return matmul(mass_inverse, total)
 
 
 def kinetic_energy(params: VehicleParams, nu):
     """1/2 nu^T (M_RB + M_A) nu [J]."""
-    return 0.5 * nu @ (rigid_body_mass_matrix(params) + params.added_mass) @ nu
+    return 0.5 * matmul(nu, matmul(rigid_body_mass_matrix(params) + params.added_mass, nu))
 
 
 def mass_inverse(params: VehicleParams):

@@ -18,6 +18,7 @@ from flax import struct
 
 from vjax.auv import fossen, thrusters
 from vjax.auv.params import VehicleParams
+from vjax.numerics import matmul
 
 INTEGRATORS = ("rk4", "semi_implicit_euler")
 
@@ -58,7 +59,7 @@ def derivative(params: VehicleParams, state: VehicleState, command, health, curr
     """d/dt of the whole state for fixed thruster commands."""
     force = thrusters.generalised_force(params, state.thrust)
     nu_dot = fossen.body_acceleration(params, state.eta, state.nu, force, current_ned, mass_inverse, restoring)
-    eta_dot = fossen.kinematics_matrix(state.eta) @ state.nu
+    eta_dot = matmul(fossen.kinematics_matrix(state.eta), state.nu)
     return VehicleState(eta=eta_dot, nu=nu_dot, thrust=thrusters.thrust_rate(params, state.thrust, command, health))
 
 
@@ -79,7 +80,7 @@ def semi_implicit_euler_step(params, state, command, health, dt, current_ned=Non
     force = thrusters.generalised_force(params, state.thrust)
     nu = state.nu + dt * fossen.body_acceleration(params, state.eta, state.nu, force, current_ned, mass_inverse,
                                                   restoring)
-    eta = state.eta + dt * fossen.kinematics_matrix(state.eta) @ nu
+    eta = state.eta + dt * matmul(fossen.kinematics_matrix(state.eta), nu)
     thrust = thrusters.lag_step(params, state.thrust, command, health, dt)
     return VehicleState(eta=eta, nu=nu, thrust=thrust)
 

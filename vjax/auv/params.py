@@ -18,6 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vjax.numerics import matmul
+
 GRAVITY = 9.81  # [m/s^2]
 THRUSTER_NAMES = ("surge_port", "surge_starboard", "heave_bow", "heave_stern", "sway")
 
@@ -102,7 +104,7 @@ def rigid_body_mass_matrix(params: VehicleParams) -> jax.Array:
     """M_RB ``(6, 6)`` about the body origin with the centre of gravity at ``cog_m`` (Fossen 2011, eq. 3.44)."""
     m = params.mass_kg
     s = skew(m * params.cog_m)
-    inertia_origin = params.inertia_kgm2 - m * skew(params.cog_m) @ skew(params.cog_m)
+    inertia_origin = params.inertia_kgm2 - m * matmul(skew(params.cog_m), skew(params.cog_m))
     top = jnp.concatenate([m * jnp.eye(3, dtype=m.dtype), -s], axis=1)
     bottom = jnp.concatenate([s, inertia_origin], axis=1)
     return jnp.concatenate([top, bottom], axis=0)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from vjax.auv.params import VehicleParams
+from vjax.numerics import matmul
 
 
 def saturate(params: VehicleParams, command_n):
@@ -39,7 +40,7 @@ def lag_step(params: VehicleParams, thrust_n, command_n, health, dt: float):
 
 def generalised_force(params: VehicleParams, thrust_n):
     """B f ``(6,)``: forces and moments on the vehicle from the thrusters' forces ``(5,)``."""
-    return params.configuration @ thrust_n
+    return matmul(params.configuration, thrust_n)
 
 
 def setpoint_to_force(params: VehicleParams, setpoint):

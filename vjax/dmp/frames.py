@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from vjax.dmp.model import wrap_angle
+from vjax.numerics import matmul
 
 POSE8_NAMES = ("auv_x", "auv_y", "auv_z", "auv_yaw", "ee_x", "ee_y", "ee_z", "ee_roll")
 POSE8_ANGLE_DIMS = (3, 7)
@@ -34,12 +35,12 @@ def yaw_rotation(yaw):
 
 def points_to_frame(points, frame: TargetFrame):
     """World points ``(..., 3)`` -> target-frame points: R(yaw)^T (p - position)."""
-    return (jnp.asarray(points) - frame.position) @ yaw_rotation(frame.yaw)
+    return matmul(jnp.asarray(points) - frame.position, yaw_rotation(frame.yaw))
 
 
 def points_from_frame(points, frame: TargetFrame):
     """Target-frame points ``(..., 3)`` -> world points."""
-    return jnp.asarray(points) @ yaw_rotation(frame.yaw).T + frame.position
+    return matmul(jnp.asarray(points), yaw_rotation(frame.yaw).T) + frame.position
 
 
 def pose8_to_frame(pose, frame: TargetFrame):

@@ -41,6 +41,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vjax.numerics import einsum, matmul
+
 DMP_METHODS = ("consistent", "literal")
 DAMPING_KINDS = ("scalar", "matrix")
 
@@ -169,8 +171,8 @@ def equilibrium(model: "DMPModel", t):
     (For angle dimensions this is taken without wrapping, which is exact when the attractors of the
     active Gaussians lie within pi of each other.)"""
     h = time_weights(t, model.time_centres, model.time_width)
-    stiffness = jnp.einsum("k,kde->de", h, model.stiffness)
-    pull = jnp.einsum("k,kde,ke->d", h, model.stiffness, model.attractors)
+    stiffness = einsum("k,kde->de", h, model.stiffness)
+    pull = einsum("k,kde,ke->d", h, model.stiffness, model.attractors)
     return jnp.linalg.solve(stiffness, pull)
 
 
@@ -189,8 +191,8 @@ def local_quadratic_derivatives(time, position, mask, half_window: int):
     weight = (inside & (mask[index] > 0)).astype(position.dtype) * mask[:, None]
     dt = (time[index] - time[:, None]) * weight
     basis = jnp.stack([jnp.ones_like(dt), dt, dt**2], axis=-1) * weight[..., None]  # (L, W, 3)
-    normal = jnp.einsum("lwa,lwb->lab", basis, basis) + 1e-12 * jnp.eye(3)
-    rhs = jnp.einsum("lwa,lwd->lad", basis, position[index] * weight[..., None])
+    normal = einsum("lwa,lwb->lab", basis, basis) + 1e-12 * jnp.eye(3)
+    rhs = einsum("lwa,lwd->lad", basis, position[index] * weight[..., None])
     coefficients = jnp.linalg.solve(normal, rhs)  # (L, 3, D)
     return coefficients[:, 0], coefficients[:, 1], 2.0 * coefficients[:, 2]
 
@@ -301,16 +303,16 @@ def _stiffness_from_residuals(h, y, attractors, mask, config: DMPConfig):
     """Eq. 4-7: residual covariances -> full stiffness matrices ``(K, D, D)``."""
     weights = mask / jnp.maximum(mask.sum(), 1.0)
     residual = h[:, :, None] * (y[:, None, :] - attractors[None])  # (N, K, D), eq. 5
-    mean = jnp.einsum("n,nkd->kd", weights, residual)
+    mean = einsum("n,nkd->kd", weights, residual)
     centred = (residual - mean) * jnp.sqrt(weights)[:, None, None]
-    covariance = jnp.einsum("nkd,nke->kde", centred, centred)  # eq. 4
+    covariance = einsum("nkd,nke->kde", centred, centred)  # eq. 4
     dims = covariance.shape[-1]
     scale = jnp.trace(covariance, axis1=-2, axis2=-1)[:, None, None] / dims
     covariance = covariance + (config.covariance_regularisation * scale + 1e-300) * jnp.eye(dims)
     variances, vectors = jnp.linalg.eigh(covariance)
     inverse_eigenvalues = 1.0 / variances  # eigenvalues of Sigma_i^-1, same eigenvectors
     d = _rescale_eigenvalues(inverse_eigenvalues, config)
-    return jnp.einsum("kij,kj,klj->kil", vectors, d, vectors)  # eq. 6, V D V^T
+    return einsum("kij,kj,klj->kil", vectors, d, vectors)  # eq. 6, V D V^T
 
 
 def _damping(stiffness, config: DMPConfig):
@@ -318,21 +320,21 @@ def _damping(stiffness, config: DMPConfig):
     if config.damping == "scalar":
         return jnp.broadcast_to(2.0 * jnp.sqrt(config.nominal_stiffness) * jnp.eye(dims), (k, dims, dims))
     values, vectors = jnp.linalg.eigh(stiffness)
-    return jnp.einsum("kij,kj,klj->kil", vectors, 2.0 * jnp.sqrt(jnp.maximum(values, 0.0)), vectors)
+    return einsum("kij,kj,klj->kil", vectors, 2.0 * jnp.sqrt(jnp.maximum(values, 0.0)), vectors)
 
 
 def _consistent_attractors(h, x, xd, xdd, mask, stiffness, damping, ridge: float = 1e-8):
     """Least-squares attractors given the stiffness: sum_i h_i K_i mu_i = xdd + K^V(t) xd + sum_i h_i K_i x."""
     n, k = h.shape
     dims = x.shape[-1]
-    kv_t = jnp.einsum("nk,kde->nde", h, damping)
-    kp_t = jnp.einsum("nk,kde->nde", h, stiffness)
-    b = xdd + jnp.einsum("nde,ne->nd", kv_t, xd) + jnp.einsum("nde,ne->nd", kp_t, x)  # (N, D)
-    a = jnp.einsum("nk,kde->ndke", h, stiffness).reshape(n, dims, k * dims)  # A_j: (D, K D)
+    kv_t = einsum("nk,kde->nde", h, damping)
+    kp_t = einsum("nk,kde->nde", h, stiffness)
+    b = xdd + einsum("nde,ne->nd", kv_t, xd) + einsum("nde,ne->nd", kp_t, x)  # (N, D)
+    a = einsum("nk,kde->ndke", h, stiffness).reshape(n, dims, k * dims)  # A_j: (D, K D)
     a = a * mask[:, None, None]
     b = b * mask[:, None]
-    normal = jnp.einsum("ndp,ndq->pq", a, a)
-    rhs = jnp.einsum("ndp,nd->p", a, b)
+    normal = einsum("ndp,ndq->pq", a, a)
+    rhs = einsum("ndp,nd->p", a, b)
     normal = normal + ridge * (jnp.trace(normal) / (k * dims)) * jnp.eye(k * dims)
     return jnp.linalg.solve(normal, rhs).reshape(k, dims)
 
@@ -349,8 +351,8 @@ def fit_from_arrays(demos: Demonstrations, config: DMPConfig) -> DMPModel:
     kp = config.nominal_stiffness
     kv = 2.0 * jnp.sqrt(kp)
     y = xdd / kp + xd * kv / kp + x  # the regression target of Carrera et al. 2014
-    normal = h.T @ h + 1e-10 * jnp.eye(h.shape[1]) * jnp.trace(h.T @ h) / h.shape[1]
-    attractors = jnp.linalg.solve(normal, h.T @ (y * mask[:, None]))  # mu = H^+ Y
+    normal = matmul(h.T, h) + 1e-10 * jnp.eye(h.shape[1]) * jnp.trace(matmul(h.T, h)) / h.shape[1]
+    attractors = jnp.linalg.solve(normal, matmul(h.T, y * mask[:, None]))  # mu = H^+ Y
     stiffness = _stiffness_from_residuals(h, y, attractors, mask, config)
     damping = _damping(stiffness, config)
     if config.method == "consistent":

@@ -28,6 +28,7 @@ import numpy as np
 from flax import struct
 
 from vjax.dmp.model import DMPModel, time_weights, wrap_angle
+from vjax.numerics import einsum, matmul
 
 PHASE_CLOCKS = ("exact", "euler")
 
@@ -86,15 +87,15 @@ def attractor_acceleration(model: DMPModel, position, velocity, t):
     sum_i h_i K_i [wrap(mu_i - x) - (mu_i - x)] only involves the (static) angle columns.
     """
     h = time_weights(t, model.time_centres, model.time_width)  # (K,)
-    stiffness_t = jnp.einsum("k,kde->de", h, model.stiffness)
-    damping_t = jnp.einsum("k,kde->de", h, model.damping)
-    pull = jnp.einsum("k,kde,ke->d", h, model.stiffness, model.attractors)
-    acceleration = pull - stiffness_t @ position - damping_t @ velocity
+    stiffness_t = einsum("k,kde->de", h, model.stiffness)
+    damping_t = einsum("k,kde->de", h, model.damping)
+    pull = einsum("k,kde,ke->d", h, model.stiffness, model.attractors)
+    acceleration = pull - matmul(stiffness_t, position) - matmul(damping_t, velocity)
     if model.angle_dims:
         idx = np.asarray(model.angle_dims)
         raw = model.attractors[:, idx] - position[idx]  # (K, A)
         correction = (wrap_angle(raw) - raw) * h[:, None]
-        acceleration = acceleration + jnp.einsum("kda,ka->d", model.stiffness[:, :, idx], correction)
+        acceleration = acceleration + einsum("kda,ka->d", model.stiffness[:, :, idx], correction)
     return acceleration
 
 

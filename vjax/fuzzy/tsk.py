@@ -34,6 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vjax.numerics import matmul
+
 
 @dataclasses.dataclass(frozen=True)
 class RuleBase:
@@ -198,7 +200,7 @@ def tsk_output(params: TSKParams, rules: RuleBase, x: jax.Array) -> jax.Array:
       ``(...,)`` outputs, always within ``[min y, max y]``.
     """
     x = jnp.asarray(x)
-    return normalised_firing_strengths(params, x) @ rule_outputs(params, rules)
+    return matmul(normalised_firing_strengths(params, x), rule_outputs(params, rules))
 
 
 def to_vector(params: TSKParams) -> jax.Array:

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from vjax.numerics import matmul
 from vjax.optim.base import (
     OptimiserHistory,
     as_bounds,
@@ -54,8 +55,8 @@ class CrossEntropyMethod:
             values = safe_values(objective(samples))
             ranks = jnp.argsort(jnp.argsort(values))
             weights = (ranks < num_elites).astype(x0.dtype) / num_elites
-            elite_mean = weights @ samples
-            elite_std = jnp.sqrt(weights @ jnp.square(samples - elite_mean))
+            elite_mean = matmul(weights, samples)
+            elite_std = jnp.sqrt(matmul(weights, jnp.square(samples - elite_mean)))
             mean = self.smoothing * elite_mean + (1 - self.smoothing) * mean
             std = jnp.maximum(self.smoothing * elite_std + (1 - self.smoothing) * std, self.min_std)
             best_x, best_value = update_best(best_x, best_value, samples, values)

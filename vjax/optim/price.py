@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vjax.numerics import matmul
 from vjax.optim.base import (
     OptimiserHistory,
     as_bounds,
@@ -170,7 +171,7 @@ class ModifiedPrice:
             if self.centroid == "others":
                 weights = weights.at[r].set(0.0)
             eta = weights / weights.sum()
-            centroid, f_centroid = eta @ points, eta @ point_values
+            centroid, f_centroid = matmul(eta, points), matmul(eta, point_values)
             a = 1.0 - jnp.abs(f_r - f_centroid) / (spread + phi)
             trial = jnp.where(f_centroid <= f_r, centroid - a * (x_r - centroid), x_r - a * (centroid - x_r))
             if self.outside == "project":

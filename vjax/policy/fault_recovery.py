@@ -26,6 +26,7 @@ from flax import struct
 
 from vjax.auv import controller as original, fossen, integrators, thrusters
 from vjax.auv.params import VehicleParams, validate_health
+from vjax.numerics import matmul
 from vjax.policy.fourier import FourierPolicy, horizontal_observation, policy_output
 
 HORIZONTAL_THRUSTERS = (0, 1, 4)  # surge port, surge starboard, sway
@@ -115,7 +116,7 @@ def run_episode(params: VehicleParams, health, controller, memory, task: Recover
 
     def ned_velocity(state):
         r = fossen.rotation_matrix(state.eta[3], state.eta[4], state.eta[5])
-        return (r @ state.nu[:3])[:2]
+        return matmul(r, state.nu[:3])[:2]
 
     def body(carry, k):
         vehicle, memory, cost, done, end_velocity, end_time = carry

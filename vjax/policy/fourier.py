@@ -20,6 +20,8 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from vjax.numerics import matmul
+
 POLICY_KINDS = ("constant", "time", "state")
 
 
@@ -83,7 +85,7 @@ def features(policy: FourierPolicy, observation, time):
 def policy_output(policy: FourierPolicy, theta, observation, time):
     """Setpoints ``(num_outputs,)`` in [-1, 1] = clip(theta^T Phi); ``theta (num_parameters,)``."""
     weights = theta.reshape(policy.num_outputs, policy.num_features)
-    return jnp.clip(weights @ features(policy, observation, time), -1.0, 1.0)
+    return jnp.clip(matmul(weights, features(policy, observation, time)), -1.0, 1.0)
 
 
 def horizontal_observation(eta, nu):

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import datetime
+import math
 import os
 import platform
+import re
 import sys
 import time
 import traceback
@@ -65,3 +67,45 @@ def append_report(title: str, header, rows, notes: str = "", write: bool = True)
     with open(DOCS, "a") as f:
         f.write("\n" + text)
     return text
+
+
+_SIZES = {"pred": 1, "s8": 1, "u8": 1, "bf16": 2, "f16": 2, "s16": 2, "u16": 2, "f32": 4, "s32": 4, "u32": 4,
+          "f64": 8, "s64": 8, "u64": 8}
+_NOT_KERNELS = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast", "after-all", "opt-barrier"}
+_INSTRUCTION = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = (\([^=]*?\)|\w+\[[\d,]*\](?:\{[^}]*\})?) ([\w\-]+)\((.*)")
+
+
+def _array_bytes(shape: str) -> int:
+    """Bytes of an HLO array shape such as ``f32[6,1000]{1,0}`` (0 for a tuple or token)."""
+    match = re.match(r"(\w+)\[([\d,]*)\]", shape)
+    if not match or match.group(1) not in _SIZES:
+        return 0
+    return _SIZES[match.group(1)] * math.prod(int(d) for d in match.group(2).split(",") if d)
+
+
+def loop_body_kernels(hlo_text: str) -> tuple[int, int]:
+    """(kernels, bytes) of one iteration of the outermost ``while`` loop in optimised HLO text
+    (``jax.jit(f).lower(...).compile().as_text()``): the instructions of the loop body that launch
+    work (fusions, copies, custom calls, ...; not parameters, tuples, constants, bitcasts), and the bytes
+    they read and write (operands + results). The bytes are an upper bound of the memory traffic of a
+    step, assuming nothing stays in cache between kernels. Raises ``ValueError`` without a loop."""
+    match = re.search(r"while\(.*?body=%?([\w.\-]+)", hlo_text)
+    if match is None:
+        raise ValueError("the HLO has no while loop")
+    lines = hlo_text.splitlines()
+    start = next(i for i, line in enumerate(lines) if re.match(rf"^%?{re.escape(match.group(1))} ", line))
+    shapes, kernels, traffic = {}, 0, 0
+    for line in lines[start + 1:]:
+        if line.startswith("}"):
+            break
+        instruction = _INSTRUCTION.match(line)
+        if instruction is None:
+            continue
+        name, shape, opcode, rest = instruction.groups()
+        shapes[name] = _array_bytes(shape)
+        if opcode in _NOT_KERNELS:
+            continue
+        operands = re.findall(r"%([\w.\-]+)", rest.split("), ")[0])
+        kernels += 1
+        traffic += shapes[name] + sum(shapes.get(o, 0) for o in operands)
+    return kernels, traffic

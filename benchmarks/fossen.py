@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import add_row, append_report, report_failure, time_call
+from benchmarks.common import add_row, append_report, loop_body_kernels, report_failure, time_call
 from benchmarks.numpy_baselines import fossen_step_numpy, numpy_vehicle_params
 from vjax.auv import fossen, integrators
 from vjax.auv.fleet import simulate_fleet
@@ -49,9 +49,20 @@ def fleet_inputs(size: int, dtype):
 
 
 VARIANTS = ("fused", "fleet", "vmap")
+H100_BANDWIDTH = 3.35e12  # B/s, HBM3 of the H100 SXM (NVIDIA's data sheet)
 
 
-def measure_vmap(rows, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
+def add_structure(structure, dtype_name, variant, size, lowered, rate, steps_per_iteration: int = 1):
+    """A row of the compiled-loop table: XLA's kernels per step and bytes per vehicle-step (from the
+    optimised HLO of the scan body, see benchmarks.common.loop_body_kernels), the rate a memory-bound
+    loop could reach on an H100 with those bytes, and the measured rate at the largest size."""
+    kernels, traffic = loop_body_kernels(lowered.compile().as_text())
+    per_vehicle_step = traffic / (size * steps_per_iteration)
+    add_row(structure, [dtype_name, variant, size, kernels / steps_per_iteration, per_vehicle_step,
+                        H100_BANDWIDTH / per_vehicle_step, rate])
+
+
+def measure_vmap(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
     """jax.vmap of the matrix form inside a lax.scan, both integrators."""
     dtype = params.mass_kg.dtype
     for method in ("semi_implicit_euler", "rk4"):
@@ -63,9 +74,10 @@ def measure_vmap(rows, failures, params, dtype_name, sizes, steps, numpy_rate, q
             rate = size * steps / seconds
             add_row(rows, [dtype_name, f"vmap {method}", size, steps, seconds, rate, numpy_rate[method],
                          rate / numpy_rate[method]])
+        add_structure(structure, dtype_name, f"vmap {method}", size, run.lower(state, command, health), rate)
 
 
-def measure_fleet(rows, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
+def measure_fleet(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
     """The component-wise (structure-of-arrays) fleet step in a lax.scan, semi-implicit Euler."""
     for unroll in ((1,) if quick else (1, 5)):
         fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(params, e, v, t, c, h, 0.05, steps, u))
@@ -74,9 +86,11 @@ def measure_fleet(rows, failures, params, dtype_name, sizes, steps, numpy_rate, 
             rate = size * steps / seconds
             add_row(rows, [dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
                          numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
+        add_structure(structure, dtype_name, f"fleet SoA euler, unroll {unroll}", size,
+                      fleet.lower(*fleet_inputs(size, params.mass_kg.dtype)), rate, unroll)
 
 
-def measure_fused(rows, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
+def measure_fused(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
     """All steps of a block of vehicles in one Pallas kernel (GPU only: interpret mode elsewhere is
     correct, not a speed), checked against the XLA fleet first."""
     if jax.default_backend() != "gpu":
@@ -110,7 +124,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     sizes = args.sizes or ([1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000, 1_000_000])
     steps = 100
-    rows, failures = [], {}
+    rows, structure, failures = [], [], {}
     numpy_rate = {}
     p_np = numpy_vehicle_params(cola2_params(jnp.float64))
     for method in ("semi_implicit_euler", "rk4"):
@@ -128,7 +142,7 @@ def main(argv=None):
         params = cola2_params(dtype)
         for variant in args.variants:
             measure = {"vmap": measure_vmap, "fleet": measure_fleet, "fused": measure_fused}[variant]
-            measure(rows, failures, params, dtype_name, sizes, steps, numpy_rate, args.quick)
+            measure(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, args.quick)
         jax.config.update("jax_enable_x64", False)
     text = append_report("fossen: vehicle-steps per second (Girona 500, 6 DoF + 5 thruster lags)"
                          + (" [quick]" if args.quick else ""),
@@ -141,6 +155,16 @@ def main(argv=None):
                          "vehicle-steps/s at N >= 1e5 (naive vmap + scan: about 4e8; the float32 compute limit "
                          "is about 5e10)." + "".join(f" {f}" for f in failures.values()), write=not args.no_report)
     print(text)
+    if structure:
+        print(append_report("fossen: what XLA compiles a step into (largest N)",
+                            ["dtype", "integrator", "vehicles", "kernels/step", "B/vehicle-step",
+                             "H100 memory bound v-s/s", "measured v-s/s"], structure,
+                            "From the optimised HLO of the scan body: the kernels one step launches (fusions, copies, "
+                            "custom calls) and the bytes they read and write, per vehicle (an upper bound: nothing "
+                            "assumed to stay in cache between kernels). H100 memory bound = 3.35 TB/s / those bytes: "
+                            "the most a loop of such kernels can reach on an H100 however fast its arithmetic. The "
+                            "fused Pallas kernel has no per-step kernels: it reads and writes each vehicle once per "
+                            "rollout.", write=not args.no_report))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,25 @@
+"""benchmarks.common.loop_body_kernels: kernels and bytes of a compiled loop iteration, from HLO text."""
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from benchmarks.common import loop_body_kernels
+
+
+def test_counts_the_kernels_and_bytes_of_a_scan_body():
+    size = 1000
+
+    def rollout(x):
+        return jax.lax.fori_loop(0, 10, lambda _, y: jnp.sin(y) * 2.0 + 1.0, x)
+
+    kernels, traffic = loop_body_kernels(jax.jit(rollout).lower(jnp.ones(size)).compile().as_text())
+    # one fused elementwise kernel (plus, on some backends, the counter's add or a copy of the carry):
+    # it reads and writes the (1000,) float32 carry at least once each
+    assert 1 <= kernels <= 4
+    assert 2 * 4 * size <= traffic <= 4 * 2 * 4 * size + 64
+
+
+def test_a_program_without_a_loop_is_an_error():
+    with pytest.raises(ValueError, match="no while loop"):
+        loop_body_kernels(jax.jit(jnp.sin).lower(jnp.ones(3)).compile().as_text())

@@ -6,7 +6,7 @@ semi-implicit Euler, in float32 and float64; against a straightforward NumPy per
 implementation of the same equations (``benchmarks/numpy_baselines.py``) measured in the same run.
 Goal on one H100: >= 1e10 vehicle-steps/s at N >= 1e5.
 
-    python -m benchmarks.fossen [--quick] [--no-report]
+    python -m benchmarks.fossen [--quick] [--no-report] [--sizes N ...] [--dtypes ...] [--variants ...] [--unrolls U ...]
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def add_structure(structure, dtype_name, variant, size, lowered, rate, steps_per
                         H100_BANDWIDTH / per_vehicle_step, rate])
 
 
-def measure_vmap(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
+def measure_vmap(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, unrolls):
     """jax.vmap of the matrix form inside a lax.scan, both integrators."""
     dtype = params.mass_kg.dtype
     for method in ("semi_implicit_euler", "rk4"):
@@ -77,9 +77,9 @@ def measure_vmap(rows, structure, failures, params, dtype_name, sizes, steps, nu
         add_structure(structure, dtype_name, f"vmap {method}", size, run.lower(state, command, health), rate)
 
 
-def measure_fleet(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
+def measure_fleet(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, unrolls):
     """The component-wise (structure-of-arrays) fleet step in a lax.scan, semi-implicit Euler."""
-    for unroll in ((1,) if quick else (1, 5)):
+    for unroll in unrolls:
         fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(params, e, v, t, c, h, 0.05, steps, u))
         for size in sizes:
             seconds = time_call(fleet, *fleet_inputs(size, params.mass_kg.dtype), repeats=2)
@@ -90,7 +90,7 @@ def measure_fleet(rows, structure, failures, params, dtype_name, sizes, steps, n
                       fleet.lower(*fleet_inputs(size, params.mass_kg.dtype)), rate, unroll)
 
 
-def measure_fused(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, quick):
+def measure_fused(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, unrolls):
     """All steps of a block of vehicles in one Pallas kernel (GPU only: interpret mode elsewhere is
     correct, not a speed), checked against the XLA fleet first."""
     if jax.default_backend() != "gpu":
@@ -121,7 +121,11 @@ def main(argv=None):
     parser.add_argument("--dtypes", nargs="+", default=("float32", "float64"), choices=("float32", "float64"))
     parser.add_argument("--variants", nargs="+", default=VARIANTS, choices=VARIANTS,
                         help="engines to time, in this order (fused runs on a GPU only)")
+    parser.add_argument("--unrolls", type=int, nargs="+", default=None,
+                        help="scan unroll factors of the fleet engine (default 1 and 5 on a GPU, 1 elsewhere: "
+                             "XLA's CPU backend compiles an unrolled component step very slowly)")
     args = parser.parse_args(argv)
+    unrolls = args.unrolls or ((1, 5) if jax.default_backend() == "gpu" and not args.quick else (1,))
     sizes = args.sizes or ([1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000, 1_000_000])
     steps = 100
     rows, structure, failures = [], [], {}
@@ -142,7 +146,7 @@ def main(argv=None):
         params = cola2_params(dtype)
         for variant in args.variants:
             measure = {"vmap": measure_vmap, "fleet": measure_fleet, "fused": measure_fused}[variant]
-            measure(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, args.quick)
+            measure(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, unrolls)
         jax.config.update("jax_enable_x64", False)
     text = append_report("fossen: vehicle-steps per second (Girona 500, 6 DoF + 5 thruster lags)"
                          + (" [quick]" if args.quick else ""),

@@ -12,6 +12,7 @@ Goal on one H100: >= 1e10 vehicle-steps/s at N >= 1e5.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import jax
@@ -52,65 +53,89 @@ VARIANTS = ("fused", "fleet", "vmap")
 H100_BANDWIDTH = 3.35e12  # B/s, HBM3 of the H100 SXM (NVIDIA's data sheet)
 
 
-def add_structure(structure, dtype_name, variant, size, lowered, rate, steps_per_iteration: int = 1):
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """What one dtype's measurements share: the model, the fleet sizes, steps per call, the NumPy rate
+    per integrator [vehicle-steps/s] and the fleet engine's unroll factors."""
+
+    params: object
+    dtype_name: str
+    sizes: tuple
+    steps: int
+    numpy_rate: dict
+    unrolls: tuple
+
+
+@dataclasses.dataclass
+class Tables:
+    """The rows measured so far: rates, compiled-step structure, failed engines."""
+
+    rows: list = dataclasses.field(default_factory=list)
+    structure: list = dataclasses.field(default_factory=list)
+    failures: dict = dataclasses.field(default_factory=dict)
+
+
+def add_structure(tables: Tables, dtype_name, variant, size, lowered, rate, steps_per_iteration: int = 1):
     """A row of the compiled-loop table: XLA's kernels per step and bytes per vehicle-step (from the
     optimised HLO of the scan body, see benchmarks.common.loop_body_kernels), the rate a memory-bound
     loop could reach on an H100 with those bytes, and the measured rate at the largest size."""
     kernels, traffic = loop_body_kernels(lowered.compile().as_text())
     per_vehicle_step = traffic / (size * steps_per_iteration)
-    add_row(structure, [dtype_name, variant, size, kernels / steps_per_iteration, per_vehicle_step,
-                        H100_BANDWIDTH / per_vehicle_step, rate])
+    add_row(tables.structure, [dtype_name, variant, size, kernels / steps_per_iteration, per_vehicle_step,
+                               H100_BANDWIDTH / per_vehicle_step, rate])
 
 
-def measure_vmap(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, unrolls):
+def measure_vmap(setting: Setting, tables: Tables):
     """jax.vmap of the matrix form inside a lax.scan, both integrators."""
-    dtype = params.mass_kg.dtype
+    s = setting
     for method in ("semi_implicit_euler", "rk4"):
-        run = batched_simulation(params, method, steps)
-        for size in sizes:
-            eta, nu, thrust, command, health = (x.T for x in fleet_inputs(size, dtype))  # (N, 6) / (N, 5)
+        run = batched_simulation(s.params, method, s.steps)
+        for size in s.sizes:
+            eta, nu, thrust, command, health = (x.T for x in fleet_inputs(size, s.params.mass_kg.dtype))  # (N, 6)
             state = integrators.VehicleState(eta=eta, nu=nu, thrust=thrust)
             seconds = time_call(run, state, command, health, repeats=2)
-            rate = size * steps / seconds
-            add_row(rows, [dtype_name, f"vmap {method}", size, steps, seconds, rate, numpy_rate[method],
-                         rate / numpy_rate[method]])
-        add_structure(structure, dtype_name, f"vmap {method}", size, run.lower(state, command, health), rate)
+            rate = size * s.steps / seconds
+            add_row(tables.rows, [s.dtype_name, f"vmap {method}", size, s.steps, seconds, rate, s.numpy_rate[method],
+                                  rate / s.numpy_rate[method]])
+        add_structure(tables, s.dtype_name, f"vmap {method}", size, run.lower(state, command, health), rate)
 
 
-def measure_fleet(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, unrolls):
+def measure_fleet(setting: Setting, tables: Tables):
     """The component-wise (structure-of-arrays) fleet step in a lax.scan, semi-implicit Euler."""
-    for unroll in unrolls:
-        fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(params, e, v, t, c, h, 0.05, steps, u))
-        for size in sizes:
-            seconds = time_call(fleet, *fleet_inputs(size, params.mass_kg.dtype), repeats=2)
-            rate = size * steps / seconds
-            add_row(rows, [dtype_name, f"fleet SoA euler, unroll {unroll}", size, steps, seconds, rate,
-                         numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
-        add_structure(structure, dtype_name, f"fleet SoA euler, unroll {unroll}", size,
-                      fleet.lower(*fleet_inputs(size, params.mass_kg.dtype)), rate, unroll)
+    s, numpy_rate = setting, setting.numpy_rate["semi_implicit_euler"]
+    for unroll in s.unrolls:
+        fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(s.params, e, v, t, c, h, 0.05, s.steps, u))
+        for size in s.sizes:
+            seconds = time_call(fleet, *fleet_inputs(size, s.params.mass_kg.dtype), repeats=2)
+            rate = size * s.steps / seconds
+            add_row(tables.rows, [s.dtype_name, f"fleet SoA euler, unroll {unroll}", size, s.steps, seconds, rate,
+                                  numpy_rate, rate / numpy_rate])
+        add_structure(tables, s.dtype_name, f"fleet SoA euler, unroll {unroll}", size,
+                      fleet.lower(*fleet_inputs(size, s.params.mass_kg.dtype)), rate, unroll)
 
 
-def measure_fused(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, unrolls):
+def measure_fused(setting: Setting, tables: Tables):
     """All steps of a block of vehicles in one Pallas kernel (GPU only: interpret mode elsewhere is
     correct, not a speed), checked against the XLA fleet first."""
     if jax.default_backend() != "gpu":
         return
+    s, numpy_rate = setting, setting.numpy_rate["semi_implicit_euler"]
     try:
-        fused = {s: jax.jit(lambda *a, s=s: simulate_fleet_fused(params, *a, 0.05, s, block_size=128))
-                 for s in (steps, 10 * steps)}
-        for size in sizes:
-            args = fleet_inputs(size, params.mass_kg.dtype)
-            reference = simulate_fleet(params, *args, 0.05, steps)
-            difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(fused[steps](*args), reference))
-            if not difference < (1e-3 if dtype_name == "float32" else 1e-9):
+        fused = {n: jax.jit(lambda *a, n=n: simulate_fleet_fused(s.params, *a, 0.05, n, block_size=128))
+                 for n in (s.steps, 10 * s.steps)}
+        for size in s.sizes:
+            args = fleet_inputs(size, s.params.mass_kg.dtype)
+            reference = simulate_fleet(s.params, *args, 0.05, s.steps)
+            difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(fused[s.steps](*args), reference))
+            if not difference < (1e-3 if s.dtype_name == "float32" else 1e-9):
                 raise AssertionError(f"fused kernel differs from the XLA fleet by {difference} at N={size}")
             for fused_steps, run in fused.items():
                 seconds = time_call(run, *args, repeats=2)
                 rate = size * fused_steps / seconds
-                add_row(rows, [dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
-                             numpy_rate["semi_implicit_euler"], rate / numpy_rate["semi_implicit_euler"]])
+                add_row(tables.rows, [s.dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
+                                      numpy_rate, rate / numpy_rate])
     except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel
-        report_failure(failures, f"fused Pallas ({dtype_name})", error)
+        report_failure(tables.failures, f"fused Pallas ({s.dtype_name})", error)
 
 
 def main(argv=None):
@@ -128,7 +153,7 @@ def main(argv=None):
     unrolls = args.unrolls or ((1, 5) if jax.default_backend() == "gpu" and not args.quick else (1,))
     sizes = args.sizes or ([1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000, 1_000_000])
     steps = 100
-    rows, structure, failures = [], [], {}
+    tables = Tables()
     numpy_rate = {}
     p_np = numpy_vehicle_params(cola2_params(jnp.float64))
     for method in ("semi_implicit_euler", "rk4"):
@@ -143,26 +168,25 @@ def main(argv=None):
         if dtype_name == "float64":
             jax.config.update("jax_enable_x64", True)
         dtype = jnp.float32 if dtype_name == "float32" else jnp.float64
-        params = cola2_params(dtype)
+        setting = Setting(cola2_params(dtype), dtype_name, tuple(sizes), steps, numpy_rate, tuple(unrolls))
         for variant in args.variants:
-            measure = {"vmap": measure_vmap, "fleet": measure_fleet, "fused": measure_fused}[variant]
-            measure(rows, structure, failures, params, dtype_name, sizes, steps, numpy_rate, unrolls)
+            {"vmap": measure_vmap, "fleet": measure_fleet, "fused": measure_fused}[variant](setting, tables)
         jax.config.update("jax_enable_x64", False)
     text = append_report("fossen: vehicle-steps per second (Girona 500, 6 DoF + 5 thruster lags)"
                          + (" [quick]" if args.quick else ""),
                          ["dtype", "integrator", "vehicles", "steps", "s", "vehicle-steps/s", "numpy v-s/s",
-                          "speed-up"], rows,
+                          "speed-up"], tables.rows,
                          "vmap: jax.vmap of the matrix form (integrators.step) inside a lax.scan; fleet SoA: "
                          "vjax.auv.fleet, the same equations expanded component-wise over (6, N) arrays so that XLA "
                          "fuses a step; fused Pallas: vjax.auv.fused, all steps of a block of vehicles in one GPU kernel, the "
                          "state in registers (GPU only). NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
                          "vehicle-steps/s at N >= 1e5 (naive vmap + scan: about 4e8; the float32 compute limit "
-                         "is about 5e10)." + "".join(f" {f}" for f in failures.values()), write=not args.no_report)
+                         "is about 5e10)." + "".join(f" {f}" for f in tables.failures.values()), write=not args.no_report)
     print(text)
-    if structure:
+    if tables.structure:
         print(append_report("fossen: what XLA compiles a step into (largest N)",
                             ["dtype", "integrator", "vehicles", "kernels/step", "B/vehicle-step",
-                             "H100 memory bound v-s/s", "measured v-s/s"], structure,
+                             "H100 memory bound v-s/s", "measured v-s/s"], tables.structure,
                             "From the optimised HLO of the scan body: the kernels one step launches (fusions, copies, "
                             "custom calls) and the bytes they read and write, per vehicle (an upper bound: nothing "
                             "assumed to stay in cache between kernels). H100 memory bound = 3.35 TB/s / those bytes: "

@@ -35,7 +35,8 @@ def engines() -> tuple[str, ...]:
     return ("matrix", "fleet", "fused") if jax.default_backend() == "gpu" else ("matrix", "fleet")
 
 
-def main(argv=None):
+def main(argv=None) -> dict:
+    """Run the three tables; returns their rows by name ("episodes", "price", "gradient")."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--no-report", action="store_true")
@@ -48,7 +49,7 @@ def main(argv=None):
     sizes = args.sizes or ([1, 64, 1024] if args.quick else [1, 64, 1024, 16_384, 131_072])
     params, task = cola2_params(), recovery.RecoveryTask()
     policy = FourierPolicy(kind="state", num_outputs=2)
-    rows, baseline, reference, failures = [], {}, {}, {}
+    episode_rows, baseline, reference, failures = [], {}, {}, {}
     for size in sizes:
         thetas = 0.3 * jax.random.normal(jax.random.key(size), (size, policy.num_parameters))
         for engine in engines():
@@ -64,12 +65,12 @@ def main(argv=None):
             difference = float(jnp.max(jnp.abs(costs - reference[size]) / jnp.abs(reference[size])))
             seconds = time_call(objective, thetas, repeats=2, min_seconds=0.1)
             baseline.setdefault(size, seconds)
-            add_row(rows, [engine, size, task.num_steps, seconds, size / seconds, size * task.num_steps / seconds,
+            add_row(episode_rows, [engine, size, task.num_steps, seconds, size / seconds, size * task.num_steps / seconds,
                          baseline[size] / seconds, difference])
     text = append_report("fault_recovery: eq. 8 episodes (600 steps, state policy, right surge broken)"
                          + (" [quick]" if args.quick else ""),
                          ["engine", "policies", "steps", "s", "episodes/s", "vehicle-steps/s", "vs matrix", "cost rel. diff"],
-                         rows,
+                         episode_rows,
                          "matrix: vmap of the matrix-form episode (reference); fleet: component form in XLA; "
                          "fused: the whole episode in one Pallas kernel (GPU only). cost rel. diff: the largest "
                          "relative difference of the float32 costs from the matrix engine's (same policies)."
@@ -79,7 +80,7 @@ def main(argv=None):
     repeats, counts = 50, args.price_iterations or ((10, 50) if args.quick else (50, 300))
     if not 0 < counts[0] < counts[1]:
         parser.error(f"--price-iterations must be 0 < FEW < MANY, got {counts}")
-    rows, baseline = [], None
+    price_rows, baseline = [], None
     bounds = (-jnp.ones(policy.num_parameters), jnp.ones(policy.num_parameters))
     optimiser = ModifiedPrice(population_size=40)  # small: the initial population is not what is timed
     keys = jax.random.split(jax.random.key(0), repeats)
@@ -97,20 +98,22 @@ def main(argv=None):
             seconds.append(time_call(run, keys, starts, repeats=2, min_seconds=0.0))
         per_iteration = (seconds[1] - seconds[0]) / (counts[1] - counts[0])
         baseline = baseline or per_iteration
-        add_row(rows, [engine, repeats, counts[1], first, seconds[1], 1e3 * per_iteration, baseline / per_iteration])
+        add_row(price_rows, [engine, repeats, counts[1], first, seconds[1], 1e3 * per_iteration,
+                             baseline / per_iteration])
     text = append_report("fault_recovery: Modified Price, 50 repeats in one vmapped call (state policy)"
                          + (" [quick]" if args.quick else ""),
-                         ["engine", "repeats", "iterations", "first call s", "s", "ms/iteration", "vs matrix"], rows,
+                         ["engine", "repeats", "iterations", "first call s", "s", "ms/iteration", "vs matrix"], price_rows,
                          f"first call: the longest first call (compilation included); ms/iteration = the difference of "
                          f"{counts[1]} and {counts[0]} iterations (so the 40-point initial population drops out). An "
                          "iteration is one trial episode per repeat (plus a quadratic point after a new best): its "
                          "time is the sequential latency of an episode.",
                          write=not args.no_report)
     print(text)
-    gradient_table(params, task, policy, repeats, args.unrolls, args.no_report)
+    return {"episodes": episode_rows, "price": price_rows,
+            "gradient": gradient_table(params, task, policy, repeats, args.unrolls, args.no_report)}
 
 
-def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool) -> None:
+def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool) -> list:
     """The gradient of the summed eq. 8 cost of ``repeats`` policies through the 600-step episode
     (backpropagation through time, what GD-BPTT pays per iteration), matrix engine and fleet engine at
     several ``fori_loop`` unroll factors (the fused kernel has no VJP)."""
@@ -137,6 +140,7 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool)
                          "iteration, its repeats vmapped); grad rel. diff: the largest difference from the matrix "
                          "engine's gradient relative to its largest entry.", write=not no_report)
     print(text)
+    return rows
 
 
 if __name__ == "__main__":

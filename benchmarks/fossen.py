@@ -138,7 +138,8 @@ def measure_fused(setting: Setting, tables: Tables):
         report_failure(tables.failures, f"fused Pallas ({s.dtype_name})", error)
 
 
-def main(argv=None):
+def main(argv=None) -> Tables:
+    """Measure, print and append the tables; returns their rows."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--no-report", action="store_true")
@@ -193,6 +194,7 @@ def main(argv=None):
                             "the most a loop of such kernels can reach on an H100 however fast its arithmetic. The "
                             "fused Pallas kernel has no per-step kernels: it reads and writes each vehicle once per "
                             "rollout.", write=not args.no_report))
+    return tables
 
 
 if __name__ == "__main__":

@@ -156,7 +156,9 @@ def main(argv=None) -> Tables:
     steps = 100
     tables = Tables()
     numpy_rate = {}
+    jax.config.update("jax_enable_x64", True)  # the NumPy baseline's parameters in float64, not rounded to float32
     p_np = numpy_vehicle_params(cola2_params(jnp.float64))
+    jax.config.update("jax_enable_x64", False)
     for method in ("semi_implicit_euler", "rk4"):
         eta, nu, thrust = np.zeros(6), np.array([0.2, 0.1, 0, 0.1, 0, 0.2]), np.zeros(5)
         command, health = np.array([-30.0, -20, 5, 5, 10]), np.ones(5)

@@ -127,7 +127,7 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool)
     for name, fn in variants.items():
         fn = jax.jit(fn)
         start = time.perf_counter()
-        value, gradient = jax.block_until_ready(fn(thetas))
+        _, gradient = jax.block_until_ready(fn(thetas))
         first = time.perf_counter() - start
         reference = gradient if reference is None else reference
         difference = float(jnp.max(jnp.abs(gradient - reference)) / jnp.max(jnp.abs(reference)))

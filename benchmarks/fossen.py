@@ -75,11 +75,12 @@ class Tables:
     failures: dict = dataclasses.field(default_factory=dict)
 
 
-def add_structure(tables: Tables, dtype_name, variant, size, lowered, rate, steps_per_iteration: int = 1):
+def add_structure(tables: Tables, dtype_name, variant, size, compiled, rate, steps_per_iteration: int = 1):
     """A row of the compiled-loop table: XLA's kernels per step and bytes per vehicle-step (from the
-    optimised HLO of the scan body, see benchmarks.common.loop_body_kernels), the rate a memory-bound
-    loop could reach on an H100 with those bytes, and the measured rate at the largest size."""
-    kernels, traffic = loop_body_kernels(lowered.compile().as_text())
+    optimised HLO of the scan body of ``compiled``, the executable that was timed; see
+    benchmarks.common.loop_body_kernels), the rate a memory-bound loop could reach on an H100 with those
+    bytes, and the measured rate at the largest size."""
+    kernels, traffic = loop_body_kernels(compiled.as_text())
     per_vehicle_step = traffic / (size * steps_per_iteration)
     add_row(tables.structure, [dtype_name, variant, size, kernels / steps_per_iteration, per_vehicle_step,
                                H100_BANDWIDTH / per_vehicle_step, rate])
@@ -93,11 +94,12 @@ def measure_vmap(setting: Setting, tables: Tables):
         for size in s.sizes:
             eta, nu, thrust, command, health = (x.T for x in fleet_inputs(size, s.params.mass_kg.dtype))  # (N, 6)
             state = integrators.VehicleState(eta=eta, nu=nu, thrust=thrust)
-            seconds = time_call(run, state, command, health, repeats=2)
+            compiled = run.lower(state, command, health).compile()
+            seconds = time_call(compiled, state, command, health, repeats=2)
             rate = size * s.steps / seconds
             add_row(tables.rows, [s.dtype_name, f"vmap {method}", size, s.steps, seconds, rate, s.numpy_rate[method],
                                   rate / s.numpy_rate[method]])
-        add_structure(tables, s.dtype_name, f"vmap {method}", size, run.lower(state, command, health), rate)
+        add_structure(tables, s.dtype_name, f"vmap {method}", size, compiled, rate)
 
 
 def measure_fleet(setting: Setting, tables: Tables):
@@ -106,12 +108,13 @@ def measure_fleet(setting: Setting, tables: Tables):
     for unroll in s.unrolls:
         fleet = jax.jit(lambda e, v, t, c, h, u=unroll: simulate_fleet(s.params, e, v, t, c, h, 0.05, s.steps, u))
         for size in s.sizes:
-            seconds = time_call(fleet, *fleet_inputs(size, s.params.mass_kg.dtype), repeats=2)
+            inputs = fleet_inputs(size, s.params.mass_kg.dtype)
+            compiled = fleet.lower(*inputs).compile()
+            seconds = time_call(compiled, *inputs, repeats=2)
             rate = size * s.steps / seconds
             add_row(tables.rows, [s.dtype_name, f"fleet SoA euler, unroll {unroll}", size, s.steps, seconds, rate,
                                   numpy_rate, rate / numpy_rate])
-        add_structure(tables, s.dtype_name, f"fleet SoA euler, unroll {unroll}", size,
-                      fleet.lower(*fleet_inputs(size, s.params.mass_kg.dtype)), rate, unroll)
+        add_structure(tables, s.dtype_name, f"fleet SoA euler, unroll {unroll}", size, compiled, rate, unroll)
 
 
 def measure_fused(setting: Setting, tables: Tables):

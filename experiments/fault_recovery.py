@@ -26,6 +26,7 @@ episodes, so an interrupted experiment resumes where it stopped.
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 
@@ -89,12 +90,14 @@ def search(params, kind: str, name: str, optimiser, iterations: int, repeats: in
     return result, wall, compile_s, engine
 
 
+@functools.partial(jax.jit, static_argnames=("kind", "task"))
 def best_episodes(params, kind: str, best_x, task):
-    """Recorded episodes (trajectories included) of the policies ``best_x (R, D)`` of one kind."""
+    """Recorded episodes (trajectories included) of the policies ``best_x (R, D)`` of one kind; one
+    compilation per kind, shared by all its optimisers."""
     controlled = recovery.working_thrusters(BROKEN)
     policy = FourierPolicy(kind=kind, num_outputs=len(controlled))
-    return jax.jit(jax.vmap(lambda th: recovery.policy_episode(params, BROKEN, policy, th, controlled, task,
-                                                               record=True)))(jnp.asarray(best_x))
+    return jax.vmap(lambda th: recovery.policy_episode(params, BROKEN, policy, th, controlled, task,
+                                                       record=True))(best_x)
 
 
 def main(argv=None):
@@ -141,7 +144,7 @@ def main(argv=None):
                              {"kind": kind, "optimiser": name, "iterations": iterations, "repeats": repeats,
                               "seed": args.seed, "engine": choose_engine(args.engine, name == "GD-BPTT"),
                               "device": jax.devices()[0].device_kind, "task": repr(task)}, run_search, progress)
-            episodes = best_episodes(params, kind, part["best_x"], task)  # fresh or resumed alike
+            episodes = best_episodes(params, kind, jnp.asarray(part["best_x"]), task)  # fresh or resumed alike
             wall, compile_s, engine = part["wall_s"], part["compile_s"], part["engine"]
             best_value = np.asarray(part["best_value"], dtype=float)
             finite = np.asarray(episodes.finite)

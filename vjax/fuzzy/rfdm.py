@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vjax.fuzzy.tsk import RuleBase, TSKParams, make_params
+from vjax.validation import check_array, check_instance, check_real, check_shape, shape_of
 
 FORWARD, STOP, BACKWARD = 0, 1, 2
 
@@ -107,7 +108,13 @@ def force_torque_level(force_n, torque_nm, beta: float = FORCE_TORQUE_BETA, forc
       torque_nm: ``(..., 3)`` torque [N m].
     Returns:
       ``(...,)`` gamma in [0, 1].
+    Raises ValueError/TypeError for a last axis other than 3, NaN/inf (where concrete), ``beta < 0`` or
+    ``force_max_n <= 0``.
     """
+    check_array("force_n", force_n, (..., 3), what="a force vector (Fx, Fy, Fz) [N]")
+    check_array("torque_nm", torque_nm, (..., 3), what="a torque vector (Tx, Ty, Tz) [N m]")
+    check_real("beta", beta, 0.0, None)
+    check_real("force_max_n", force_max_n, 0.0, None, lo_open=True)
     force_n, torque_nm = jnp.asarray(force_n), jnp.asarray(torque_nm)
     gamma = (jnp.linalg.norm(force_n, axis=-1) + beta * jnp.linalg.norm(torque_nm, axis=-1)) / force_max_n
     return jnp.clip(gamma, 0.0, 1.0)
@@ -122,7 +129,9 @@ def uniform_partition(num_sets: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def untuned_params(rules: RuleBase, outputs=None, dtype=None) -> TSKParams:
-    """The untuned starting system: uniform partitions of [0, 1] and the nominal output constants."""
+    """The untuned starting system: uniform partitions of [0, 1] and the nominal output constants
+    (``outputs``: optional ``(num_outputs,)``; validated by :func:`make_params`)."""
+    check_instance("rules", rules, RuleBase)
     parts = [uniform_partition(n) for n in rules.num_sets]
     if outputs is None:
         if rules.num_outputs == 3:
@@ -172,6 +181,17 @@ def rfdm3_hidden_reference(dtype=None) -> TSKParams:
 
 
 def rfdm_inputs_3(distance_m, relative_movement, gamma, max_distance_m: float = 1.0):
-    """Stack the RFDM-3 inputs ``(..., 3)``: distance normalised by ``max_distance_m`` and clipped."""
+    """Stack the RFDM-3 inputs ``(..., 3)``: distance normalised by ``max_distance_m`` and clipped.
+
+    ``distance_m``, ``relative_movement``, ``gamma``: arrays of one common shape ``(...)`` (finite, where
+    concrete); ``max_distance_m`` > 0."""
+    check_real("max_distance_m", max_distance_m, 0.0, None, lo_open=True)
+    shapes = {name: shape_of(name, value) for name, value in
+              (("distance_m", distance_m), ("relative_movement", relative_movement), ("gamma", gamma))}
+    if len(set(shapes.values())) != 1:
+        raise ValueError(f"rfdm_inputs_3: distance_m, relative_movement and gamma must have one common shape, "
+                         f"got {shapes}")
+    for name, value in (("distance_m", distance_m), ("relative_movement", relative_movement), ("gamma", gamma)):
+        check_array(name, value, (...,))
     d = jnp.clip(jnp.asarray(distance_m) / max_distance_m, 0.0, 1.0)
     return jnp.stack([d, jnp.asarray(relative_movement), jnp.asarray(gamma)], axis=-1)

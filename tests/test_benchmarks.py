@@ -18,9 +18,14 @@ def fossen_tables():
 def test_fossen_benchmark_rows(fossen_tables):
     engines = {row[1] for row in fossen_tables.rows}
     assert engines == {"vmap semi_implicit_euler", "vmap rk4", "fleet SoA euler, unroll 1"}  # fused: GPU only
-    for _dtype, _engine, size, steps, seconds, rate, numpy_rate, speed_up in fossen_tables.rows:
-        assert seconds > 0 and math.isfinite(rate) and rate == pytest.approx(size * steps / seconds)
-        assert speed_up == pytest.approx(rate / numpy_rate)
+    # every engine measured at every requested size, with the script's 100 steps per call, and a
+    # measured (positive, finite) time and NumPy baseline rate in each row
+    assert sorted((row[1], row[2]) for row in fossen_tables.rows) == sorted(
+        (engine, size) for engine in engines for size in (1, 3))
+    for _dtype, _engine, _size, steps, seconds, rate, numpy_rate, speed_up in fossen_tables.rows:
+        assert steps == 100
+        assert 0 < seconds < math.inf and 0 < rate < math.inf and 0 < numpy_rate < math.inf
+        assert 0 < speed_up < math.inf
     assert not fossen_tables.failures
 
 

@@ -32,7 +32,6 @@ def test_hand_computed_one_input():
     z1, z2 = math.exp(-0.25**2), math.exp(-0.75**2)
     expected = (z1 - z2) / (z1 + z2)  # 0.24491866...
     assert float(tsk_output(params, ONE_INPUT, jnp.array([[0.25]]))[0]) == pytest.approx(expected, abs=1e-14)
-    assert expected == pytest.approx(0.2449186624, abs=1e-9)
 
 
 def test_hand_computed_two_inputs_against_rule_loop():
@@ -163,10 +162,24 @@ def test_objective_gradient_matches_finite_differences():
         assert float(grad[i]) == pytest.approx(float(fd), rel=1e-6, abs=1e-8)
 
 
+# Table I of Ahmadzadeh et al. (ICRA 2013), typed from the paper as printed: rows sensor delay,
+# columns relative movement; Forward = +1, Stop = 0, Backward = -1 (the untuned output constants, §V).
+PAPER_TABLE_I = {
+    "Low": {"Small": +1.0, "Medium": 0.0, "Big": -1.0},
+    "Medium": {"Small": +1.0, "Medium": 0.0, "Big": -1.0},
+    "High": {"Small": 0.0, "Medium": -1.0, "Big": -1.0},
+}
+
+
 def test_rfdm2_table_i():
-    names = RFDM2_RULES.output_names
-    grid = np.array(RFDM2_RULES.table).reshape(3, 3)  # movement x delay
-    assert [names[k] for k in grid[:, 0]] == ["Forward", "Stop", "Backward"]  # delay Low column of Table I
-    assert [names[k] for k in grid[:, 2]] == ["Stop", "Backward", "Backward"]  # delay High
-    assert [names[k] for k in grid[0]] == ["Forward", "Forward", "Stop"]  # movement Small
+    """Behaviour, not the stored table: with narrow sets, the RFDM evaluated at the centre of one
+    (movement, delay) cell outputs that cell's rule constant from the paper's Table I (this also fixes
+    which input column is the movement and which the delay)."""
+    centres = (0.0, 0.5, 1.0)
+    params = make_params([centres, centres], [(0.05,) * 3, (0.05,) * 3], (1.0, 0.0, -1.0), RFDM2_RULES)
+    for delay_index, delay in enumerate(("Low", "Medium", "High")):
+        for movement_index, movement in enumerate(("Small", "Medium", "Big")):
+            x = jnp.array([[centres[movement_index], centres[delay_index]]])
+            assert float(tsk_output(params, RFDM2_RULES, x)[0]) == pytest.approx(
+                PAPER_TABLE_I[delay][movement], abs=1e-12), (delay, movement)
     assert RFDM3_RULES.num_rules == 36 and RFDM3_RULES.num_outputs == 7

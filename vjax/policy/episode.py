@@ -45,7 +45,8 @@ from vjax.auv import controller as original, fossen, integrators, thrusters
 from vjax.auv.fleet import body_to_ned_components
 from vjax.auv.params import VehicleParams
 from vjax.policy.fourier import FourierPolicy, policy_output_components
-from vjax.policy.task import HORIZONTAL_THRUSTERS, RecoveryTask, is_traced
+from vjax.policy.task import HORIZONTAL_THRUSTERS, RecoveryTask
+from vjax.validation import is_traced
 
 Lanes = list  # a list of arrays of one common shape (one per component)
 Step = Callable[[Lanes, Lanes, Lanes, Lanes, Lanes], tuple[Lanes, Lanes, Lanes]]

@@ -31,6 +31,7 @@ from vjax.policy.fourier import FourierPolicy
 from vjax.policy.recovery_fleet import check_engine, fleet_episodes
 from vjax.policy.task import (HORIZONTAL_THRUSTERS, EpisodeResult, RecoveryTask, check_controlled, check_health,
                               check_target, check_task)
+from vjax.validation import shape_of
 
 __all__ = ["HORIZONTAL_THRUSTERS", "EpisodeResult", "RecoveryTask", "original_controller_episode", "policy_episode",
            "recovery_objective", "working_thrusters"]
@@ -80,9 +81,9 @@ def policy_episode(params: VehicleParams, health, policy: FourierPolicy, theta, 
     check_task(task)
     check_engine("matrix", params, task)
     _check_policy(policy)
-    if jnp.shape(theta) != (policy.num_parameters,):
+    if shape_of("theta", theta) != (policy.num_parameters,):
         raise ValueError(f"theta must have shape ({policy.num_parameters},) (the {policy.kind} policy's "
-                         f"parameters), got shape {jnp.shape(theta)}")
+                         f"parameters), got shape {shape_of('theta', theta)}")
     check_health(health)
     check_target(target_xy)
     controlled = check_controlled(controlled, policy.num_outputs)

@@ -9,6 +9,11 @@ Kormushev et al., "Robot Learning for Persistent Autonomy" §4.4-4.5:
   horizontal-plane variables chi = (x, y, psi, u, v) this is the chapter's 16 per thruster, 32 for two
   working thrusters (its count fixes the reading: the coupled basis would have 4^k terms).
 
+Angles among the state variables (the yaw psi of :func:`horizontal_observation`, which grows without
+bound when a vehicle with a broken thruster spins) are wrapped to [-pi, pi) before the normalisation,
+so the policy is 2 pi-periodic in them; on [-pi, pi) the features are the chapter's. (The half-range
+cosines with odd c differ at chi = 0 and 1, so the features of an angle jump where psi crosses +-pi.)
+
 Outputs are normalised setpoints saturated to [-1, 1] (the thrusters' range after
 :func:`vjax.auv.thrusters.setpoint_to_force`); the broken thruster gets no parameters.
 """
@@ -35,6 +40,9 @@ class FourierPolicy:
       order: Fourier order n >= 0.
       horizon_s: T, the time normalisation of the time basis.
       state_low / state_high: the box that normalises chi to [0, 1] (clipped), one pair per variable.
+      angle_variables: indices of the state variables that are angles [rad], wrapped to [-pi, pi)
+        before the normalisation. Default (None): ``(2,)``, the yaw of :func:`horizontal_observation`,
+        when there are 5 state variables (the horizontal observation), else ``()``.
     """
 
     kind: str = "state"
@@ -43,6 +51,7 @@ class FourierPolicy:
     horizon_s: float = 60.0
     state_low: tuple[float, ...] = (-2.0, -3.5, -np.pi, -1.0, -1.0)
     state_high: tuple[float, ...] = (5.0, 3.5, np.pi, 1.0, 1.0)
+    angle_variables: tuple[int, ...] | None = None
 
     def __post_init__(self):
         if self.kind not in POLICY_KINDS:
@@ -54,6 +63,17 @@ class FourierPolicy:
         if len(self.state_low) != len(self.state_high) or any(
                 lo >= hi for lo, hi in zip(self.state_low, self.state_high)):
             raise ValueError("state_low and state_high must have equal length and low < high")
+        k = len(self.state_low)
+        angles = ((2,) if k == 5 else ()) if self.angle_variables is None else self.angle_variables
+        try:
+            angles = tuple(sorted({int(i) for i in angles}))
+        except (TypeError, ValueError) as error:
+            raise TypeError(f"angle_variables must be a tuple of integer indices, got {self.angle_variables!r}") \
+                from error
+        if any(i < 0 or i >= k for i in angles):
+            raise ValueError(f"angle_variables must be indices in [0, {k}) of the {k} state variables, "
+                             f"got {self.angle_variables!r}")
+        object.__setattr__(self, "angle_variables", angles)
 
     @property
     def num_features(self) -> int:
@@ -77,6 +97,10 @@ def features(policy: FourierPolicy, observation, time):
         c = jnp.arange(policy.order + 1, dtype=dtype)
         return jnp.cos(jnp.pi * c * time / policy.horizon_s)
     low, high = jnp.asarray(policy.state_low, dtype), jnp.asarray(policy.state_high, dtype)
+    if policy.angle_variables:
+        is_angle = np.zeros(len(policy.state_low), bool)
+        is_angle[list(policy.angle_variables)] = True
+        observation = jnp.where(is_angle, wrap_angle(observation), observation)
     chi = jnp.clip((observation - low) / (high - low), 0.0, 1.0)
     c = jnp.arange(1, policy.order + 1, dtype=dtype)
     return jnp.concatenate([jnp.ones(1, dtype), jnp.cos(jnp.pi * chi[:, None] * c[None, :]).ravel()])
@@ -88,8 +112,14 @@ def policy_output(policy: FourierPolicy, theta, observation, time):
     return jnp.clip(matmul(weights, features(policy, observation, time)), -1.0, 1.0)
 
 
+def wrap_angle(angle):
+    """``angle`` [rad] wrapped to [-pi, pi) (any shape): angle - 2 pi floor((angle + pi) / (2 pi))."""
+    return angle - 2 * np.pi * jnp.floor((angle + np.pi) / (2 * np.pi))
+
+
 def horizontal_observation(eta, nu):
-    """chi = (x, y, psi, u, v): the horizontal-plane state the state-dependent policy sees."""
+    """chi = (x, y, psi, u, v) ``(5,)``: the horizontal-plane state the state-dependent policy sees. psi
+    is the integrated yaw (not wrapped here); the policy wraps it (``FourierPolicy.angle_variables``)."""
     return jnp.stack([eta[0], eta[1], eta[5], nu[0], nu[1]])
 
 
@@ -98,7 +128,8 @@ def policy_output_components(policy: FourierPolicy, theta: list, observation: li
     variable, e.g. ``(N,)`` lanes): the form that the fleet and fused recovery episodes run.
 
     ``theta``: ``num_parameters`` arrays (row-major ``(num_outputs, num_features)``); ``observation``:
-    the ``k`` state variables; ``time`` [s]. Returns ``num_outputs`` setpoints in [-1, 1]."""
+    the ``k`` state variables (angles as integrated: they are wrapped here, as in :func:`features`);
+    ``time`` [s]. Returns ``num_outputs`` setpoints in [-1, 1]."""
     if len(theta) != policy.num_parameters:
         raise ValueError(f"the policy has {policy.num_parameters} parameters, got {len(theta)}")
     if policy.kind == "constant":
@@ -107,7 +138,9 @@ def policy_output_components(policy: FourierPolicy, theta: list, observation: li
         phi = [jnp.cos(jnp.pi * float(c) * time / policy.horizon_s) for c in range(policy.order + 1)]
     else:
         phi = [1.0]
-        for value, low, high in zip(observation, policy.state_low, policy.state_high):
+        for j, (value, low, high) in enumerate(zip(observation, policy.state_low, policy.state_high)):
+            if j in policy.angle_variables:
+                value = wrap_angle(value)
             chi = jnp.clip((value - low) / (high - low), 0.0, 1.0)
             phi += [jnp.cos(jnp.pi * chi * float(c)) for c in range(1, policy.order + 1)]
     outputs = []

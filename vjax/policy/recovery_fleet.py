@@ -28,8 +28,8 @@ from vjax.auv.fused import elementwise_rollout
 from vjax.auv.params import VehicleParams, validate_params
 from vjax.policy import episode as lane
 from vjax.policy.fourier import FourierPolicy
-from vjax.policy.task import (EpisodeResult, RecoveryTask, check_controlled, check_health, check_target, check_task,
-                              is_traced)
+from vjax.policy.task import EpisodeResult, RecoveryTask, check_controlled, check_health, check_target, check_task
+from vjax.validation import is_traced, shape_of
 
 ENGINES = ("matrix", "fleet", "fused")
 
@@ -81,7 +81,7 @@ def make_episode(params: VehicleParams, policy: FourierPolicy, controlled: tuple
 
 
 def _check_thetas(thetas, policy: FourierPolicy):
-    shape = jnp.shape(thetas)
+    shape = shape_of("thetas", thetas)
     if len(shape) != 2 or shape[1] != policy.num_parameters:
         raise ValueError(f"thetas must be (P, {policy.num_parameters}) (P policies of the {policy.kind} policy's "
                          f"{policy.num_parameters} parameters), got shape {shape}")
@@ -102,7 +102,7 @@ def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas,
     if not isinstance(policy, FourierPolicy):
         raise TypeError(f"policy must be a FourierPolicy, got {type(policy).__name__}")
     _check_thetas(thetas, policy)
-    size = jnp.shape(thetas)[0]
+    size = shape_of("thetas", thetas)[0]
     check_health(health, size)
     check_target(target_xy, size)
     controlled = check_controlled(controlled, policy.num_outputs)

@@ -21,6 +21,7 @@ from flax import struct
 
 from vjax.auv import integrators
 from vjax.auv.params import validate_health
+from vjax.validation import is_traced, shape_of
 
 HORIZONTAL_THRUSTERS = (0, 1, 4)  # surge port, surge starboard, sway
 NUM_THRUSTERS = 5
@@ -122,11 +123,6 @@ class EpisodeResult:
 # ---------------------------------------------------------------- input checks (plain Python, before jit)
 
 
-def is_traced(tree) -> bool:
-    """Whether any leaf of ``tree`` is a JAX tracer (its values are unknown until it runs)."""
-    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(tree))
-
-
 def check_task(task) -> RecoveryTask:
     """``task`` must be a :class:`RecoveryTask` (its fields are checked when it is built)."""
     if not isinstance(task, RecoveryTask):
@@ -136,8 +132,8 @@ def check_task(task) -> RecoveryTask:
 
 def check_health(health, batch: int | None = None):
     """``health`` ``(5,)`` (or ``(P, 5)`` / ``(5,)`` where ``batch`` = P) in [0, 1], no NaN; the values
-    are checked where they are concrete (under ``vmap``/``jit`` only the shape is). Returns it."""
-    shape = np.shape(health)
+    are checked where they are concrete (under ``vmap``/``jit`` only the shape is: :mod:`vjax.validation`). Returns it."""
+    shape = shape_of("health", health)
     allowed = [(NUM_THRUSTERS,)] + ([(batch, NUM_THRUSTERS)] if batch is not None else [])
     if shape not in allowed:
         expected = " or ".join(str(s) for s in allowed)
@@ -152,7 +148,7 @@ def check_target(target_xy, batch: int | None = None):
     where concrete."""
     if target_xy is None:
         return None
-    shape = np.shape(target_xy)
+    shape = shape_of("target_xy", target_xy)
     allowed = [(2,)] + ([(batch, 2)] if batch is not None else [])
     if shape not in allowed:
         expected = " or ".join(str(s) for s in allowed)

@@ -6,17 +6,38 @@ pure method::
 
     result = optimiser.run(key, objective, x0, num_iterations, bounds=None)
 
-* ``objective`` maps a batch of flat parameter vectors ``(P, D)`` to values ``(P,)`` and is minimised;
+* ``objective`` maps a batch of flat parameter vectors ``(P, D)`` to values ``(P,)`` of the same
+  floating dtype as ``x0`` and is minimised;
 * ``x0`` ``(D,)`` is the initial guess (the mean of a search distribution, a start point, or the
   centre of the initial population when no box is given);
-* ``bounds`` is ``None`` or ``(lower (D,), upper (D,))``;
+* ``bounds`` is ``None`` or ``(lower, upper)``, each a scalar or ``(D,)``, with ``lower < upper``;
+* ``key`` is a PRNG key (``jax.random.key(seed)`` or a raw ``uint32 (2,)`` key), one per run;
 * the whole run is one ``lax.scan`` of ``num_iterations`` steps, so it can be jitted and vmapped over
   keys, initial guesses and hyperparameters;
-* ``result`` is an :class:`OptimiserResult`.
+* ``result`` is an :class:`OptimiserResult` whose ``status`` (:class:`OptimiserStatus`) says whether the
+  run is to be trusted; :func:`status_summary` turns it into one line (``None`` when the run is clean).
+
+Validation. Every ``run`` checks its arguments before tracing the search (the argument's name, what it
+got, what is expected): the key, that ``objective`` returns ``(P,)`` values of ``x0``'s dtype (with
+``jax.eval_shape``, before the scan), the shapes and finiteness of ``x0`` and ``bounds``, the budget,
+and the optimiser's numeric hyperparameters. Values are checked only where they are concrete: a
+hyperparameter, ``x0`` or bound that is traced (vmapped over, or an argument of an enclosing ``jit``)
+has its shape and dtype checked but not its value. Static fields (population sizes, variants) are
+checked when the optimiser is built. Hyperparameter *values* are deliberately not checked at
+construction, because JAX rebuilds these dataclasses from arbitrary leaves (``vmap`` axis
+specifications, gradients with respect to hyperparameters, ``tree.map``).
+
+Precision. ``run`` traces the whole search under ``jax.default_matmul_precision("highest")``
+(:func:`full_precision`): the strategies inside evosax compute their own matrix products at JAX's
+default precision, which on Ampere and newer GPUs is TensorFloat-32 (a 10-bit mantissa), and the
+objective is traced inside the same context. ``tests/test_numerics.py`` inspects the jaxprs.
 """
 
 from __future__ import annotations
 
+import functools
+import math
+import numbers
 from collections.abc import Callable
 
 import jax
@@ -26,6 +47,9 @@ from flax import struct
 
 Objective = Callable[[jax.Array], jax.Array]
 Bounds = tuple[jax.Array, jax.Array] | None
+
+#: the last part of a run over which no improvement of the best value counts as "stalled"
+STALL_FRACTION = 0.25
 
 
 @struct.dataclass
@@ -44,17 +68,143 @@ class OptimiserHistory:
 
 
 @struct.dataclass
+class OptimiserStatus:
+    """What a user should check before trusting a run (all arrays, so a vmapped run has one per run).
+
+    Attributes:
+      budget: ``int32 ()`` the most objective evaluations this run could spend; ``result.evaluations``
+        is what it spent (less for Modified Price, whose discarded trials cost nothing).
+      non_finite: ``int32 ()`` evaluations that returned NaN or inf (treated as the worst value).
+      stalled: ``bool ()`` the best value did not improve over the last quarter of the iterations
+        (``STALL_FRACTION``), and the optimiser had not stopped by its own rule: the budget may be
+        larger than needed, or the search is stuck.
+      diverged: ``bool ()`` the search state became non-finite: for gradient descent a non-finite value,
+        gradient or iterate (those steps were skipped, see ``skipped_steps``), for the distribution-
+        and population-based methods a non-finite mean, spread or population at the end.
+      skipped_steps: ``int32 ()`` steps not taken because the value, gradient or new iterate was not
+        finite (gradient descent; 0 elsewhere).
+      stopped: ``bool ()`` the optimiser's own stopping rule ended the search before the budget
+        (Modified Price: ``f_max - f_min <= tolerance``); the remaining iterations did nothing.
+      restarts: ``int32 ()`` restarts made (CMA-ES with IPOP / BIPOP; 0 elsewhere).
+    """
+
+    budget: jax.Array
+    non_finite: jax.Array
+    stalled: jax.Array
+    diverged: jax.Array
+    skipped_steps: jax.Array
+    stopped: jax.Array
+    restarts: jax.Array
+
+
+@struct.dataclass
 class OptimiserResult:
-    """Outcome of one run: ``best_x (D,)``, ``best_value ()``, ``evaluations ()`` and the history."""
+    """Outcome of one run: ``best_x (D,)``, ``best_value ()``, ``evaluations ()``, the history and the
+    :class:`OptimiserStatus`."""
 
     best_x: jax.Array
     best_value: jax.Array
     evaluations: jax.Array
     history: OptimiserHistory
+    status: OptimiserStatus
 
 
-def make_result(best_x, best_value, evaluations, history: OptimiserHistory) -> OptimiserResult:
-    return OptimiserResult(best_x=best_x, best_value=best_value, evaluations=evaluations, history=history)
+def stalled_from_history(best_value: jax.Array, fraction: float = STALL_FRACTION) -> jax.Array:
+    """``True`` when ``best_value (I,)`` did not decrease over its last ``ceil(fraction I)`` entries.
+
+    A run of fewer than two iterations, or whose window is the whole run, is never called stalled.
+    """
+    num = best_value.shape[0]
+    window = max(1, math.ceil(fraction * num))
+    if num <= window:
+        return jnp.asarray(False)
+    return ~(best_value[-1] < best_value[num - window - 1])
+
+
+def make_status(history: OptimiserHistory, budget, non_finite, diverged=False, skipped_steps=0, stopped=False,
+                restarts=0) -> OptimiserStatus:
+    """Assemble the status of a run from its history and counters."""
+    stopped = jnp.asarray(stopped)
+    return OptimiserStatus(
+        budget=jnp.asarray(budget, jnp.int32),
+        non_finite=jnp.asarray(non_finite, jnp.int32),
+        stalled=stalled_from_history(history.best_value) & ~stopped,
+        diverged=jnp.asarray(diverged),
+        skipped_steps=jnp.asarray(skipped_steps, jnp.int32),
+        stopped=stopped,
+        restarts=jnp.asarray(restarts, jnp.int32),
+    )
+
+
+def make_result(best_x, best_value, evaluations, history: OptimiserHistory, status: OptimiserStatus) -> OptimiserResult:
+    return OptimiserResult(best_x=best_x, best_value=best_value, evaluations=evaluations, history=history,
+                           status=status)
+
+
+def status_summary(result: OptimiserResult, name: str | None = None) -> str | None:
+    """One line saying what is wrong with a run (or a vmapped batch of runs), ``None`` when clean.
+
+    Host-side (reads the arrays); for experiments to print next to their tables. Reported: runs whose
+    best value is not finite, runs that met non-finite objective values (and how many), runs that
+    diverged or skipped steps, runs that stalled. Early stops by the optimiser's own rule and restarts
+    are not problems and are not reported.
+
+    Args:
+      result: an :class:`OptimiserResult`, possibly with leading batch dimensions (vmapped runs).
+      name: a label for the line (the optimiser's name), or None.
+    Returns:
+      e.g. ``"CMA-ES: 3 of 8 runs stalled (...)"``, or ``None``.
+    """
+    if not isinstance(result, OptimiserResult):
+        raise TypeError(f"status_summary expects an OptimiserResult, got {type(result).__name__}")
+    status = result.status
+    best = np.asarray(result.best_value)
+    runs = int(best.size)
+    non_finite = np.asarray(status.non_finite).reshape(-1)
+    evaluations = np.asarray(result.evaluations).reshape(-1)
+    diverged = np.asarray(status.diverged).reshape(-1)
+    skipped = np.asarray(status.skipped_steps).reshape(-1)
+    stalled = np.asarray(status.stalled).reshape(-1)
+    budget = np.asarray(status.budget).reshape(-1)
+
+    def of(count: int) -> str:
+        return f"{count} of {runs} runs" if runs > 1 else "the run"
+
+    problems = []
+    bad_best = int(np.sum(~np.isfinite(best)))
+    if bad_best:
+        problems.append(f"{of(bad_best)} found no finite objective value")
+    hit = int(np.sum(non_finite > 0))
+    if hit:
+        problems.append(f"{of(hit)} met non-finite objective values ({int(non_finite.sum())} of "
+                        f"{int(evaluations.sum())} evaluations; treated as worst)")
+    if int(np.sum(diverged)):
+        text = f"{of(int(np.sum(diverged)))} diverged (non-finite search state"
+        if int(skipped.sum()):
+            text += f"; {int(skipped.sum())} steps skipped in all"
+        problems.append(text + ")")
+    if int(np.sum(stalled)):
+        problems.append(f"{of(int(np.sum(stalled)))} stalled (no improvement over the last "
+                        f"{STALL_FRACTION:.0%} of the iterations; used {int(np.median(evaluations))} of "
+                        f"{int(np.max(budget))} evaluations (median))")
+    if not problems:
+        return None
+    return (f"{name}: " if name else "") + "; ".join(problems)
+
+
+def full_precision(run):
+    """Decorate an optimiser's ``run`` so that it is traced under full matmul precision (see module)."""
+
+    @functools.wraps(run)
+    def wrapped(*args, **kwargs):
+        with jax.default_matmul_precision("highest"):
+            return run(*args, **kwargs)
+
+    return wrapped
+
+
+# ----------------------------------------------------------------------------------------------------
+# evaluation helpers
 
 
 def clip_to_bounds(x: jax.Array, bounds: Bounds) -> jax.Array:
@@ -69,6 +219,14 @@ def safe_values(values: jax.Array) -> jax.Array:
     return jnp.where(jnp.isnan(values), jnp.inf, values)
 
 
+def count_non_finite(values: jax.Array, mask=None) -> jax.Array:
+    """Number of non-finite entries of ``values`` (only where ``mask``, if given), as int32."""
+    bad = ~jnp.isfinite(values)
+    if mask is not None:
+        bad = bad & mask
+    return jnp.sum(bad).astype(jnp.int32)
+
+
 def update_best(best_x, best_value, candidates, values):
     """Keep the best of the incumbent and a batch ``candidates (P, D)``, ``values (P,)``."""
     values = safe_values(values)
@@ -77,27 +235,173 @@ def update_best(best_x, best_value, candidates, values):
     return jnp.where(better, candidates[i], best_x), jnp.where(better, values[i], best_value)
 
 
-def validate_run_arguments(x0, num_iterations, bounds=None, name: str = "optimiser") -> None:
-    """Plain-Python checks for the public ``run`` arguments (skipped silently for traced values)."""
-    if not isinstance(num_iterations, (int, np.integer)) or num_iterations < 1:
-        raise ValueError(f"{name}: num_iterations (the budget) must be an integer >= 1, got {num_iterations!r}")
-    if isinstance(x0, jax.core.Tracer):
+def all_finite(*arrays) -> jax.Array:
+    """``True`` when every entry of every array is finite."""
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in arrays]))
+
+
+# ----------------------------------------------------------------------------------------------------
+# validation
+
+
+def is_concrete(value) -> bool:
+    return not isinstance(value, jax.core.Tracer)
+
+
+def is_number(value) -> bool:
+    """A concrete real scalar (Python, NumPy or a concrete 0-d JAX array), not a bool."""
+    if not is_concrete(value) or isinstance(value, (bool, np.bool_)):
+        return False
+    return isinstance(value, (numbers.Real, np.generic, np.ndarray, jax.Array)) and np.ndim(value) == 0
+
+
+def check_static_int(value, name: str, owner: str, minimum: int) -> None:
+    """A static integer setting (a population size): a Python/NumPy int, not a bool, ``>= minimum``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{owner}: {name} must be an integer, got {value!r} ({type(value).__name__})")
+    if value < minimum:
+        raise ValueError(f"{owner}: {name} must be >= {minimum}, got {value}")
+
+
+def check_choice(value, name: str, owner: str, allowed) -> None:
+    if value not in allowed:
+        raise ValueError(f"{owner}: {name} = {value!r}; expected one of {tuple(allowed)}")
+
+
+def check_hyperparameter(value, name: str, owner: str, *, low=None, high=None, low_open: bool = True,
+                         high_open: bool = False) -> None:
+    """Check a numeric hyperparameter (a pytree leaf) when it is concrete; skip it when traced.
+
+    The value must be a real number (or array of them), finite, and inside the interval given by
+    ``low``/``high`` (open or closed ends). Raises ``TypeError`` for a bool or a non-number,
+    ``ValueError`` otherwise, naming ``owner.name``, what it got and what is expected.
+    """
+    if not is_concrete(value):
         return
-    x = np.asarray(x0)
+    if isinstance(value, (bool, np.bool_)) or (hasattr(value, "dtype") and np.dtype(value.dtype) == np.bool_):
+        raise TypeError(f"{owner}: {name} must be a real number, got the bool {value!r}")
+    if not isinstance(value, (numbers.Real, np.ndarray, jax.Array, np.generic)):
+        raise TypeError(f"{owner}: {name} must be a real number, got {value!r} ({type(value).__name__})")
+    array = np.asarray(value)
+    if not np.issubdtype(array.dtype, np.number) or np.issubdtype(array.dtype, np.complexfloating):
+        raise TypeError(f"{owner}: {name} must be a real number, got dtype {array.dtype}")
+    array = array.astype(float)
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{owner}: {name} must be finite, got {value!r}")
+    interval = (("(" if low_open else "[") + ("-inf" if low is None else f"{low:g}") + ", "
+                + ("inf" if high is None else f"{high:g}") + (")" if high_open or high is None else "]"))
+    too_low = low is not None and np.any(array <= low if low_open else array < low)
+    too_high = high is not None and np.any(array >= high if high_open else array > high)
+    if too_low or too_high:
+        raise ValueError(f"{owner}: {name} must be in {interval}, got {value!r}")
+
+
+def check_key(key, name: str) -> None:
+    """A PRNG key for one run: a typed key ``jax.random.key(seed)`` of shape ``()`` or a raw ``uint32 (2,)``."""
+    if key is None or isinstance(key, (bool, int, float, np.integer, np.floating)):
+        raise TypeError(f"{name}: key must be a PRNG key (jax.random.key(seed)), got {key!r}")
+    if not hasattr(key, "dtype") or not hasattr(key, "shape"):
+        raise TypeError(f"{name}: key must be a PRNG key (jax.random.key(seed)), got {type(key).__name__}")
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        if key.shape != ():
+            raise ValueError(f"{name}: key must be one PRNG key of shape (), got a batch of shape {key.shape} "
+                             "(vmap run over the keys for several runs)")
+        return
+    if np.dtype(key.dtype) == np.uint32 and tuple(key.shape) == (2,):
+        return
+    raise TypeError(f"{name}: key must be a PRNG key (jax.random.key(seed) or a raw uint32 (2,) key), got an "
+                    f"array of dtype {key.dtype} and shape {tuple(key.shape)}")
+
+
+def check_iterations(num_iterations, name: str) -> None:
+    if isinstance(num_iterations, (bool, np.bool_)) or not isinstance(num_iterations, (int, np.integer)):
+        raise TypeError(f"{name}: num_iterations (the budget) must be an integer >= 1, got {num_iterations!r} "
+                        f"({type(num_iterations).__name__})")
+    if num_iterations < 1:
+        raise ValueError(f"{name}: num_iterations (the budget) must be an integer >= 1, got {num_iterations!r}")
+
+
+def as_x0(x0, name: str) -> jax.Array:
+    """``x0`` as a floating ``(D,)`` array (integers are cast to the default float dtype)."""
+    if isinstance(x0, (bool, np.bool_)) or x0 is None:
+        raise TypeError(f"{name}: x0 must be a flat vector (D,) of floats, got {x0!r}")
+    try:
+        x = jnp.asarray(x0)
+    except TypeError as error:
+        raise TypeError(f"{name}: x0 must be a flat vector (D,) of floats, got {type(x0).__name__}") from error
     if x.ndim != 1 or x.size < 1:
         raise ValueError(f"{name}: x0 must be a flat vector (D,) with D >= 1, got shape {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError(f"{name}: x0 contains NaN or inf: {x}")
-    if bounds is not None:
-        if len(bounds) != 2:
-            raise ValueError(f"{name}: bounds must be a pair (lower (D,), upper (D,)), got {len(bounds)} items")
-        if any(isinstance(b, jax.core.Tracer) for b in bounds):
-            return
-        lower, upper = (np.broadcast_to(np.asarray(b, dtype=float), x.shape) for b in bounds)
-        if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-            raise ValueError(f"{name}: bounds must be finite")
-        if np.any(lower >= upper):
-            raise ValueError(f"{name}: every lower bound must be < its upper bound, got {lower} and {upper}")
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        if jnp.issubdtype(x.dtype, jnp.complexfloating) or x.dtype == jnp.bool_:
+            raise TypeError(f"{name}: x0 must hold real numbers, got dtype {x.dtype}")
+        x = x.astype(jnp.result_type(float))
+    if is_concrete(x) and not bool(np.all(np.isfinite(np.asarray(x)))):
+        raise ValueError(f"{name}: x0 contains NaN or inf: {np.asarray(x)}")
+    return x
+
+
+def check_bounds(bounds, x: jax.Array, name: str) -> None:
+    if bounds is None:
+        return
+    if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
+        raise ValueError(f"{name}: bounds must be a pair (lower, upper), each a scalar or ({x.shape[0]},), "
+                         f"got {type(bounds).__name__}" + (f" of {len(bounds)} items" if hasattr(bounds, "__len__") else ""))
+    for label, b in zip(("lower", "upper"), bounds):
+        shape = tuple(np.shape(b))
+        if shape not in ((), (1,), x.shape):
+            raise ValueError(f"{name}: the {label} bound must be a scalar or have shape {x.shape} (one per "
+                             f"parameter), got shape {shape}")
+    if not all(is_concrete(b) for b in bounds):
+        return
+    lower, upper = (np.broadcast_to(np.asarray(b, dtype=float), x.shape) for b in bounds)
+    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+        raise ValueError(f"{name}: bounds must be finite, got {lower} and {upper}")
+    if np.any(lower >= upper):
+        raise ValueError(f"{name}: every lower bound must be < its upper bound, got {lower} and {upper}")
+
+
+def check_objective(objective, x: jax.Array, population_sizes, name: str) -> None:
+    """The objective maps ``(P, D)`` of ``x``'s dtype to ``(P,)`` of the same dtype, for each P used.
+
+    Checked with ``jax.eval_shape`` (traces, computes nothing) before the search is traced.
+    """
+    if not callable(objective):
+        raise TypeError(f"{name}: objective must be a function (P, D) -> (P,), got {type(objective).__name__}")
+    for size in dict.fromkeys(population_sizes):
+        probe = jax.ShapeDtypeStruct((size, x.shape[0]), x.dtype)
+        out = jax.eval_shape(objective, probe)
+        if not isinstance(out, jax.ShapeDtypeStruct):
+            raise ValueError(f"{name}: objective must return one array of shape ({size},) for a batch of "
+                             f"shape ({size}, {x.shape[0]}), got {jax.tree.structure(out)}")
+        if out.shape != (size,):
+            hint = " (a scalar: the objective must evaluate every row of the batch)" if out.shape == () else (
+                " (drop the trailing axis)" if out.shape == (size, 1) else "")
+            raise ValueError(f"{name}: objective must return shape ({size},) for a batch of shape "
+                             f"({size}, {x.shape[0]}), got {out.shape}{hint}")
+        if not jnp.issubdtype(out.dtype, jnp.floating):
+            raise ValueError(f"{name}: objective must return floating values, got dtype {out.dtype}")
+        if out.dtype != x.dtype:
+            raise ValueError(
+                f"{name}: objective returns {out.dtype} values for {x.dtype} parameters; the search runs in "
+                f"x0's dtype, so pass x0 as {out.dtype} (x0.astype(jnp.{out.dtype})) or make the objective "
+                f"return {x.dtype}")
+
+
+def validate_run_arguments(x0, num_iterations, bounds=None, name: str = "optimiser", *, key=None,
+                           objective=None, population_sizes=(), needs_key: bool = False):
+    """Check the public ``run`` arguments before the search is traced; return ``(x0, bounds)`` normalised.
+
+    Values are checked only where concrete (see the module docstring); shapes and dtypes always.
+    ``x0`` comes back as a floating ``(D,)`` array, ``bounds`` broadcast to it (or None).
+    """
+    check_iterations(num_iterations, name)
+    if needs_key:
+        check_key(key, name)
+    x = as_x0(x0, name)
+    check_bounds(bounds, x, name)
+    if objective is not None:
+        check_objective(objective, x, population_sizes, name)
+    return x, as_bounds(bounds, x)
 
 
 def as_bounds(bounds, like: jax.Array) -> Bounds:

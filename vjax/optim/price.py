@@ -4,9 +4,9 @@ As Ahmadzadeh et al. (ICRA 2013, §VI-D) use it: Brachetti, De Felice Ciccoli, D
 "A new version of the Price's algorithm for global optimization", J. Global Optim. 10:165-184 (weighted
 centroid, weighted reflection), with the later modification (J. Global Optim., 2006) of a
 number-theoretic initial population and a simplified quadratic step through the three best points
-instead of the separable quadratic model over 2n+1 points. What is known of it and where sources
-disagree: ../shared/reference/modified_price.md. No public implementation of the 2006 variant is known;
-this one is written from those descriptions.
+instead of the separable quadratic model over 2n+1 points. No public implementation of the 2006 variant
+is known; this one is written from those descriptions, and the steps where they leave room are static
+options (below), measured against each other in ``experiments/price_variants.py``.
 
 One trial point per iteration (plus, after a new best, one quadratic point):
 
@@ -38,6 +38,15 @@ RMSE of about 3e-3.
 Evaluations are counted as the sequential algorithm would spend them: a discarded trial or a
 quadratic step that is not taken costs nothing, although in the vectorised scan the objective is
 evaluated at a masked point anyway.
+
+Non-finite values (an objective that fails on part of the box) count as the worst: such members are
+replaced first, and ``f_min``, ``f_max``, ``Delta0``, ``phi`` and the weights are computed over the
+finite members only, so one failed evaluation no longer makes the spread infinite and ends the search
+(before, with NaN on 1 % of a box, a run spent 40 evaluations of its budget and stopped). The stopping
+rule needs every member finite. Non-finite evaluations are counted in ``result.status.non_finite``.
+
+The same module holds the controlled random search of Kaelo & Ali (2006), CRS2 with local mutation
+(:class:`ControlledRandomSearch`), the member of the family that NLopt implements as ``GN_CRS2_LM``.
 """
 
 from __future__ import annotations
@@ -50,8 +59,13 @@ from flax import struct
 from vjax.numerics import matmul
 from vjax.optim.base import (
     OptimiserHistory,
-    as_bounds,
+    check_choice,
+    check_hyperparameter,
+    check_static_int,
+    count_non_finite,
+    full_precision,
     make_result,
+    make_status,
     safe_values,
     scan_iterations,
     validate_run_arguments,
@@ -99,9 +113,51 @@ def quadratic_point(three_x: jax.Array, three_f: jax.Array) -> jax.Array:
     return jnp.where(ok, 0.5 * numerator / jnp.where(ok, denominator, 1.0), a)
 
 
+def finite_spread(values: jax.Array):
+    """``(f_min, f_max, all_finite, working values)`` over the finite entries of ``values (m,)``.
+
+    The working values replace every non-finite entry with the worst finite one (0 everywhere when none
+    is finite), so that weights and reflection coefficients stay finite; ranking and the choice of the
+    worst point use the raw values (+inf last).
+    """
+    finite = jnp.isfinite(values)
+    any_finite = jnp.any(finite)
+    f_min = jnp.where(any_finite, jnp.min(jnp.where(finite, values, jnp.inf)), 0.0)
+    f_max = jnp.where(any_finite, jnp.max(jnp.where(finite, values, -jnp.inf)), 0.0)
+    return f_min, f_max, jnp.all(finite), jnp.where(finite, values, f_max)
+
+
+def _price_check_run_arguments(optimiser, key, objective, x0, num_iterations, bounds, trial_sizes):
+    if bounds is None:
+        raise ValueError(f"{optimiser.name} searches a box: pass bounds=(lower (D,), upper (D,))")
+    optimiser.validate()
+    x0, bounds = validate_run_arguments(x0, num_iterations, bounds, optimiser.name, key=key, needs_key=True)
+    size = optimiser.population(x0.shape[0])
+    if size < x0.shape[0] + 2:
+        raise ValueError(
+            f"{optimiser.name} needs population_size >= D + 2 = {x0.shape[0] + 2} (n + 1 distinct members to "
+            f"reflect and a worst point to replace), got {size}")
+    validate_run_arguments(x0, num_iterations, bounds, optimiser.name, objective=objective,
+                           population_sizes=(size, *trial_sizes))
+    return x0, bounds, size
+
+
+def _initial_set(kind: str, key, size: int, num_dims: int, bounds, dtype) -> jax.Array:
+    lower, upper = bounds
+    if kind == "halton":
+        unit = jnp.asarray(halton_points(size, num_dims), dtype)
+        unit = jnp.mod(unit + jax.random.uniform(key, (num_dims,), dtype), 1.0)
+    else:
+        unit = jax.random.uniform(key, (size, num_dims), dtype)
+    return lower + (upper - lower) * unit
+
+
 @struct.dataclass
 class ModifiedPrice:
-    """Modified Price's algorithm; population 300 as in the paper. Disputed steps are static options."""
+    """Modified Price's algorithm; population 300 as in the paper. Disputed steps are static options.
+
+    ``omega`` (> 0) scales phi; ``tolerance`` (>= 0) is the stopping rule on ``f_max - f_min``.
+    """
 
     omega: float = 1000.0
     tolerance: float = 0.0
@@ -114,72 +170,78 @@ class ModifiedPrice:
     quadratic_step: bool = struct.field(pytree_node=False, default=True)
     name: str = struct.field(pytree_node=False, default="Price")
 
-    def _check(self, num_dims: int):
+    def __post_init__(self):
         for option, allowed in PRICE_OPTIONS.items():
             if getattr(self, option) not in allowed:
                 raise ValueError(f"ModifiedPrice.{option} = {getattr(self, option)!r}; expected one of {allowed}")
-        if self.population_size < num_dims + 2:
-            raise ValueError(
-                f"ModifiedPrice needs population_size >= D + 2 = {num_dims + 2} (n + 1 distinct members to "
-                f"reflect and a worst point to replace), got {self.population_size}"
-            )
+        check_static_int(self.population_size, "population_size", self.name, 3)
+        if not isinstance(self.quadratic_step, (bool, np.bool_)):
+            raise TypeError(f"{self.name}: quadratic_step must be a bool, got {self.quadratic_step!r}")
+
+    def validate(self) -> None:
+        """Check the numeric hyperparameters where they are concrete (see :mod:`vjax.optim.base`)."""
+        check_hyperparameter(self.omega, "omega", self.name, low=0.0)
+        check_hyperparameter(self.tolerance, "tolerance", self.name, low=0.0, low_open=False)
+
+    def population(self, num_dims: int) -> int:
+        del num_dims
+        return self.population_size
 
     def initial_set(self, key, num_dims: int, bounds, dtype) -> jax.Array:
         """The initial population ``(m, D)`` in the box."""
-        lower, upper = bounds
-        if self.initial_population == "halton":
-            unit = jnp.asarray(halton_points(self.population_size, num_dims), dtype)
-            unit = jnp.mod(unit + jax.random.uniform(key, (num_dims,), dtype), 1.0)
-        else:
-            unit = jax.random.uniform(key, (self.population_size, num_dims), dtype)
-        return lower + (upper - lower) * unit
+        return _initial_set(self.initial_population, key, self.population_size, num_dims, bounds, dtype)
 
+    @full_precision
     def run(self, key, objective, x0, num_iterations: int, bounds=None):
         """Run ``num_iterations`` trials inside ``bounds`` (required: the algorithm searches a box)."""
-        if bounds is None:
-            raise ValueError("ModifiedPrice searches a box: pass bounds=(lower (D,), upper (D,))")
-        validate_run_arguments(x0, num_iterations, bounds, self.name)
-        x0 = jnp.asarray(x0)
+        x0, bounds, m = _price_check_run_arguments(self, key, objective, x0, num_iterations, bounds, (1,))
         num_dims = x0.shape[0]
-        self._check(num_dims)
-        lower, upper = bounds = as_bounds(bounds, x0)
-        m = self.population_size
+        lower, upper = bounds
         init_key, key = jax.random.split(key)
         population = self.initial_set(init_key, num_dims, bounds, x0.dtype)
         population = population.at[0].set(jnp.clip(x0, lower, upper))
-        values = safe_values(objective(population))
-        delta0 = jnp.maximum(values.max() - values.min(), jnp.finfo(x0.dtype).tiny)
+        raw = objective(population)
+        values = safe_values(raw)
+        f_min0, f_max0, _, _ = finite_spread(values)
+        delta0 = jnp.maximum(f_max0 - f_min0, jnp.finfo(x0.dtype).tiny)
 
         def inside(x):
             return jnp.all((x >= lower) & (x <= upper))
 
         def step(carry):
-            key, population, values, evaluations, done = carry
+            key, population, values, evaluations, non_finite, done = carry
             key, select_key = jax.random.split(key)
-            f_min, f_max = values.min(), values.max()
+            f_min, f_max, every_finite, working = finite_spread(values)
             spread = f_max - f_min
             scores = jax.random.gumbel(select_key, (m,), x0.dtype)
             if self.selection == "biased":
                 ranks = jnp.argsort(jnp.argsort(values))
                 scores = scores - jnp.log1p(ranks.astype(x0.dtype))
             _, chosen = jax.lax.top_k(scores, num_dims + 1)
-            points, point_values = population[chosen], values[chosen]
+            points, point_values = population[chosen], working[chosen]
             r = jnp.argmax(point_values) if self.reflected == "worst" else 0
             x_r, f_r = points[r], point_values[r]
             phi = self.omega * spread**2 / delta0
             weights = 1.0 / (point_values - f_min + phi)
+            uniform = jnp.ones_like(weights)
             if self.centroid == "others":
                 weights = weights.at[r].set(0.0)
+                uniform = uniform.at[r].set(0.0)
             eta = weights / weights.sum()
+            # all members equal (phi = 0 and a weight 1/0): fall back to the plain centroid
+            eta = jnp.where(jnp.all(jnp.isfinite(eta)), eta, uniform / uniform.sum())
             centroid, f_centroid = matmul(eta, points), matmul(eta, point_values)
             a = 1.0 - jnp.abs(f_r - f_centroid) / (spread + phi)
+            a = jnp.where(jnp.isfinite(a), a, 1.0)
             trial = jnp.where(f_centroid <= f_r, centroid - a * (x_r - centroid), x_r - a * (centroid - x_r))
             if self.outside == "project":
                 trial = jnp.clip(trial, lower, upper)
             trial_ok = inside(trial) & ~done
-            f_trial = jnp.where(trial_ok, safe_values(objective(trial[None]))[0], jnp.inf)
+            raw_trial = objective(trial[None])
+            f_trial = jnp.where(trial_ok, safe_values(raw_trial)[0], jnp.inf)
+            non_finite = non_finite + count_non_finite(raw_trial, trial_ok)
             worst = jnp.argmax(values)
-            accept = f_trial < f_max
+            accept = f_trial < values[worst]
             new_population = population.at[worst].set(jnp.where(accept, trial, population[worst]))
             new_values = values.at[worst].set(jnp.where(accept, f_trial, values[worst]))
             used = trial_ok.astype(jnp.int32)
@@ -187,19 +249,115 @@ class ModifiedPrice:
                 _, best3 = jax.lax.top_k(-new_values, 3)
                 quad = quadratic_point(new_population[best3], new_values[best3])
                 quad_ok = (f_trial < f_min) & inside(quad) & ~done
-                f_quad = jnp.where(quad_ok, safe_values(objective(quad[None]))[0], jnp.inf)
+                raw_quad = objective(quad[None])
+                f_quad = jnp.where(quad_ok, safe_values(raw_quad)[0], jnp.inf)
+                non_finite = non_finite + count_non_finite(raw_quad, quad_ok)
                 worst = jnp.argmax(new_values)
                 accept = f_quad < new_values[worst]
                 new_population = new_population.at[worst].set(jnp.where(accept, quad, new_population[worst]))
                 new_values = new_values.at[worst].set(jnp.where(accept, f_quad, new_values[worst]))
                 used = used + quad_ok.astype(jnp.int32)
             evaluations = evaluations + used
-            done = done | (new_values.max() - new_values.min() <= self.tolerance)
+            new_min, new_max, new_finite, _ = finite_spread(new_values)
+            done = done | (new_finite & (new_max - new_min <= self.tolerance))
             best = jnp.argmin(new_values)
             record = OptimiserHistory(new_values[best], evaluations, new_population[best])
-            return (key, new_population, new_values, evaluations, done), record
+            return (key, new_population, new_values, evaluations, non_finite, done), record
 
-        carry = (key, population, values, jnp.asarray(m, jnp.int32), jnp.asarray(False))
-        (_, population, values, evaluations, _), history = scan_iterations(step, carry, num_iterations)
+        carry = (key, population, values, jnp.asarray(m, jnp.int32), count_non_finite(raw), jnp.asarray(False))
+        (_, population, values, evaluations, non_finite, done), history = scan_iterations(step, carry, num_iterations)
         best = jnp.argmin(values)
-        return make_result(population[best], values[best], evaluations, history)
+        budget = m + num_iterations * (2 if self.quadratic_step else 1)
+        status = make_status(history, budget, non_finite, stopped=done)
+        return make_result(population[best], values[best], evaluations, history, status)
+
+
+@struct.dataclass
+class ControlledRandomSearch:
+    """CRS2 with local mutation: P. Kaelo & M. M. Ali (2006), "Some variants of the controlled random
+    search algorithm for global optimization", J. Optim. Theory Appl. 130(2):253-264; CRS2 itself is
+    W. L. Price (1978), "A controlled random search procedure for global optimization", in Towards
+    Global Optimisation 2 (Dixon & Szegoe, eds.), pp. 71-84.
+
+    One evaluation per iteration, as the sequential algorithm spends them:
+
+    0. ``N`` points uniformly in the box (``initial_population="uniform"``; ``"halton"`` for a shifted
+       Halton set), ``x0`` replacing the first; default ``N = 10 (n + 1)`` (Kaelo & Ali).
+    1. Reflection trial: the best point ``x_L`` and ``n`` other distinct members drawn uniformly
+       ``x_1 .. x_n``; ``G`` the centroid of ``x_L, x_1 .. x_{n-1}``; ``x~ = 2 G - x_n``, projected onto the box.
+    2. If ``f(x~)`` is below the worst value, ``x~`` replaces the worst point; next iteration: step 1.
+    3. Otherwise (``local_mutation=True``) the next iteration tries the local mutation of that trial
+       around the best point, coordinate-wise ``x^_i = (1 + w_i) x_L,i - w_i x~_i`` with ``w_i ~ U(0, 1)``
+       (projected), which replaces the worst point if better; after it, step 1 again.
+    4. The search stops (the state freezes) once ``f_max - f_min <= tolerance`` (0: never, in practice).
+
+    Non-finite values count as the worst, as in :class:`ModifiedPrice`.
+    """
+
+    tolerance: float = 0.0
+    population_size: int | None = struct.field(pytree_node=False, default=None)
+    initial_population: str = struct.field(pytree_node=False, default="uniform")
+    local_mutation: bool = struct.field(pytree_node=False, default=True)
+    name: str = struct.field(pytree_node=False, default="CRS2-LM")
+
+    def __post_init__(self):
+        if self.population_size is not None:
+            check_static_int(self.population_size, "population_size", self.name, 3)
+        check_choice(self.initial_population, "initial_population", self.name, ("uniform", "halton"))
+        if not isinstance(self.local_mutation, (bool, np.bool_)):
+            raise TypeError(f"{self.name}: local_mutation must be a bool, got {self.local_mutation!r}")
+
+    def validate(self) -> None:
+        check_hyperparameter(self.tolerance, "tolerance", self.name, low=0.0, low_open=False)
+
+    def population(self, num_dims: int) -> int:
+        """``N``: ``population_size``, or ``10 (n + 1)`` by default."""
+        return 10 * (num_dims + 1) if self.population_size is None else self.population_size
+
+    @full_precision
+    def run(self, key, objective, x0, num_iterations: int, bounds=None):
+        """``N`` evaluations for the initial set, then one trial (reflection or mutation) per iteration."""
+        x0, bounds, size = _price_check_run_arguments(self, key, objective, x0, num_iterations, bounds, (1,))
+        num_dims = x0.shape[0]
+        lower, upper = bounds
+        init_key, key = jax.random.split(key)
+        population = _initial_set(self.initial_population, init_key, size, num_dims, bounds, x0.dtype)
+        population = population.at[0].set(jnp.clip(x0, lower, upper))
+        raw = objective(population)
+        values = safe_values(raw)
+
+        def step(carry):
+            key, population, values, pending, mutate, evaluations, non_finite, done = carry
+            key, select_key, weight_key = jax.random.split(key, 3)
+            best, worst = jnp.argmin(values), jnp.argmax(values)
+            x_best = population[best]
+            scores = jax.random.gumbel(select_key, (size,), x0.dtype).at[best].set(-jnp.inf)
+            _, chosen = jax.lax.top_k(scores, num_dims)
+            others = population[chosen]
+            centroid = (x_best + jnp.sum(others[:-1], axis=0)) / num_dims
+            reflection = 2.0 * centroid - others[-1]
+            w = jax.random.uniform(weight_key, (num_dims,), x0.dtype)
+            mutation = (1.0 + w) * x_best - w * pending
+            trial = jnp.clip(jnp.where(mutate, mutation, reflection), lower, upper)
+            raw_trial = objective(trial[None])
+            f_trial = jnp.where(done, jnp.inf, safe_values(raw_trial)[0])
+            non_finite = non_finite + count_non_finite(raw_trial, ~done)
+            accept = f_trial < values[worst]
+            population = population.at[worst].set(jnp.where(accept, trial, population[worst]))
+            values = values.at[worst].set(jnp.where(accept, f_trial, values[worst]))
+            pending = jnp.where(mutate, pending, trial)
+            mutate = (~accept & ~mutate) if self.local_mutation else jnp.asarray(False)
+            evaluations = evaluations + (~done).astype(jnp.int32)
+            f_min, f_max, every_finite, _ = finite_spread(values)
+            done = done | (every_finite & (f_max - f_min <= self.tolerance))
+            best = jnp.argmin(values)
+            record = OptimiserHistory(values[best], evaluations, population[best])
+            return (key, population, values, pending, mutate, evaluations, non_finite, done), record
+
+        carry = (key, population, values, x0, jnp.asarray(False), jnp.asarray(size, jnp.int32),
+                 count_non_finite(raw), jnp.asarray(False))
+        (_, population, values, _, _, evaluations, non_finite, done), history = scan_iterations(
+            step, carry, num_iterations)
+        best = jnp.argmin(values)
+        status = make_status(history, size + num_iterations, non_finite, stopped=done)
+        return make_result(population[best], values[best], evaluations, history, status)

@@ -1,27 +1,189 @@
-"""Helpers shared by the experiment scripts: the small CLI, progress lines, resumable parts, tables."""
+"""Helpers shared by the experiment scripts: the command line (checked arguments, an output folder
+checked before any work, Ctrl-C), JAX's persistent compilation cache, progress lines, resumable parts
+keyed by the full configuration, tables."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
-import json
+import math
 import os
 import sys
+import tempfile
+import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import jax
 
-from vjax.io import read_json, write_json
+import vjax
+from vjax.io import load_part, source_fingerprint, store_part
+
+SEED_MAX = 2**32 - 1
+# Flags that never change a stored result: where it goes, whether to recompute, which parts to run.
+NOT_CONFIGURATION = frozenset({"out", "fresh", "only", "optimisers"})
 
 
-def base_parser(description: str, default_out: str) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("--quick", action="store_true", help="small budgets: finishes in well under a minute on 2 CPU cores")
-    parser.add_argument("--seed", type=int, default=0, help="PRNG seed (every result is a function of it)")
-    parser.add_argument("--out", type=Path, default=Path(default_out), help="output folder")
+def resume_epilog(parts: str = "OUT/parts/") -> str:
+    return textwrap.fill(
+        f"Resuming: every finished part of the computation is stored at once under {parts}, keyed by a hash "
+        "of all the settings above (except --out and --fresh), the vjax version and the vjax source; rerunning "
+        "the same command reuses the finished parts, so an interrupted run (Ctrl-C included) resumes where it "
+        "stopped, and a part computed with other settings or code is recomputed, never reused. --fresh "
+        "recomputes and overwrites every part.", 100)
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults shown after each option (but not for plain on/off flags or options whose default the
+    help states); the description (a module docstring) kept as written."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False or isinstance(action, argparse._StoreTrueAction):
+            return action.help
+        return super()._get_help_string(action)
+
+
+# ---------------------------------------------------------------------------- argument types
+
+
+def _number(text: str, kind):
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}")
+    if kind is float and not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def bounded(kind=int, low=None, high=None, *, low_open: bool = False, high_open: bool = False):
+    """An argparse ``type`` accepting ``kind`` (int or float) values between ``low`` and ``high``
+    (inclusive unless ``low_open``/``high_open``; None = unbounded); its error names the range."""
+    what = "an integer" if kind is int else "a number"
+    if high is None:
+        interval = f"{'>' if low_open else '>='} {low:g}"
+    elif low is None:
+        interval = f"{'<' if high_open else '<='} {high:g}"
+    else:
+        interval = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+
+    def parse(text: str):
+        try:
+            value = _number(text, kind)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"expected {what} {interval}, got {text!r}") from None
+        too_low = low is not None and (value <= low if low_open else value < low)
+        too_high = high is not None and (value >= high if high_open else value > high)
+        if too_low or too_high:
+            raise argparse.ArgumentTypeError(f"expected {what} {interval}, got {text!r}")
+        return value
+
+    parse.__name__ = f"{what} {interval}"
+    return parse
+
+
+positive_int = bounded(int, 1)
+positive_float = bounded(float, 0.0, low_open=True)
+unit_fraction = bounded(float, 0.0, 1.0, low_open=True)  # (0, 1]
+
+
+def seed(text: str) -> int:
+    """A PRNG seed: an integer in [0, 2**32 - 1] (what ``jax.random.key`` and NumPy both accept)."""
+    message = f"expected an integer in [0, 2**32 - 1 = {SEED_MAX}], got {text!r}"
+    try:
+        value = _number(text, int)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(message) from None
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(message)
+    return value
+
+
+# ------------------------------------------------------------------------------- the parser
+
+
+def base_parser(doc: str, default_out: str, *, quick: str | None = None, resumable: bool = False,
+                parts: str = "OUT/parts/") -> argparse.ArgumentParser:
+    """The options every experiment has: ``--quick`` (``quick`` says how long it takes), ``--seed``,
+    ``--out``, and ``--fresh`` where the experiment stores resumable parts (under ``parts``, for the
+    help). ``doc`` is the module docstring (the help's description)."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=HelpFormatter,
+                                     epilog=resume_epilog(parts) if resumable else None)
+    parser.add_argument("--quick", action="store_true", help=f"small budgets ({quick})" if quick else "small budgets")
+    parser.add_argument("--seed", type=seed, default=0,
+                        help="PRNG seed, an integer in [0, 2**32 - 1] (every result is a function of it)")
+    parser.add_argument("--out", type=Path, default=Path(default_out), help="output folder (created if needed)")
+    if resumable:
+        parser.add_argument("--fresh", action="store_true",
+                            help=f"ignore the stored parts under {parts} and recompute (and overwrite) them")
     return parser
+
+
+def output_problem(out: Path) -> str | None:
+    """Why nothing can be written under ``out`` (created if missing), or None if a file can be."""
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as error:
+        return f"cannot create the folder ({error.strerror or error})"
+    try:
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as error:
+        return f"cannot write a file there ({error.strerror or error})"
+    return None
+
+
+def parse_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
+    """Parse ``argv``; check FIRST that ``--out`` can be written (a one-line error and exit status 2
+    otherwise), then turn on the persistent compilation cache."""
+    args = parser.parse_args(argv)
+    problem = output_problem(args.out)
+    if problem:
+        parser.exit(2, f"{parser.prog}: error: --out {args.out}: {problem}\n")
+    enable_compilation_cache()
+    return args
+
+
+def cache_dir() -> Path:
+    """Where the experiments keep JAX's compiled programs: ``$XDG_CACHE_HOME/vjax/jax`` (default
+    ``~/.cache/vjax/jax``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "vjax" / "jax"
+
+
+def enable_compilation_cache() -> None:
+    """Use JAX's persistent compilation cache, small programs included, so that a rerun (and any
+    program compiled twice within a run) loads the compiled code instead of compiling it again. A
+    directory set by the user (``JAX_COMPILATION_CACHE_DIR``) is kept; ``VJAX_NO_COMPILATION_CACHE=1``
+    turns the cache off. It takes effect only if nothing was compiled before in this process (JAX
+    fixes the cache at its first compilation), which is the case when a script is run from the shell."""
+    if os.environ.get("VJAX_NO_COMPILATION_CACHE", "") not in ("", "0"):
+        return
+    if not jax.config.jax_compilation_cache_dir:
+        directory = cache_dir()
+        try:
+            os.makedirs(directory, exist_ok=True)
+        except OSError:
+            return  # no cache rather than no run
+        jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+def cli(main, argv=None) -> int:
+    """Run ``main(argv)`` as a command: Ctrl-C prints one line and gives exit status 130 (what a shell
+    reports for SIGINT); whatever was finished is kept (every file is written atomically)."""
+    try:
+        status = main(argv)
+    except KeyboardInterrupt:
+        print("\ninterrupted (Ctrl-C): finished results and parts are kept; run the same command again to resume",
+              file=sys.stderr, flush=True)
+        return 130
+    return status if isinstance(status, int) and not isinstance(status, bool) else 0
+
+
+# ----------------------------------------------------------------------------- progress, parts
 
 
 class Progress:
@@ -34,30 +196,78 @@ class Progress:
         print(f"[{self.name} {time.perf_counter() - self.start:6.1f}s] {message}", file=sys.stderr, flush=True)
 
 
-def config_hash(config: dict) -> str:
-    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
+def run_configuration(args: argparse.Namespace, ignore=()) -> dict:
+    """The settings of a run that can change its results: every option except those in
+    ``NOT_CONFIGURATION`` and ``ignore``."""
+    skip = NOT_CONFIGURATION | set(ignore)
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in sorted(vars(args).items()) if k not in skip}
 
 
-def resumable(out: Path, name: str, config: dict, compute, progress: Progress | None = None):
-    """Return the stored result of part ``name`` if it was computed with the same ``config``, else
-    compute it, store it atomically under ``out/parts/name.json`` and return it. A sweep interrupted
-    midway therefore restarts where it stopped, and nothing finished is recomputed."""
-    path = out / "parts" / f"{name}.json"
-    digest = config_hash(config)
-    if path.exists():
-        stored = read_json(path)
-        if stored.get("config_hash") == digest:
-            if progress:
-                progress(f"{name}: already computed, reusing {path}")
-            return stored["result"]
-    result = compute()
-    write_json(path, {"config_hash": digest, "config": config, "result": result})
-    return result
+class Parts:
+    """Resumable parts of one run, stored under ``OUT/parts/<name>.json``.
+
+    ``get(name, compute, **settings)`` returns the stored result of part ``name`` if it was computed
+    with the same configuration (the run's options, see :func:`run_configuration`, plus ``settings``,
+    the part's own settings, e.g. its budgets), the same vjax version and the same code (vjax's
+    source and the experiment script, ``script``); otherwise, or with ``--fresh``, it computes it,
+    stores it atomically at once and returns it. An unreadable part (a truncated file, say) is named in
+    a warning and recomputed.
+    """
+
+    def __init__(self, args: argparse.Namespace, script: str, progress: Progress | None = None, ignore=()):
+        self.folder = Path(args.out) / "parts"
+        self.fresh = bool(getattr(args, "fresh", False))
+        self.run = run_configuration(args, ignore)
+        self.script = os.path.basename(script)
+        self.code = source_fingerprint(script)
+        self.progress = progress
+
+    def path(self, name: str) -> Path:
+        return self.folder / f"{''.join(c if c.isalnum() or c in '-_.' else '_' for c in name)}.json"
+
+    def config(self, settings: dict) -> dict:
+        return {"script": self.script, "run": self.run, "part": settings}
+
+    def get(self, name: str, compute, **settings):
+        path, config = self.path(name), self.config(settings)
+        if not self.fresh:
+            found = load_part(path, config, vjax.__version__, self.code)
+            if found.status == "valid":
+                self._say(f"{name}: already computed, reusing {path}")
+                return found.result
+            if found.status == "corrupt":
+                warnings.warn(f"resumable part {path} is unreadable and is recomputed: {found.reason}",
+                              stacklevel=2)
+            elif found.status == "stale":
+                self._say(f"{name}: stored part {path} is stale ({found.reason}); recomputing")
+        result = compute()
+        store_part(path, config, vjax.__version__, self.code, result)
+        return result
+
+    def _say(self, message: str) -> None:
+        if self.progress:
+            self.progress(message)
 
 
 def error_summary(error: BaseException, limit: int = 300) -> str:
     """``"TypeName: message"``, the message cut to ``limit`` characters (for warnings and report notes)."""
     return f"{type(error).__name__}: {str(error)[:limit]}"
+
+
+def status_note(result, label: str) -> str | None:
+    """``vjax.optim.status_summary(result)`` prefixed with ``label`` when the optimiser's result is not
+    clean (budget used up, stalled, diverged, non-finite evaluations), else None."""
+    summary = getattr(_optim(), "status_summary", None)
+    if summary is None:
+        return None
+    text = summary(result)
+    return f"{label}: {text}" if text else None
+
+
+def _optim():
+    import vjax.optim
+
+    return vjax.optim
 
 
 def format_table(header, rows, float_format: str = "{:.4f}") -> str:

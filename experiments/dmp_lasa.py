@@ -25,11 +25,13 @@ dimension for the peer DMP. Writes ``lasa.csv``, ``summary.json`` (``mean_rmse``
 
 from __future__ import annotations
 
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, float64, format_table, resumable
+from experiments.common import Parts, Progress, base_parser, cli, float64, format_table, parse_args
 from vjax.data import lasa
 from vjax.data.demonstrations import mean_demonstration
 from vjax.dmp import (
@@ -55,6 +57,7 @@ VJAX_METHODS = {
 }
 PEER_METHODS = ("movement_primitives-mean", "movement_primitives-own")
 QUICK_SHAPES = ("Angle", "CShape", "GShape", "Sshape", "Worm", "Leaf_1")
+QUICK_TIME = "6 shapes, about a minute on 2 CPU cores"
 
 
 @jax.jit
@@ -113,14 +116,16 @@ def evaluate_shape(name: str) -> dict:
 
 @float64()  # tight least-squares fits and long rollouts
 def main(argv=None):
-    parser = base_parser(__doc__.splitlines()[0], "results/dmp_lasa")
-    args = parser.parse_args(argv)
+    parser = base_parser(__doc__, "results/dmp_lasa", quick=QUICK_TIME, resumable=True)
+    args = parse_args(parser, argv)
     progress = Progress("dmp_lasa")
+    parts = Parts(args, __file__, progress, ignore=("quick", "seed"))  # a shape's result depends on neither
     names = list(QUICK_SHAPES) if args.quick else lasa.shape_names()
     per_shape = {}
+    progress(f"{len(names)} LASA shapes x {len(VJAX_METHODS) + len(PEER_METHODS)} methods")
     for i, name in enumerate(names):
-        per_shape[name] = resumable(args.out, f"shape_{name}", {"shape": name, "k": NUM_GAUSSIANS,
-                                                                "kp": [KP_MIN, KP_MAX]}, lambda: evaluate_shape(name))
+        per_shape[name] = parts.get(f"shape_{name}", lambda: evaluate_shape(name), shape=name,
+                                    methods={m: repr(c) for m, c in VJAX_METHODS.items()}, peers=list(PEER_METHODS))
         progress(f"{i + 1}/{len(names)} {name}: RMSE " + ", ".join(
             f"{m} {per_shape[name][m]['rmse']:.2f}" for m in (*VJAX_METHODS, *PEER_METHODS)))
     methods = (*VJAX_METHODS, *PEER_METHODS)
@@ -141,7 +146,7 @@ def main(argv=None):
             for m in methods]
     text = (f"LASA handwriting, {len(names)} shapes x 7 reproductions (mm): mean over shapes\n"
             + format_table(["method", "RMSE", "DTW", "SEA", "final error"], body, "{:.3f}"))
-    print(text)
+    print(text, flush=True)
     return summary
 
 
@@ -162,16 +167,28 @@ def plot(out, names, per_shape):
             for path in per_shape[name]["_paths"][method]:
                 path = np.asarray(path)
                 ax.plot(path[:, 0], path[:, 1], color=color, lw=1)
+        ax.plot(0, 0, "k*", ms=6)  # every LASA shape ends at the origin
         ax.set_title(name, fontsize=8)
-        ax.set_xticks([])
-        ax.set_yticks([])
+        ax.tick_params(labelsize=6)
+        ax.set_aspect("equal", adjustable="datalim")
+    for ax in axes[-1]:
+        ax.set_xlabel("x [mm]", fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("y [mm]", fontsize=7)
     for ax in axes.ravel()[len(names):]:
         ax.axis("off")
-    fig.suptitle("grey: demonstrations, red: vjax (consistent), blue: movement_primitives (mean demo)", fontsize=9)
-    fig.tight_layout()
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color="0.7", label="human demonstrations (7)"),
+               Line2D([], [], color="tab:red", label="vjax extended DMP (consistent), from 2 demo starts"),
+               Line2D([], [], color="tab:blue", label="movement_primitives DMP (mean demo), same starts"),
+               Line2D([], [], color="k", marker="*", ls="", label="goal")]
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=7, frameon=False)
+    fig.suptitle(f"LASA handwriting: reproductions from the demonstrations' starts ({len(names)} shapes)", fontsize=9)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     save_figure(fig, out / "lasa_shapes.png", dpi=90)
     plt.close(fig)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli(main))

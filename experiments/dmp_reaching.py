@@ -19,11 +19,13 @@ miss before and after refinement) and ``fig2_reaching.png``, ``fig5_retract.png`
 
 from __future__ import annotations
 
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, float64, format_table
+from experiments.common import Progress, base_parser, cli, float64, format_table, parse_args
 from vjax.data.demonstrations import mean_demonstration, valve_reaching_demonstrations
 from vjax.dmp import DMPConfig, RolloutConfig, TargetFrame, fit_dmp, pose8_from_frame, pose8_to_frame, reproduce
 from vjax.dmp.frames import POSE8_ANGLE_DIMS, POSE8_NAMES
@@ -32,6 +34,7 @@ from vjax.dmp.model import equilibrium
 from vjax.dmp.refine import refine_attractors, via_point_error
 from vjax.io import save_figure, write_json
 
+QUICK_TIME = "about 30 s on 2 CPU cores"
 VALVES = [  # four valves on a vertical panel (world NED): position [m], yaw of the panel normal [rad]
     TargetFrame(position=jnp.array([3.0, 0.0, 2.0]), yaw=jnp.array(0.0)),
     TargetFrame(position=jnp.array([3.0, 0.5, 2.0]), yaw=jnp.array(0.0)),
@@ -42,8 +45,8 @@ VALVES = [  # four valves on a vertical panel (world NED): position [m], yaw of 
 
 @float64()  # tight least-squares fits and long rollouts
 def main(argv=None):
-    parser = base_parser(__doc__.splitlines()[0], "results/dmp_reaching")
-    args = parser.parse_args(argv)
+    parser = base_parser(__doc__, "results/dmp_reaching", quick=QUICK_TIME)
+    args = parse_args(parser, argv)
     progress = Progress("dmp_reaching")
     key3, key8, key_start = jax.random.split(jax.random.key(args.seed), 3)
     dt = 0.01
@@ -187,4 +190,4 @@ def plot(args, positions, model, reproduction, retract, switch, refined_path, vi
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli(main))

@@ -7,8 +7,9 @@ delivers h of its thrust, so partial failures use what is left) with CMA-ES, all
 call sharded over the local devices. A target counts as reachable when the best policy ends within
 0.2 m of it (Kormushev et al., "Robot Learning for Persistent Autonomy" §4, cost eq. 8).
 
-Writes ``atlas.csv`` (thruster, health, target, reachable, final distance, cost) and ``summary.json``,
-and prints the table.
+Writes ``atlas.csv`` (thruster, health, target, reachable, final distance, cost), ``summary.json`` and
+``atlas.png`` (one heatmap per target: final distance over failed thruster x health, reachable cells
+marked), and prints the table.
 
     python -m experiments.failure_atlas --quick
 """
@@ -16,27 +17,30 @@ and prints the table.
 from __future__ import annotations
 
 import itertools
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, format_table
+from experiments.common import Progress, base_parser, cli, format_table, parse_args
 from vjax.auv.params import THRUSTER_NAMES, cola2_params
-from vjax.io import write_csv, write_json
+from vjax.io import save_figure, write_csv, write_json
 from vjax.optim import CMAES
 from vjax.parallel import sharded_vmap
 from vjax.policy import fault_recovery as recovery
 from vjax.policy.fourier import FourierPolicy
 from vjax.policy.recovery_fleet import choose_engine
 
+QUICK_TIME = "8 cells, about a minute on 2 CPU cores"
+
 
 def main(argv=None):
-    parser = base_parser(__doc__.splitlines()[0], "results/failure_atlas")
+    parser = base_parser(__doc__, "results/failure_atlas", quick=QUICK_TIME)
     parser.add_argument("--engine", default="auto", choices=("auto", "matrix", "fleet", "fused"),
                         help="episode engine (vjax.policy.recovery_fleet); auto: fused on a GPU, else fleet")
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)
     engine = choose_engine(args.engine)
     progress = Progress("failure_atlas")
     if args.quick:
@@ -93,10 +97,54 @@ def main(argv=None):
                 i = cells.index((t, h, tg))
                 marks.append(f"{'yes' if reachable[i] else 'no '} {distance[i]:.2f}")
             body.append([THRUSTER_NAMES[t], h, *marks])
-    print(f"Failure atlas: reachable within 0.2 m (final distance m); {len(cells)} cells in {wall:.1f} s\n"
-          + format_table(header, body, "{:.2f}"))
+    plot(args.out, thrusters, healths, targets, cells, distance, reachable, task.stop_radius_m, generations)
+    print(f"Failure atlas: reachable within {task.stop_radius_m:g} m (final distance m); {len(cells)} cells in "
+          f"{wall:.1f} s\n" + format_table(header, body, "{:.2f}"), flush=True)
     return reachable
 
 
+def plot(out, thrusters, healths, targets, cells, distance, reachable, radius, generations):
+    """One heatmap per target: the best policy's final distance [m] for every failed thruster x health,
+    reachable cells (within ``radius``) outlined and marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+    from matplotlib.patches import Rectangle
+
+    grids = np.full((len(targets), len(thrusters), len(healths)), np.nan)
+    marks = np.zeros(grids.shape, bool)
+    for c, (t, h, tg) in enumerate(cells):
+        index = targets.index(tg), thrusters.index(t), healths.index(h)
+        grids[index], marks[index] = distance[c], reachable[c]
+    finite = grids[np.isfinite(grids)]
+    norm = LogNorm(max(min(finite.min(), radius) / 2, 1e-3), max(finite.max(), 2 * radius)) if finite.size else None
+    fig, axes = plt.subplots(1, len(targets), figsize=(2.2 + 1.1 * len(healths) * len(targets), 1.6 + 0.55 * len(thrusters)),
+                             squeeze=False, constrained_layout=True)
+    for k, ((x, y), ax) in enumerate(zip(targets, axes[0])):
+        im = ax.imshow(np.ma.masked_invalid(grids[k]), cmap="viridis_r", norm=norm, aspect="auto")
+        ax.set_facecolor("0.85")
+        for (i, j), d in np.ndenumerate(grids[k]):
+            ax.text(j, i, "diverged" if not np.isfinite(d) else f"{d:.2f}" + (" ok" if marks[k, i, j] else ""),
+                    ha="center", va="center", fontsize=8,
+                    color="white" if np.isfinite(d) and norm(d) > 0.55 else "black")
+            if marks[k, i, j]:
+                ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="red", lw=2))
+        ax.set_xticks(range(len(healths)), [f"{h:g}" for h in healths])
+        ax.set_xlabel("health of the failed thruster (1 = healthy)")
+        ax.set_yticks(range(len(thrusters)), [THRUSTER_NAMES[t] for t in thrusters])
+        if k == 0:
+            ax.set_ylabel("failed thruster")
+        ax.set_title(f"target ({x:g}, {y:g}) m", fontsize=9)
+    if norm is not None:
+        fig.colorbar(im, ax=axes[0].tolist(), label="final distance to target [m]")
+    fig.suptitle(f"Girona 500 failure atlas: state-dependent Fourier policy (order 3) searched by CMA-ES "
+                 f"({generations} generations x 16);\nred box = target reached (final distance < {radius:g} m)",
+                 fontsize=9)
+    save_figure(fig, out / "atlas.png", dpi=100)
+    plt.close(fig)
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(cli(main))

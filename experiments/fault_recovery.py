@@ -27,6 +27,7 @@ episodes, so an interrupted experiment resumes where it stopped.
 from __future__ import annotations
 
 import functools
+import sys
 import time
 import warnings
 
@@ -34,7 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, error_summary, format_table, resumable
+from experiments.common import (Parts, Progress, base_parser, cli, error_summary, format_table, parse_args, positive_int,
+                                status_note)
 from vjax.auv.params import THRUSTER_NAMES, cola2_params
 from vjax.io import save_figure, write_json
 from vjax.optim import CMAES, DifferentialEvolution, GradientDescent, ModifiedPrice, SimulatedAnnealing
@@ -46,6 +48,8 @@ from vjax.policy.recovery_fleet import choose_engine
 BROKEN = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])  # right (starboard) surge thruster off
 POLICY_KINDS = ("constant", "time", "state")
 PAPER_OPTIMISERS = ("Price", "SA", "DE")
+OPTIMISERS = ("Price", "SA", "DE", "CMA-ES", "GD-BPTT")
+QUICK_TIME = "3 repeats, 160 episodes per search; about 2 minutes on 2 CPU cores, mostly compiling"
 
 
 def make_optimisers(num_parameters: int, evaluations: int) -> dict:
@@ -100,19 +104,83 @@ def best_episodes(params, kind: str, best_x, task):
                                                        record=True))(best_x)
 
 
+CHECKPOINTS = 20  # points along each run's best-so-far path replayed to find its first success
+
+
+def checkpoint_index(iterations: int) -> np.ndarray:
+    """``CHECKPOINTS`` iteration indices from the first to the last (repeated when there are fewer
+    iterations): the same count for every optimiser, so the replay compiles once per policy kind."""
+    return np.linspace(0, iterations - 1, CHECKPOINTS).round().astype(int)
+
+
+def path_length(positions) -> np.ndarray:
+    """``positions (..., T, 2)`` -> the length of each path [m] (a stopped episode's frozen state adds 0)."""
+    return np.linalg.norm(np.diff(np.asarray(positions), axis=-2), axis=-1).sum(-1)
+
+
+def describe(kind: str, part: dict, task, dim: int) -> tuple[dict, object]:
+    """Replay a stored run's checkpoints and final policies; returns the summary record and the final
+    episodes (with trajectories)."""
+    best_x = np.asarray(part["best_x"], float)  # (R, D)
+    path_x = np.asarray(part["checkpoint_x"], float)  # (R, C, D)
+    repeats = best_x.shape[0]
+    thetas = np.concatenate([path_x, best_x[:, None]], axis=1).reshape(-1, dim)
+    replay = best_episodes(cola2_params(), kind, jnp.asarray(thetas, jnp.float32), task)  # fresh or resumed alike
+    replay = jax.tree.map(lambda a: np.asarray(a).reshape(repeats, CHECKPOINTS + 1, *np.shape(a)[1:]), replay)
+    episodes = jax.tree.map(lambda a: a[:, -1], replay)
+    finite = np.asarray(episodes.finite)
+    final = np.asarray(episodes.final_distance)
+    success = finite & (final < task.stop_radius_m + 1e-6)
+    reached_path = np.asarray(replay.finite & replay.reached)[:, :-1]  # (R, C)
+    evaluations_path = np.asarray(part["checkpoint_evaluations"], float)  # (R, C)
+    first = np.where(reached_path.any(1), evaluations_path[np.arange(repeats), np.argmax(reached_path, 1)], np.nan)
+    lengths = path_length(np.asarray(episodes.positions)[..., :2])
+    best_value = np.asarray(part["best_value"], dtype=float)
+
+    def stat(values, fn):
+        values = np.asarray(values, float)[finite]
+        return float(fn(values)) if values.size else None
+
+    record = {
+        "parameters": dim,
+        "success_rate": float(success.mean()),
+        "final_distance_mean": stat(final, np.mean),
+        "final_distance_std": stat(final, np.std),
+        "final_distance_median": stat(final, np.median),
+        "cost_mean": stat(best_value, np.mean),
+        "cost_median": stat(best_value, np.median),
+        "path_length_median_m": stat(lengths, np.median),
+        "time_to_target_median_s": (float(np.median(np.asarray(episodes.end_time)[success]))
+                                    if success.any() else None),
+        "evaluations_to_first_success_median": (float(np.nanmedian(first)) if np.isfinite(first).any() else None),
+        "evaluations": part["evaluations"],
+        "iterations": part["iterations"],
+        "wall_s": part["wall_s"],
+        "compile_s": part["compile_s"],
+        "diverged_runs": int((~finite).sum()),
+        "engine": part["engine"],
+    }
+    if part.get("status"):
+        record["status"] = part["status"]
+    return record, episodes
+
+
 def main(argv=None):
-    parser = base_parser(__doc__.splitlines()[0], "results/fault_recovery")
-    parser.add_argument("--repeats", type=int, default=None, help="repeats per optimiser (default 50, quick 3)")
-    parser.add_argument("--optimisers", nargs="+", default=None,
-                        choices=("Price", "SA", "DE", "CMA-ES", "GD-BPTT"), help="run only these optimisers")
+    parser = base_parser(__doc__, "results/fault_recovery", quick=QUICK_TIME, resumable=True)
+    parser.add_argument("--repeats", type=positive_int, default=None,
+                        help="repeats (seeds) per optimiser and policy (default 50, quick 3)")
+    parser.add_argument("--evaluations", type=positive_int, default=None,
+                        help="episode evaluations per search, about the same for every optimiser "
+                             "(default 3000, quick 160)")
+    parser.add_argument("--optimisers", nargs="+", default=None, choices=OPTIMISERS,
+                        help="run only these optimisers (default: all)")
     parser.add_argument("--engine", default="auto", choices=("auto", "matrix", "fleet", "fused"),
                         help="episode engine (vjax.policy.recovery_fleet); auto: fused on a GPU, else fleet")
-    args = parser.parse_args(argv)
-    if args.repeats is not None and args.repeats < 1:
-        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    args = parse_args(parser, argv)
     progress = Progress("fault_recovery")
+    parts = Parts(args, __file__, progress)
     repeats = args.repeats or (3 if args.quick else 50)
-    evaluations = 160 if args.quick else 3000
+    evaluations = args.evaluations or (160 if args.quick else 3000)
     params = cola2_params()
     task = recovery.RecoveryTask()
     healthy = recovery.original_controller_episode(params, jnp.ones(5), task)
@@ -121,70 +189,78 @@ def main(argv=None):
         "task": {"target_xy_m": list(task.target_xy), "horizon_s": task.horizon_s, "stop_radius_m": task.stop_radius_m,
                  "broken_thruster": THRUSTER_NAMES[1], "repeats": repeats, "evaluations_budget": evaluations},
         "original_controller": {"final_error_healthy_m": float(healthy.final_distance),
-                                "final_error_broken_m": float(broken.final_distance)},
+                                "final_error_broken_m": float(broken.final_distance),
+                                "path_length_healthy_m": float(path_length(np.asarray(healthy.positions)[:, :2])),
+                                "path_length_broken_m": float(path_length(np.asarray(broken.positions)[:, :2]))},
         "policies": {},
     }
     progress(f"original controller: final error {summary['original_controller']['final_error_healthy_m']:.3f} m "
              f"healthy, {summary['original_controller']['final_error_broken_m']:.3f} m with the right surge thruster broken")
-    traces, total_start = {}, time.perf_counter()
+    selected = [n for n in OPTIMISERS if not args.optimisers or n in args.optimisers]
+    progress(f"{len(POLICY_KINDS)} policies x {len(selected)} optimisers x {repeats} repeats, about {evaluations} "
+             "episodes each; every search compiles once (a few to tens of seconds on a CPU), then runs")
+    traces, notes, total_start = {}, [], time.perf_counter()
     for kind in POLICY_KINDS:
         dim = FourierPolicy(kind=kind, num_outputs=2).num_parameters
         for name, (optimiser, iterations) in make_optimisers(dim, evaluations).items():
-            if args.optimisers and name not in args.optimisers:
+            if name not in selected:
                 continue
+
             def run_search(kind=kind, name=name, optimiser=optimiser, iterations=iterations):
                 result, wall, compile_s, engine = search(
                     params, kind, name, optimiser, iterations, repeats, args.seed, task, args.engine)
-                return {"best_x": np.asarray(result.best_x).tolist(), "best_value": np.asarray(result.best_value).tolist(),
-                        "evaluations": int(np.asarray(result.evaluations).max()), "wall_s": wall,
-                        "compile_s": compile_s, "engine": engine}
+                index = checkpoint_index(iterations)
+                note = status_note(result, f"{kind} {name}")
+                return {"best_x": np.asarray(result.best_x).tolist(),
+                        "best_value": np.asarray(result.best_value).tolist(),
+                        "checkpoint_x": np.asarray(result.history.best_x)[:, index].tolist(),
+                        "checkpoint_evaluations": np.asarray(result.history.evaluations)[:, index].tolist(),
+                        "evaluations": int(np.asarray(result.evaluations).max()), "iterations": iterations,
+                        "wall_s": wall, "compile_s": compile_s, "engine": engine, "status": note}
 
             # each run is stored under OUT/parts as soon as it ends: an interrupted experiment resumes there
-            part = resumable(args.out, f"run_{kind}_{name}",
-                             {"kind": kind, "optimiser": name, "iterations": iterations, "repeats": repeats,
-                              "seed": args.seed, "engine": choose_engine(args.engine, name == "GD-BPTT"),
-                              "device": jax.devices()[0].device_kind, "task": repr(task)}, run_search, progress)
-            episodes = best_episodes(params, kind, jnp.asarray(part["best_x"]), task)  # fresh or resumed alike
-            wall, compile_s, engine = part["wall_s"], part["compile_s"], part["engine"]
-            best_value = np.asarray(part["best_value"], dtype=float)
-            finite = np.asarray(episodes.finite)
-            distance = np.asarray(episodes.final_distance)[finite]
-            record = {
-                "parameters": dim,
-                "success_rate": float(np.mean(np.where(finite, np.asarray(episodes.final_distance) < task.stop_radius_m + 1e-6, False))),
-                "final_distance_mean": float(distance.mean()) if distance.size else None,
-                "final_distance_std": float(distance.std()) if distance.size else None,
-                "cost_mean": float(best_value[finite].mean()) if finite.any() else None,
-                "evaluations": part["evaluations"],
-                "iterations": iterations,
-                "wall_s": wall,
-                "compile_s": compile_s,
-                "diverged_runs": int((~finite).sum()),
-                "engine": engine,
-            }
+            part = parts.get(f"run_{kind}_{name}", run_search, kind=kind, optimiser=name, iterations=iterations,
+                             repeats=repeats, engine=choose_engine(args.engine, name == "GD-BPTT"),
+                             device=jax.devices()[0].device_kind, task=repr(task), optimiser_settings=repr(optimiser))
+            record, episodes = describe(kind, part, task, dim)
             summary["policies"].setdefault(kind, {})[name] = record
             traces[(kind, name)] = episodes
+            if record.get("status"):
+                notes.append(record["status"])
             progress(f"{kind:8s} {name:8s} D={dim:2d}: success {record['success_rate']:.2f}, final distance "
-                     f"{record['final_distance_mean']:.3f} +- {record['final_distance_std']:.3f} m, "
-                     f"{record['evaluations']} evaluations, {wall:.1f} s (+ {compile_s:.1f} s compiling)")
-    figure13 = [summary["policies"][k][n] for k in POLICY_KINDS for n in PAPER_OPTIMISERS if n in summary["policies"][k]]
+                     f"{fmt(record['final_distance_mean'])} +- {fmt(record['final_distance_std'])} m, "
+                     f"{record['evaluations']} evaluations, {record['wall_s']:.1f} s "
+                     f"(+ {record['compile_s']:.1f} s compiling)")
+    figure13 = [summary["policies"][k][n] for k in POLICY_KINDS for n in PAPER_OPTIMISERS
+                if n in summary["policies"].get(k, {})]
     summary["figure13_wall_s"] = float(sum(r["wall_s"] for r in figure13))  # the searches themselves
     summary["figure13_compile_s"] = float(sum(r["compile_s"] for r in figure13))
     summary["total_wall_s"] = time.perf_counter() - total_start
     write_json(args.out / "summary.json", summary)
     plot(args.out, healthy, broken, traces, task)
-    rows = [[k, n, r["parameters"], r["success_rate"], r["final_distance_mean"], r["final_distance_std"],
+    rows = [[k, n, r["parameters"], f"{r['success_rate']:.2f}", fmt(r["final_distance_median"]),
+             fmt(r["cost_median"], "{:.2f}"), fmt(r["path_length_median_m"], "{:.2f}"),
+             fmt(r["time_to_target_median_s"], "{:.1f}"), fmt(r["evaluations_to_first_success_median"], "{:.0f}"),
              r["evaluations"], f"{r['wall_s']:.1f}", f"{r['compile_s']:.1f}"]
-            for k in POLICY_KINDS for n, r in summary["policies"][k].items()]
-    print(f"Fault recovery, right surge thruster broken, 3 m surge target, {repeats} repeats "
+            for k in POLICY_KINDS for n, r in summary["policies"].get(k, {}).items()]
+    original = summary["original_controller"]
+    print(f"Fault recovery, right surge thruster broken, 3 m surge target, {repeats} repeats, medians over repeats "
           f"(paper: policies reach the target where the original controller does not)\n"
-          f"original controller final error: healthy {summary['original_controller']['final_error_healthy_m']:.3f} m, "
-          f"broken {summary['original_controller']['final_error_broken_m']:.3f} m\n"
-          + format_table(["policy", "optimiser", "D", "success", "final dist", "std", "evals", "wall s", "compile s"], rows,
-                          "{:.3f}")
+          f"original controller final error: healthy {original['final_error_healthy_m']:.3f} m, "
+          f"broken {original['final_error_broken_m']:.3f} m\n"
+          + format_table(["policy", "optimiser", "D", "success", "final dist m", "cost", "path m", "reach s",
+                          "evals to 1st success", "evals", "wall s", "compile s"], rows)
+          + f"\nsuccess: final distance < {task.stop_radius_m:g} m; cost: eq. 8 of the best policy; path: length of "
+            f"its (x, y) path; reach s: time to reach the target; evals to 1st success: when the best-so-far policy "
+            f"first succeeds ({CHECKPOINTS} checkpoints per run)"
           + f"\nFig. 13 (3 policies x Price/SA/DE x {repeats} repeats): {summary['figure13_wall_s']:.1f} s searching "
-            f"+ {summary['figure13_compile_s']:.1f} s compiling (goal for the whole experiment: < 60 s on one H100)")
+            f"+ {summary['figure13_compile_s']:.1f} s compiling (goal for the whole experiment: < 60 s on one H100)"
+          + "".join(f"\nnote: {n}" for n in notes), flush=True)
     return summary
+
+
+def fmt(value, pattern: str = "{:.3f}") -> str:
+    return "-" if value is None else pattern.format(value)
 
 
 def plot(out, healthy, broken, traces, task):
@@ -242,4 +318,4 @@ def plot(out, healthy, broken, traces, task):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli(main))

@@ -21,6 +21,7 @@ tables report the median and the interquartile range; Table II then uses each op
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from pathlib import Path
 
@@ -28,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, ensure_dir, format_table
+from experiments.common import Progress, base_parser, cli, ensure_dir, format_table, parse_args, positive_int
 from vjax import apprenticeship, tutor
 from vjax.fuzzy import (
     RFDM2_RULES,
@@ -45,6 +46,7 @@ from vjax.fuzzy import (
 from vjax.io import save_figure, write_csv, write_json
 from vjax.optim import CMAES, CrossEntropyMethod, GradientDescent, ModifiedPrice
 
+QUICK_TIME = "about 1 to 2 minutes on 2 CPU cores"
 TABLE2_NAMES = ("Ref", "GD", "CEM", "CMA-ES", "Price")
 PAPER_TABLE2 = {
     ("Ref", "GD"): 0.0263, ("Ref", "CEM"): 0.1015, ("Ref", "CMA-ES"): 0.0044, ("Ref", "Price"): 0.1665,
@@ -302,13 +304,14 @@ def plot_figures(out: Path, outcome, tutor_kind: str) -> None:
 
 
 def main(argv=None) -> dict:
-    parser = base_parser(__doc__.splitlines()[0], "results/fuzzy_tuning")
-    parser.add_argument("--tutor", choices=tutor.TUTORS, default="tsk")
-    parser.add_argument("--restarts", type=int, default=1, help="random initial guesses per optimiser (vmapped)")
-    parser.add_argument("--rfdm", choices=("2", "3", "both"), default="both")
-    args = parser.parse_args(argv)
-    if args.restarts < 1:
-        parser.error(f"--restarts must be >= 1, got {args.restarts}")
+    parser = base_parser(__doc__, "results/fuzzy_tuning", quick=QUICK_TIME)
+    parser.add_argument("--tutor", choices=tutor.TUTORS, default="tsk",
+                        help="tsk: a hidden TSK surface; human: the simulated human tutor")
+    parser.add_argument("--restarts", type=positive_int, default=1,
+                        help="random initial guesses per optimiser (vmapped)")
+    parser.add_argument("--rfdm", choices=("2", "3", "both"), default="both",
+                        help="the 2-input RFDM (ICRA 2013), the 3-input one (chapter), or both")
+    args = parse_args(parser, argv)
     progress = Progress("fuzzy_tuning")
     budget = QUICK if args.quick else FULL
     summaries, texts = {}, []
@@ -323,4 +326,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli(main))

@@ -1,6 +1,6 @@
 """Modified Price's algorithm: the disputed design choices measured against each other.
 
-../shared/reference/modified_price.md lists the steps where sources disagree (how the n+1 points are
+docs/reference/modified_price.md lists the steps where sources disagree (how the n+1 points are
 drawn, which point is reflected, whether the centroid includes it, what to do outside the box, the
 quadratic step). Starting from vjax's default, each variant changes one choice; every variant runs on
 the standard test functions (Goldstein-Price, Branin, Hartman 3 and 6, Shekel 5/7/10, Rosenbrock 5-D)
@@ -12,13 +12,17 @@ over many seeds in one vmapped call, and the table reports the success rate (|f 
 
 from __future__ import annotations
 
+import sys
+
 import jax
 import numpy as np
 
-from experiments.common import Progress, base_parser, format_table, resumable
+from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_int
 from vjax.io import write_csv, write_json
 from vjax.optim import ModifiedPrice
 from vjax.optim.test_functions import TEST_FUNCTIONS
+
+QUICK_TIME = "about a minute on 2 CPU cores"
 
 VARIANTS = {
     "default (biased, project)": {},
@@ -53,17 +57,23 @@ def evaluate_variant(settings: dict, function_name: str, seeds: int, iterations:
 
 
 def main(argv=None):
-    parser = base_parser(__doc__.splitlines()[0], "results/price_variants")
-    args = parser.parse_args(argv)
+    parser = base_parser(__doc__, "results/price_variants", quick=QUICK_TIME, resumable=True)
+    parser.add_argument("--seeds", type=positive_int, default=None, help="runs per variant and function "
+                        "(default 50, quick 6)")
+    parser.add_argument("--iterations", type=positive_int, default=None,
+                        help="iterations per run (default 20000, quick 2000)")
+    args = parse_args(parser, argv)
     progress = Progress("price_variants")
-    seeds, iterations = (6, 2000) if args.quick else (50, 20000)
+    parts = Parts(args, __file__, progress)
+    seeds = args.seeds or (6 if args.quick else 50)
+    iterations = args.iterations or (2000 if args.quick else 20000)
     functions = ("hartman3", "shekel5") if args.quick else tuple(TEST_FUNCTIONS)
     rows, summary = [], {}
+    progress(f"{len(VARIANTS)} variants x {len(functions)} functions, {seeds} seeds x {iterations} iterations each")
     for variant, settings in VARIANTS.items():
         for name in functions:
-            config = dict(variant=settings, function=name, seeds=seeds, iterations=iterations, seed=args.seed)
-            outcome = resumable(args.out, "".join(c if c.isalnum() else "_" for c in f"{variant}__{name}"),
-                                config, lambda: evaluate_variant(settings, name, seeds, iterations, args.seed))
+            outcome = parts.get(f"{variant}__{name}", lambda: evaluate_variant(settings, name, seeds, iterations, args.seed),
+                                variant=settings, function=name, seeds=seeds, iterations=iterations)
             summary.setdefault(variant, {})[name] = outcome
             rows.append([variant, name, outcome["success_rate"], outcome["median_evaluations_to_success"],
                          outcome["median_final_gap"]])
@@ -82,9 +92,9 @@ def main(argv=None):
         body.append([variant, *cells])
     text = (f"Modified Price variants: success rate (median evaluations to success), {seeds} seeds, "
             f"{iterations} iterations, population 25 n\n" + format_table(header, body))
-    print(text)
+    print(text, flush=True)
     return summary
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli(main))

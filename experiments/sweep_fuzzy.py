@@ -18,15 +18,20 @@ interrupted sweep resumes without recomputing.
 
 from __future__ import annotations
 
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, format_table, resumable
+from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_float
 from vjax import apprenticeship, tutor
 from vjax.fuzzy import RFDM2_RULES, from_vector, rfdm2_hidden_reference, rfdm2_untuned, to_vector
 from vjax.io import save_figure, write_csv, write_json
 from vjax.optim import CMAES, CrossEntropyMethod, GradientDescent
+
+QUICK_TIME = "about a minute on 2 CPU cores"
+SUCCESS = "success_rate"
 
 
 def setup(seed: int, session_s: float):
@@ -109,10 +114,12 @@ def sweep_cem(problem, samples, fractions, num_seeds, iterations, target, key):
 
 
 def main(argv=None):
-    parser = base_parser(__doc__.splitlines()[0], "results/sweep_fuzzy")
-    parser.add_argument("--target", type=float, default=0.0044, help="surface RMSE that counts as success")
-    args = parser.parse_args(argv)
+    parser = base_parser(__doc__, "results/sweep_fuzzy", quick=QUICK_TIME, resumable=True)
+    parser.add_argument("--target", type=positive_float, default=0.0044,
+                        help="surface RMSE vs the hidden TSK that counts as success (> 0)")
+    args = parse_args(parser, argv)
     progress = Progress("sweep_fuzzy")
+    parts = Parts(args, __file__, progress)
     if args.quick:
         session_s, guesses, seeds = 45.0, 6, 4
         gd_steps, gd_iterations = [0.3, 1.0, 3.0], 2000
@@ -125,74 +132,105 @@ def main(argv=None):
         cem_samples, cem_fractions, cem_iterations = [50, 100, 200, 400], [0.05, 0.1, 0.2, 0.3], 500
     problem = setup(args.seed, session_s)
     keys = jax.random.split(jax.random.key(args.seed + 1), 3)
-    base = dict(seed=args.seed, session_s=session_s, target=args.target)
+    base = dict(session_s=session_s)
     rows = []
-    gd = resumable(args.out, "gd", dict(base, steps=gd_steps, guesses=guesses, iterations=gd_iterations),
-                   lambda: sweep_gd(problem, gd_steps, guesses, gd_iterations, args.target, keys[0]), progress)
+    progress(f"GD: {len(gd_steps)} learning rates x {guesses} initial guesses x {gd_iterations} iterations, one call")
+    gd = parts.get("gd", lambda: sweep_gd(problem, gd_steps, guesses, gd_iterations, args.target, keys[0]),
+                   **base, steps=gd_steps, guesses=guesses, iterations=gd_iterations)
     rows += [dict(block="GD", **r) for r in gd]
-    progress(f"GD: {len(gd_steps)} learning rates x {guesses} initial guesses done")
+    progress("GD done: success " + ", ".join(f"step {r['value']:g}: {r[SUCCESS]:.2f}" for r in gd))
     for population in populations:
-        part = resumable(args.out, f"cma_pop{population}",
-                         dict(base, population=population, seeds=seeds, iterations=cma_iterations),
-                         lambda: sweep_cma(problem, population, seeds, cma_iterations, args.target, keys[1]), progress)
+        part = parts.get(f"cma_pop{population}",
+                         lambda: sweep_cma(problem, population, seeds, cma_iterations, args.target, keys[1]),
+                         **base, population=population, seeds=seeds, iterations=cma_iterations)
         rows += [dict(block="CMA-ES", **r) for r in part]
-        progress(f"CMA-ES population {population}: {seeds} seeds done")
+        progress(f"CMA-ES population {population}: {seeds} seeds done, success {part[0][SUCCESS]:.2f}")
     for samples in cem_samples:
-        part = resumable(args.out, f"cem_samples{samples}",
-                         dict(base, samples=samples, fractions=cem_fractions, seeds=seeds, iterations=cem_iterations),
+        part = parts.get(f"cem_samples{samples}",
                          lambda: sweep_cem(problem, samples, cem_fractions, seeds, cem_iterations, args.target, keys[2]),
-                         progress)
+                         **base, samples=samples, fractions=cem_fractions, seeds=seeds, iterations=cem_iterations)
         rows += [dict(block="CEM", **r) for r in part]
         progress(f"CEM {samples} samples: {len(cem_fractions)} elite fractions x {seeds} seeds done")
 
     fields = ["block", "setting", "value", "success_rate", "median_evaluations_to_target", "median_final_rmse"]
     write_csv(args.out / "sweep.csv", fields, [[r[f] for f in fields] for r in rows])
     write_json(args.out / "summary.json", {"target_rmse": args.target, "rows": rows})
-    plot(args.out, rows, cem_samples, cem_fractions)
+    budgets = {"GD": f"{gd_iterations} iterations, {guesses} initial guesses",
+               "CMA-ES": f"{cma_iterations} iterations, {seeds} seeds",
+               "CEM": f"{cem_iterations} iterations, {seeds} seeds"}
+    plot(args.out, rows, cem_samples, cem_fractions, args.target, budgets)
     body = [[r["block"], r["setting"], r["value"], r["success_rate"],
              "-" if r["median_evaluations_to_target"] is None else int(r["median_evaluations_to_target"]),
              r["median_final_rmse"]] for r in rows]
     text = (f"RFDM-2 tuning sweeps (hidden-TSK tutor), success = surface RMSE <= {args.target}\n"
             + format_table(["block", "setting", "value", "success", "evals to target", "median RMSE"], body))
-    print(text)
+    print(text, flush=True)
     return rows
 
 
-def plot(out, rows, cem_samples, cem_fractions):
+def plot(out, rows, cem_samples, cem_fractions, target, budgets):
+    """Three rows of heatmaps (success rate, median evaluations to the target, median final RMSE) for
+    GD, CMA-ES and CEM; every cell carries its value, a cell that never reached the target says so."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
 
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7))
-    for col, block in enumerate(("GD", "CMA-ES")):
+    fields = (("success_rate", f"success rate (RMSE <= {target:g})", "viridis", None),
+              ("median_evaluations_to_target", "median evaluations to target", "magma_r", "log"),
+              ("median_final_rmse", "median final surface RMSE", "magma_r", "log"))
+
+    def grid(block):
         sel = [r for r in rows if r["block"] == block]
-        labels = [f"{r['value']:g}" for r in sel]
-        for row, field in enumerate(("success_rate", "median_evaluations_to_target")):
-            values = np.array([[np.nan if r[field] is None else r[field] for r in sel]])
+        if block == "CEM":
+            cem = {(int(r["setting"].split()[1].rstrip(",")), r["value"]): r for r in sel}
+            cells = [[cem[(s, f)] for f in cem_fractions] for s in cem_samples]
+            return cells, [f"{f:g}" for f in cem_fractions], [str(s) for s in cem_samples], "elite fraction", "sample size"
+        label = "step = learning rate x N" if block == "GD" else "population size"
+        return [sel], [f"{r['value']:g}" for r in sel], None, label, None
+
+    fig, axes = plt.subplots(3, 3, figsize=(14, 9.5))
+    for col, block in enumerate(("GD", "CMA-ES", "CEM")):
+        cells, xlabels, ylabels, xname, yname = grid(block)
+        for row, (field, title, cmap, scale) in enumerate(fields):
+            values = np.array([[np.nan if c[field] is None else float(c[field]) for c in line] for line in cells])
             ax = axes[row, col]
-            im = ax.imshow(values, aspect="auto", cmap="viridis")
-            ax.set_xticks(range(len(labels)), labels)
-            ax.set_yticks([])
-            ax.set_title(f"{block}: {field.replace('_', ' ')}", fontsize=9)
-            ax.set_xlabel(sel[0]["setting"] if sel else "")
-            fig.colorbar(im, ax=ax)
-    cem = {(int(r["setting"].split()[1].rstrip(",")), r["value"]): r for r in rows if r["block"] == "CEM"}
-    for row, field in enumerate(("success_rate", "median_evaluations_to_target")):
-        values = np.array([[np.nan if cem[(s, f)][field] is None else cem[(s, f)][field] for f in cem_fractions]
-                           for s in cem_samples])
-        ax = axes[row, 2]
-        im = ax.imshow(values, aspect="auto", cmap="viridis")
-        ax.set_xticks(range(len(cem_fractions)), [f"{f:g}" for f in cem_fractions])
-        ax.set_yticks(range(len(cem_samples)), [str(s) for s in cem_samples])
-        ax.set_xlabel("elite fraction")
-        ax.set_ylabel("sample size")
-        ax.set_title(f"CEM: {field.replace('_', ' ')}", fontsize=9)
-        fig.colorbar(im, ax=ax)
+            finite = values[np.isfinite(values)]
+            norm = None
+            if scale == "log" and finite.size and finite.min() > 0:
+                low, high = finite.min(), finite.max()
+                norm = LogNorm(low / 1.5 if high <= low * 1.5 else low, high * 1.5 if high <= low * 1.5 else high)
+            kwargs = dict(vmin=0.0, vmax=1.0) if field == "success_rate" else {}
+            ax.set_facecolor("0.85")  # cells that never reached the target
+            im = ax.imshow(np.ma.masked_invalid(values), aspect="auto", cmap=cmap, norm=norm, **kwargs)
+            for (i, j), v in np.ndenumerate(values):
+                text = ("never" if field != "median_final_rmse" else "n/a") if not np.isfinite(v) else (
+                    f"{v:.2f}" if field == "success_rate" else f"{v:.0f}" if field.startswith("median_eval")
+                    else f"{v:.2g}")
+                ax.text(j, i, text, ha="center", va="center", fontsize=8,
+                        color="black" if not np.isfinite(v) else "white" if (field == "success_rate" and v < 0.6)
+                        or (field != "success_rate" and norm is not None and norm(v) > 0.6) else "black")
+            ax.set_xticks(range(len(xlabels)), xlabels)
+            ax.set_xlabel(xname)
+            if ylabels:
+                ax.set_yticks(range(len(ylabels)), ylabels)
+                ax.set_ylabel(yname)
+            else:
+                ax.set_yticks([])
+            ax.set_title(f"{block}: {title}", fontsize=9)
+            if finite.size:
+                bar = fig.colorbar(im, ax=ax)
+                bar.set_label({"success_rate": "fraction of runs", "median_evaluations_to_target": "evaluations",
+                               "median_final_rmse": "RMSE (normalised command)"}[field], fontsize=8)
+        axes[0, col].annotate(budgets[block], (0.5, 1.16), xycoords="axes fraction", ha="center", fontsize=8,
+                              color="0.3")
+    fig.suptitle("RFDM-2 apprenticeship tuning sweeps, hidden-TSK tutor (noise-free): success = surface RMSE "
+                 f"<= {target:g} vs the hidden TSK", fontsize=10)
     fig.tight_layout()
     save_figure(fig, out / "sweep_heatmaps.png", dpi=100)
     plt.close(fig)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli(main))

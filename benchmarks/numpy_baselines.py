@@ -121,10 +121,16 @@ def _skew_np(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def fossen_derivative_numpy(p, eta, nu, thrust, command, health):
+def fossen_derivative_numpy(p, eta, nu, thrust, command, health, current_ned=None):
     """Eq. 6 of the persistent-autonomy chapter for one vehicle, written directly from Fossen (2011);
     ``p`` is a dict of NumPy arrays (mass, inertia, cog, cob, buoyancy, added_mass, linear, quadratic,
-    configuration, tmin, tmax, tau). Returns (eta_dot, nu_dot, thrust_dot)."""
+    configuration, tmin, tmax, tau). Returns (eta_dot, nu_dot, thrust_dot).
+
+    ``thrust`` is the thrusters' lag state; health scales its output (the delivered force is
+    health * thrust). ``current_ned`` (3,): an ocean current constant in NED [m/s], in Fossen's
+    relative-motion form (2011, §10.3, eq. 10.1-10.3): M_RB nu' + M_A nu_r' + C_RB(nu) nu + C_A(nu_r) nu_r
+    + D(nu_r) nu_r + g = tau, nu_r = nu - nu_c, nu_c = [R^T v_c; 0]. Solved here for nu_r' (then
+    nu' = nu_r' + nu_c'), with nu_c' = [(dR/dt)^T v_c; 0] and dR/dt = R S(omega) (Fossen 2011, ch. 2)."""
     m, rg, rb = p["mass"], p["cog"], p["cob"]
     s = _skew_np(m * rg)
     m_rb = np.block([[m * np.eye(3), -s], [s, p["inertia"] - m * _skew_np(rg) @ _skew_np(rg)]])
@@ -146,31 +152,34 @@ def fossen_derivative_numpy(p, eta, nu, thrust, command, health):
                   -(rg[1] * w - rb[1] * b) * ct * cf + (rg[2] * w - rb[2] * b) * ct * sf,
                   (rg[2] * w - rb[2] * b) * st + (rg[0] * w - rb[0] * b) * ct * cf,
                   -(rg[0] * w - rb[0] * b) * ct * sf - (rg[1] * w - rb[1] * b) * st])
-    damping = np.diag(p["linear"] + p["quadratic"] * np.abs(nu))
-    force = p["configuration"] @ thrust
-    nu_dot = np.linalg.solve(mass, force - coriolis(m_rb, nu) @ nu - coriolis(p["added_mass"], nu) @ nu
-                             - damping @ nu - g)
+    current = np.zeros(3) if current_ned is None else np.asarray(current_ned, dtype=float)
+    nu_c = np.concatenate([r.T @ current, np.zeros(3)])
+    nu_c_dot = np.concatenate([(r @ _skew_np(nu[3:])).T @ current, np.zeros(3)])
+    nu_r = nu - nu_c
+    damping = np.diag(p["linear"] + p["quadratic"] * np.abs(nu_r))
+    force = p["configuration"] @ (health * thrust)
+    nu_r_dot = np.linalg.solve(mass, force - coriolis(m_rb, nu) @ nu - coriolis(p["added_mass"], nu_r) @ nu_r
+                               - damping @ nu_r - g - m_rb @ nu_c_dot)
+    nu_dot = nu_r_dot + nu_c_dot
     eta_dot = np.concatenate([r @ nu[:3], t @ nu[3:]])
-    delivered = health * np.clip(command, p["tmin"], p["tmax"])
-    return eta_dot, nu_dot, (delivered - thrust) / p["tau"]
+    return eta_dot, nu_dot, (np.clip(command, p["tmin"], p["tmax"]) - thrust) / p["tau"]
 
 
-def fossen_step_numpy(p, eta, nu, thrust, command, health, dt, method="semi_implicit_euler"):
+def fossen_step_numpy(p, eta, nu, thrust, command, health, dt, method="semi_implicit_euler", current_ned=None):
     """One step for one vehicle (RK4, or semi-implicit Euler with the exact lag)."""
     if method == "rk4":
         def f(e, v, th):
-            return fossen_derivative_numpy(p, e, v, th, command, health)
+            return fossen_derivative_numpy(p, e, v, th, command, health, current_ned)
         k1 = f(eta, nu, thrust)
         k2 = f(*(x + dt / 2 * k for x, k in zip((eta, nu, thrust), k1)))
         k3 = f(*(x + dt / 2 * k for x, k in zip((eta, nu, thrust), k2)))
         k4 = f(*(x + dt * k for x, k in zip((eta, nu, thrust), k3)))
         return tuple(x + dt / 6 * (a + 2 * b_ + 2 * c + d) for x, a, b_, c, d in zip((eta, nu, thrust), k1, k2, k3, k4))
-    _, nu_dot, _ = fossen_derivative_numpy(p, eta, nu, thrust, command, health)
+    _, nu_dot, _ = fossen_derivative_numpy(p, eta, nu, thrust, command, health, current_ned)
     nu = nu + dt * nu_dot
-    eta_dot, _, _ = fossen_derivative_numpy(p, eta, nu, thrust, command, health)
+    eta_dot, _, _ = fossen_derivative_numpy(p, eta, nu, thrust, command, health, current_ned)
     eta = eta + dt * eta_dot
-    delivered = health * np.clip(command, p["tmin"], p["tmax"])
-    thrust = thrust + (1 - np.exp(-dt / p["tau"])) * (delivered - thrust)
+    thrust = thrust + (1 - np.exp(-dt / p["tau"])) * (np.clip(command, p["tmin"], p["tmax"]) - thrust)
     return eta, nu, thrust
 
 

@@ -109,11 +109,16 @@ def test_a_broken_thruster_has_no_effect():
                              health=[1, 0, 1, 1, 1])
     nothing = free_body(params, jnp.zeros(6, F64), jnp.zeros(6, F64), 0.1, 100, command=[0, 0, 0, 0, 0])
     np.testing.assert_array_equal(np.asarray(with_command.eta), np.asarray(nothing.eta))
-    half = free_body(params, jnp.zeros(6, F64), jnp.zeros(6, F64), 0.1, 1, command=[0, -60, 0, 0, 0],
-                     health=[1, 0.5, 1, 1, 1], method="semi_implicit_euler")
-    full = free_body(params, jnp.zeros(6, F64), jnp.zeros(6, F64), 0.1, 1, command=[0, -60, 0, 0, 0],
-                     method="semi_implicit_euler")
-    np.testing.assert_allclose(half.thrust[-1, 1], 0.5 * full.thrust[-1, 1])
+    # health scales the thruster's output, not its motor: the lag state is the same at half health, and
+    # the velocity it gives in the next step (from rest, only B f acts at first) is half
+    half = free_body(params, jnp.zeros(6, F64), jnp.zeros(6, F64), 0.1, 2, command=[0, -60, 0, 0, 0],
+                     health=[1, 0.5, 1, 1, 1], method="semi_implicit_euler", restoring=False)
+    full = free_body(params, jnp.zeros(6, F64), jnp.zeros(6, F64), 0.1, 2, command=[0, -60, 0, 0, 0],
+                     method="semi_implicit_euler", restoring=False)
+    np.testing.assert_allclose(half.thrust, full.thrust, rtol=1e-14)
+    assert float(full.thrust[0, 1]) == pytest.approx(-60 * (1 - np.exp(-1.0)), rel=1e-12)  # exact lag, tau = 0.1 s
+    np.testing.assert_allclose(half.nu[1], 0.5 * full.nu[1], rtol=1e-12, atol=1e-15)
+    assert float(jnp.abs(full.nu[1, 0])) > 1e-3
 
 
 def test_saturation_limits_the_thrust():
@@ -173,7 +178,7 @@ def test_bad_input_is_rejected():
         integrators.SimulationConfig(dt=0.0)
     with pytest.raises(ValueError, match="dt"):
         integrators.SimulationConfig(dt=float("nan"))
-    with pytest.raises(ValueError, match="positive definite"):
+    with pytest.raises(ValueError, match="positive (semi-)?definite"):
         validate_params(cola2_params(F64).replace(added_mass=jnp.diag(jnp.array([-500.0, 0, 0, 0, 0, 0], F64))))
     with pytest.raises(ValueError, match="shape"):
         validate_params(cola2_params(F64).replace(cog_m=jnp.zeros(2, F64)))

@@ -24,16 +24,18 @@ def params():
     return cola2_params(jnp.float64).replace(cog_m=jnp.array([0.0, 0.01, 0.02]))
 
 
-def test_fused_fleet_rollout_equals_the_xla_fleet(params):
-    keys = jax.random.split(jax.random.key(0), 4)
+@pytest.mark.parametrize("current", [None, (0.3, 0.5, -0.1)], ids=["still", "current"])
+def test_fused_fleet_rollout_equals_the_xla_fleet(params, current):
+    keys = jax.random.split(jax.random.key(0), 5)
     n = 37  # not a multiple of the block: padding is cut off again
     eta = 0.2 * jax.random.normal(keys[0], (6, n))
     nu = 0.3 * jax.random.normal(keys[1], (6, n))
     command = 80 * jax.random.uniform(keys[2], (5, n), minval=-1.5, maxval=1.5)
     health = jax.random.uniform(keys[3], (5, n))
-    thrust = jnp.zeros((5, n))
-    expected = simulate_fleet(params, eta, nu, thrust, command, health, 0.05, 30)
-    got = simulate_fleet_fused(params, eta, nu, thrust, command, health, 0.05, 30, block_size=16)
+    thrust = 50 * jax.random.uniform(keys[4], (5, n), minval=-1, maxval=1)  # a running lag, scaled by health
+    expected = simulate_fleet(params, eta, nu, thrust, command, health, 0.05, 30, current_ned=current)
+    got = simulate_fleet_fused(params, eta, nu, thrust, command, health, 0.05, 30, block_size=16,
+                               current_ned=current)
     for a, b in zip(got, expected):
         assert a.shape == b.shape
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

@@ -6,8 +6,11 @@ matrix-vector calls, each reading and writing the whole fleet: many kernels per 
 Here every quantity is a length-N array and every matrix product is expanded into scalar
 multiply-adds with the (constant) parameters, skipping the entries that are exactly zero, so that
 XLA fuses a whole step into a few elementwise kernels. Semi-implicit Euler with the exact thruster
-lag (the integrator of :func:`vjax.auv.integrators.semi_implicit_euler_step`), no ocean current.
-Results agree with the matrix form to rounding (tests/test_fleet.py).
+lag and health scaling the lagged thrust (the integrator of
+:func:`vjax.auv.integrators.semi_implicit_euler_step`), and an optional ocean current constant in NED,
+entered as in :func:`vjax.auv.fossen.body_acceleration` (Fossen 2011 §10.3: C_A, D on nu_r = nu - nu_c,
+plus M_A nu_c' with nu_c' = [-omega x R^T v_c; 0]). Results agree with the matrix form to rounding,
+with and without current (tests/test_fleet.py, tests/test_physics.py).
 
 Layout: ``eta (6, N)``, ``nu (6, N)``, ``thrust (5, N)``, ``command (5, N)``, ``health (5, N)``.
 """
@@ -56,6 +59,33 @@ def body_to_ned_components(trig, vector) -> list:
     ]
 
 
+def ned_to_body_components(trig, vector) -> list:
+    """R_b^n^T ``vector`` component-wise (NED to body), same ``trig`` as :func:`body_to_ned_components`."""
+    sf, cf, st, ct, sp, cp = trig
+    x, y, z = vector
+    return [
+        cp * ct * x + sp * ct * y - st * z,
+        (-sp * cf + cp * st * sf) * x + (cp * cf + sf * st * sp) * y + ct * sf * z,
+        (sp * sf + cp * cf * st) * x + (-cp * sf + st * sp * cf) * y + ct * cf * z,
+    ]
+
+
+def concrete_current(current_ned) -> tuple[float, float, float] | None:
+    """A concrete ocean current ``(3,)`` [m/s] in NED as three floats, or None for still water (None or
+    all zeros); raises ``TypeError`` for a traced value and ``ValueError`` for a wrong shape or NaN."""
+    if current_ned is None:
+        return None
+    try:
+        value = np.asarray(current_ned, dtype=float)
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError) as error:
+        raise TypeError("current_ned must be concrete (3 numbers, compiled in as constants) for the fleet "
+                        "step, got a traced value; use the matrix form (vjax.auv.integrators) for a traced "
+                        "current") from error
+    if value.shape != (3,) or not np.all(np.isfinite(value)):
+        raise ValueError(f"current_ned must be 3 finite numbers (north, east, down) [m/s], got {current_ned!r}")
+    return None if not np.any(value) else tuple(float(x) for x in value)
+
+
 def fleet_constants(params: VehicleParams) -> tuple[VehicleParams, np.ndarray, np.ndarray]:
     """Concrete ``params`` as Python floats (weakly typed: they take the state's dtype, and a Pallas
     kernel can close over them), M_RB and (M_RB + M_A)^-1 as NumPy arrays."""
@@ -66,12 +96,15 @@ def fleet_constants(params: VehicleParams) -> tuple[VehicleParams, np.ndarray, n
     return constants, m_rb, np.linalg.inv(m_rb + arrays.added_mass)
 
 
-def make_component_step(params: VehicleParams, dt: float):
+def make_component_step(params: VehicleParams, dt: float, current_ned=None):
     """Return ``step(eta, nu, thrust, command, health) -> (eta, nu, thrust)`` over *lists* of arrays
     (6, 6, 5, 5 and 5 components, each of one common shape, e.g. ``(N,)``): the form that both the
-    XLA fleet step and the Pallas kernels of :mod:`vjax.auv.fused` run. ``health`` entries may be floats.
+    XLA fleet step and the Pallas kernels of :mod:`vjax.auv.fused` run. ``health`` entries may be floats;
+    they are the health of this step (a failure can start at any step) and scale the lagged thrust.
 
-    ``params`` must be concrete (its numbers are compiled in as constants)."""
+    ``params`` and ``current_ned`` (optional ``(3,)`` ocean current constant in NED [m/s]; None: still
+    water) must be concrete (their numbers are compiled in as constants)."""
+    current = concrete_current(current_ned)
     p, m_rb, inverse = fleet_constants(params)
     m_a = np.asarray(p.added_mass)
     configuration = np.asarray(p.configuration)
@@ -81,29 +114,38 @@ def make_component_step(params: VehicleParams, dt: float):
     def step(eta, nu, thrust, command, health):
         e, v, f = list(eta), list(nu), list(thrust)
         restoring = restoring_components(p, e[3], e[4])
-        sf, cf, st, ct = jnp.sin(e[3]), jnp.cos(e[3]), jnp.sin(e[4]), jnp.cos(e[4])
-        force = _matvec(configuration, f)
+        trig = (jnp.sin(e[3]), jnp.cos(e[3]), jnp.sin(e[4]), jnp.cos(e[4]), jnp.sin(e[5]), jnp.cos(e[5]))
+        sf, cf, st, ct = trig[:4]
+        force = _matvec(configuration, [health[i] * f[i] for i in range(5)])  # B (health * lagged thrust)
         c_rb = _coriolis_times_velocity(m_rb, v)
-        c_a = _coriolis_times_velocity(m_a, v)
-        total = [force[i] - c_rb[i] - c_a[i] - (p.linear_damping[i] + p.quadratic_damping[i] * jnp.abs(v[i])) * v[i]
+        relative = v
+        if current is not None:
+            current_body = ned_to_body_components(trig, current)  # R^T v_c
+            relative = [v[i] - current_body[i] for i in range(3)] + v[3:]  # nu_r
+        c_a = _coriolis_times_velocity(m_a, relative)
+        total = [force[i] - c_rb[i] - c_a[i]
+                 - (p.linear_damping[i] + p.quadratic_damping[i] * jnp.abs(relative[i])) * relative[i]
                  - restoring[i] for i in range(6)]
+        if current is not None:  # + M_A nu_c', nu_c' = [-omega x R^T v_c; 0]
+            current_term = _matvec(m_a[:, :3], [-x for x in _cross(v[3:], current_body)])
+            total = [t + c if np.any(m_a[i, :3]) else t for i, (t, c) in enumerate(zip(total, current_term))]
         acceleration = _matvec(inverse, total)
         v = [v[i] + dt * acceleration[i] for i in range(6)]
         tt = st / ct
-        linear = body_to_ned_components((sf, cf, st, ct, jnp.sin(e[5]), jnp.cos(e[5])), v[:3])
+        linear = body_to_ned_components(trig, v[:3])
         angular = [v[3] + sf * tt * v[4] + cf * tt * v[5], cf * v[4] - sf * v[5], (sf * v[4] + cf * v[5]) / ct]
         e = [e[i] + dt * d for i, d in enumerate(linear + angular)]
-        delivered = [health[i] * jnp.clip(command[i], p.thrust_min_n[i], p.thrust_max_n[i]) for i in range(5)]
-        f = [f[i] + blend * (delivered[i] - f[i]) for i in range(5)]
+        target = [jnp.clip(command[i], p.thrust_min_n[i], p.thrust_max_n[i]) for i in range(5)]
+        f = [f[i] + blend * (target[i] - f[i]) for i in range(5)]
         return e, v, f
 
     return step
 
 
-def make_fleet_step(params: VehicleParams, dt: float):
+def make_fleet_step(params: VehicleParams, dt: float, current_ned=None):
     """Return ``step(eta, nu, thrust, command, health) -> (eta, nu, thrust)`` for the fleet in the
-    ``(6, N)`` / ``(5, N)`` layout. ``params`` must be concrete."""
-    component_step = make_component_step(params, dt)
+    ``(6, N)`` / ``(5, N)`` layout. ``params`` and ``current_ned`` (optional ``(3,)`` [m/s]) must be concrete."""
+    component_step = make_component_step(params, dt, current_ned)
 
     def step(eta, nu, thrust, command, health):
         e, v, f = component_step(list(eta), list(nu), list(thrust), list(command), list(health))
@@ -113,9 +155,10 @@ def make_fleet_step(params: VehicleParams, dt: float):
 
 
 def simulate_fleet(params: VehicleParams, eta, nu, thrust, command, health, dt: float, num_steps: int,
-                   unroll: int = 1):
-    """``num_steps`` fleet steps under constant commands in one ``lax.scan``; returns the final state."""
-    step = make_fleet_step(params, dt)
+                   unroll: int = 1, current_ned=None):
+    """``num_steps`` fleet steps under constant commands and health in one ``lax.scan``, in an optional
+    concrete ocean current ``current_ned (3,)`` [m/s] constant in NED; returns the final state."""
+    step = make_fleet_step(params, dt, current_ned)
 
     def body(carry, _):
         return step(*carry, command, health), None

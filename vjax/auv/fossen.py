@@ -2,10 +2,17 @@
 §4, eq. 6; Fossen 2011, "Handbook of Marine Craft Hydrodynamics and Motion Control", ch. 2-7):
 
     eta' = J(eta) nu,
-    (M_RB + M_A) nu' + C_RB(nu) nu + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = B tau,
+    M_RB nu' + M_A nu_r' + C_RB(nu) nu + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = B tau,
 
 with eta = [x y z phi theta psi] (NED, Euler angles ZYX), nu = [u v w p q r] (body), nu_r = nu - nu_c
-the velocity relative to an ocean current that is constant in NED (nu_c = [R^T v_c; 0]). Coriolis
+the velocity relative to an ocean current that is constant in NED (Fossen 2011, §10.3, eq. 10.1-10.3
+and ch. 6): nu_c = [R^T v_c; 0], so nu_c' = [-S(omega) R^T v_c; 0] with omega = nu[3:] (the current
+turns in the body frame when the vehicle turns) and nu_r' = nu' - nu_c'. Solved for nu',
+
+    (M_RB + M_A) nu' = B tau - C_RB(nu) nu - C_A(nu_r) nu_r - D(nu_r) nu_r - g(eta) + M_A nu_c',
+
+so a neutrally buoyant vehicle at rest relative to the water drifts exactly with the current even
+while it turns (tests/test_physics.py). Coriolis
 matrices are Fossen's skew-symmetric parametrisation of a symmetric mass matrix (Theorem 3.2,
 eq. 3.46), so nu^T C(nu) nu = 0; damping is linear plus quadratic (diagonal); g is the hydrostatic
 restoring vector of weight, buoyancy and their centres (eq. 4.6).
@@ -80,10 +87,11 @@ def restoring_forces(params: VehicleParams, eta):
 
 def body_acceleration(params: VehicleParams, eta, nu, force, current_ned=None, mass_inverse=None,
                       restoring: bool = True):
-    """nu' from eq. 6 given the generalised force ``force = B tau`` ``(6,)`` [N, N m].
+    """nu' ``(6,)`` from eq. 6 in Fossen's relative-motion form (module docstring) given the generalised
+    force ``force = B tau`` ``(6,)`` [N, N m], the pose ``eta (6,)`` and the body velocity ``nu (6,)``.
 
     Args:
-      current_ned: optional ``(3,)`` constant ocean current in NED [m/s].
+      current_ned: optional ``(3,)`` ocean current, constant in NED [m/s]; None or zeros: still water.
       mass_inverse: optional precomputed (M_RB + M_A)^-1 (rollouts compute it once).
       restoring: include g(eta) (off for the free-body checks).
     """
@@ -92,11 +100,16 @@ def body_acceleration(params: VehicleParams, eta, nu, force, current_ned=None, m
         mass_inverse = jnp.linalg.inv(m_rb + params.added_mass)
     if current_ned is None:
         nu_r = nu
+        current_term = 0.0
     else:
         r = rotation_matrix(eta[3], eta[4], eta[5])
-        nu_r = nu - jnp.concatenate([matmul(r.T, current_ned), jnp.zeros(3, nu.dtype)])
+        current_body = matmul(r.T, jnp.asarray(current_ned, nu.dtype))  # R^T v_c
+        zero = jnp.zeros(3, nu.dtype)
+        nu_r = nu - jnp.concatenate([current_body, zero])
+        nu_c_dot = jnp.concatenate([-jnp.cross(nu[3:], current_body), zero])  # -S(omega) R^T v_c
+        current_term = matmul(params.added_mass, nu_c_dot)  # M_A nu_c' moved to the right-hand side
     total = (force - matmul(coriolis_matrix(m_rb, nu), nu) - matmul(coriolis_matrix(params.added_mass, nu_r), nu_r)
-             - matmul(damping_matrix(params, nu_r), nu_r))
+             - matmul(damping_matrix(params, nu_r), nu_r) + current_term)
     if restoring:
         total = total - restoring_forces(params, eta)
     return matmul(mass_inverse, total)
@@ -108,5 +121,6 @@ def kinetic_energy(params: VehicleParams, nu):
 
 
 def mass_inverse(params: VehicleParams):
+    """(M_RB + M_A)^-1 ``(6, 6)``."""
     return jnp.linalg.inv(rigid_body_mass_matrix(params) + params.added_mass)
 

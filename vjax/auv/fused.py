@@ -83,13 +83,14 @@ def elementwise_rollout(body: Callable[[list], list], inputs: Sequence[jax.Array
 
 
 def simulate_fleet_fused(params: VehicleParams, eta, nu, thrust, command, health, dt: float, num_steps: int,
-                         block_size: int | None = None, interpret: bool | None = None):
+                         block_size: int | None = None, interpret: bool | None = None, current_ned=None):
     """``num_steps`` semi-implicit Euler steps of N vehicles under constant commands, in one kernel.
 
     Same layout and result as :func:`vjax.auv.fleet.simulate_fleet`: ``eta (6, N)``, ``nu (6, N)``,
-    ``thrust (5, N)``, ``command (5, N)`` [N], ``health (5, N)``; returns the final ``(eta, nu, thrust)``.
-    ``params`` must be concrete."""
-    step = make_component_step(params, dt)
+    ``thrust (5, N)`` (the lag state), ``command (5, N)`` [N], ``health (5, N)``, and an optional ocean
+    current ``current_ned (3,)`` [m/s] constant in NED; returns the final ``(eta, nu, thrust)``.
+    ``params`` and ``current_ned`` must be concrete."""
+    step = make_component_step(params, dt, current_ned)
 
     def body(values):
         state, command_, health_ = values[:17], values[17:22], values[22:]

@@ -120,12 +120,14 @@ def check_range(name: str, x, lo: float | None = None, hi: float | None = None, 
     if hi is not None:
         bad |= (values >= hi) if hi_open else (values > hi)
     if np.any(bad):
+        nonfinite = int(np.sum(~np.isfinite(values)))
         if values.size == 1:
             got = f"{values.reshape(()).item()!r}"
         else:
             shown = np.array2string(values.ravel()[:8], precision=4, separator=", ")
-            got = f"{shown}{' ...' if values.size > 8 else ''} ({int(bad.sum())} outside{_first_bad(bad)})"
-        raise ValueError(f"{name}: expected values in {interval}{detail}, got {got}")
+            count = f"{int(bad.sum())} outside" + (f", {nonfinite} of them NaN or inf" if nonfinite else "")
+            got = f"{shown}{' ...' if values.size > 8 else ''} ({count}{_first_bad(bad)})"
+        raise ValueError(f"{name}: expected {'finite ' if nonfinite else ''}values in {interval}{detail}, got {got}")
 
 
 def check_array(name: str, x, shape: Shape, *, finite: bool = True, what: str = "") -> tuple[int, ...]:

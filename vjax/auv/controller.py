@@ -19,8 +19,9 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from vjax.auv.params import VehicleParams
+from vjax.auv.params import VehicleParams, validate_params
 from vjax.numerics import matmul
+from vjax.validation import check_array, check_instance, check_range, check_real
 
 CONTROLLED_DOFS = (0, 1, 2, 5)  # X, Y, Z, N of the generalised force
 
@@ -43,9 +44,21 @@ def allocation_matrix(params: VehicleParams):
 def pid_controller(params: VehicleParams, target, gains: PIDGains = PIDGains(), dt: float = 0.1):
     """A controller for :func:`vjax.auv.integrators.simulate` holding ``target = (x, y, z, yaw)``.
 
+    Args:
+      params: valid :class:`VehicleParams`.
+      target: ``(4,)`` the NED position x, y, depth z [m] and the yaw [rad] to hold; finite.
+      gains: :class:`PIDGains`.
+      dt: the control period [s] (the integral's step), > 0.
     Returns ``(controller, initial_memory)``; the memory is the integral of the error ``(4,)``.
+    Raises ``ValueError``/``TypeError`` for a target of another shape (2 elements would make JAX clamp
+    the index: depth and yaw silently become ``target[1]``), a NaN target, a bad dt or bad gains
+    (shapes always, values where concrete, :mod:`vjax.validation`).
     """
+    validate_params(params)
+    check_instance("gains", gains, PIDGains)
     validate_gains(gains)
+    check_array("target", target, (4,), what="x, y, depth z [m] and yaw [rad] in NED")
+    check_real("dt", dt, 0.0, None, lo_open=True)
     target = jnp.asarray(target)
     kp, ki, kd = (jnp.asarray(g, target.dtype) for g in (gains.kp, gains.ki, gains.kd))
     allocation = allocation_matrix(params).astype(target.dtype)
@@ -66,7 +79,10 @@ def pid_controller(params: VehicleParams, target, gains: PIDGains = PIDGains(), 
 
 
 def validate_gains(gains: PIDGains) -> None:
+    """Raise ``ValueError`` unless kp, ki, kd are 4 finite non-negative gains each and the integral limit
+    is >= 0."""
     for name in ("kp", "ki", "kd"):
         values = np.asarray(getattr(gains, name), dtype=float)
         if values.shape != (4,) or np.any(values < 0) or not np.all(np.isfinite(values)):
-            raise ValueError(f"PID {name} must be 4 finite non-negative gains (x, y, z, yaw), got {values}")
+            raise ValueError(f"PID gains.{name}: expected 4 finite non-negative gains (x, y, z, yaw), got {values}")
+    check_range("gains.integral_limit", gains.integral_limit, 0.0, None)

@@ -148,7 +148,11 @@ def validate_simulation(params: VehicleParams, state: VehicleState, controller, 
                 f"integrator for these parameters (limited by {reason}; vjax.auv.params.stable_time_step), "
                 f"got dt = {config.dt:g} s: the rollout would oscillate with growing amplitude to NaN")
     time = jax.ShapeDtypeStruct((), jnp.result_type(state.eta))
-    out = jax.eval_shape(controller, controller_state, state, time)
+    try:
+        out = jax.eval_shape(controller, controller_state, state, time)
+    except (TypeError, ValueError, IndexError) as error:
+        raise TypeError(f"controller: one call controller(controller_state, state, time) failed before the scan "
+                        f"(controller_state is {_avals(controller_state)}): {error}") from error
     if not (isinstance(out, tuple) and len(out) == 2):
         raise TypeError(f"controller: expected it to return a pair (memory, command (5,)), got {type(out).__name__}"
                         f"{f' of length {len(out)}' if isinstance(out, (tuple, list)) else ''}")

@@ -15,6 +15,7 @@ from flax import struct
 
 from vjax.dmp.model import wrap_angle
 from vjax.numerics import matmul
+from vjax.validation import check_array, check_instance
 
 POSE8_NAMES = ("auv_x", "auv_y", "auv_z", "auv_yaw", "ee_x", "ee_y", "ee_z", "ee_roll")
 POSE8_ANGLE_DIMS = (3, 7)
@@ -26,6 +27,18 @@ class TargetFrame:
     yaw: jnp.ndarray
 
 
+def validate_frame(frame: TargetFrame, name: str = "frame") -> None:
+    """A :class:`TargetFrame`: position ``(3,)`` [m] and yaw ``()`` [rad], finite (values where concrete)."""
+    check_instance(name, frame, TargetFrame)
+    check_array(f"{name}.position", frame.position, (3,), what="the target's position (x, y, z) [m]")
+    check_array(f"{name}.yaw", frame.yaw, (), what="the target's yaw about z [rad]")
+
+
+def _check_points(name: str, points, width: int, what: str):
+    check_array(name, points, (..., width), what=what)
+    return jnp.asarray(points)
+
+
 def yaw_rotation(yaw):
     """Rotation matrix ``(3, 3)`` about z by ``yaw``."""
     c, s = jnp.cos(yaw), jnp.sin(yaw)
@@ -34,18 +47,23 @@ def yaw_rotation(yaw):
 
 
 def points_to_frame(points, frame: TargetFrame):
-    """World points ``(..., 3)`` -> target-frame points: R(yaw)^T (p - position)."""
-    return matmul(jnp.asarray(points) - frame.position, yaw_rotation(frame.yaw))
+    """World points ``(..., 3)`` -> target-frame points: R(yaw)^T (p - position) (validated)."""
+    validate_frame(frame)
+    points = _check_points("points", points, 3, "points (x, y, z) [m]")
+    return matmul(points - frame.position, yaw_rotation(frame.yaw))
 
 
 def points_from_frame(points, frame: TargetFrame):
-    """Target-frame points ``(..., 3)`` -> world points."""
-    return matmul(jnp.asarray(points), yaw_rotation(frame.yaw).T) + frame.position
+    """Target-frame points ``(..., 3)`` -> world points (validated)."""
+    validate_frame(frame)
+    points = _check_points("points", points, 3, "points (x, y, z) [m]")
+    return matmul(points, yaw_rotation(frame.yaw).T) + frame.position
 
 
 def pose8_to_frame(pose, frame: TargetFrame):
-    """World 8-DoF poses ``(..., 8)`` -> target frame."""
-    pose = jnp.asarray(pose)
+    """World 8-DoF poses ``(..., 8)`` -> target frame (validated)."""
+    validate_frame(frame)
+    pose = _check_points("pose", pose, 8, "the 8-DoF layout " + ", ".join(POSE8_NAMES))
     auv = points_to_frame(pose[..., 0:3], frame)
     ee = points_to_frame(pose[..., 4:7], frame)
     yaw = wrap_angle(pose[..., 3] - frame.yaw)
@@ -53,8 +71,9 @@ def pose8_to_frame(pose, frame: TargetFrame):
 
 
 def pose8_from_frame(pose, frame: TargetFrame):
-    """Target-frame 8-DoF poses ``(..., 8)`` -> world."""
-    pose = jnp.asarray(pose)
+    """Target-frame 8-DoF poses ``(..., 8)`` -> world (validated)."""
+    validate_frame(frame)
+    pose = _check_points("pose", pose, 8, "the 8-DoF layout " + ", ".join(POSE8_NAMES))
     auv = points_from_frame(pose[..., 0:3], frame)
     ee = points_from_frame(pose[..., 4:7], frame)
     yaw = wrap_angle(pose[..., 3] + frame.yaw)

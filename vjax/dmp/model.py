@@ -42,6 +42,7 @@ import numpy as np
 from flax import struct
 
 from vjax.numerics import einsum, matmul
+from vjax.validation import check_array, check_finite, check_instance, check_int, check_range, check_shape, is_traced, shape_of
 
 DMP_METHODS = ("consistent", "literal")
 DAMPING_KINDS = ("scalar", "matrix")
@@ -160,7 +161,13 @@ def wrap_angle(angle):
 
 
 def time_weights(t, time_centres, time_width):
-    """h_i(t), eq. 1: normalised Gaussian weights ``(..., K)`` for times ``t (...)``, stable (log-sum-exp)."""
+    """h_i(t), eq. 1: normalised Gaussian weights ``(..., K)`` for times ``t (...)``, stable (log-sum-exp).
+
+    ``time_centres``: ``(K,)`` [s]; ``time_width``: ``()`` sigma^T > 0 [s] (checked where concrete)."""
+    check_shape("time_centres", time_centres, (None,), what="the K Gaussian centres [s]")
+    check_shape("time_width", time_width, (), what="one common width [s]")
+    check_range("time_width", time_width, 0.0, None, lo_open=True)
+    check_finite("t", t)
     t = jnp.asarray(t)
     return jax.nn.softmax(-0.5 * jnp.square((t[..., None] - time_centres) / time_width), axis=-1)
 
@@ -213,33 +220,46 @@ def prepare_demonstrations(times: Sequence, positions: Sequence, velocities=None
       positions: M arrays ``(T_m, D)``.
       velocities / accelerations: optional, M arrays ``(T_m, D)``; estimated when None.
     """
-    config = config or DMPConfig()
+    config = _check_config(config)
+    for name, value in (("times", times), ("positions", positions)):
+        if isinstance(value, (np.ndarray, jax.Array)) or not isinstance(value, Sequence) or isinstance(value, str):
+            raise TypeError(f"{name}: expected a sequence (list) of M arrays, one per demonstration, got "
+                            f"{type(value).__name__}{f' of shape {np.shape(value)}' if hasattr(value, 'shape') else ''}"
+                            f" (for one demonstration pass [{name[:-1]}])")
     if len(positions) < 1 or len(times) != len(positions):
-        raise ValueError(f"need M >= 1 demonstrations with one time array each, got {len(positions)} "
-                         f"positions and {len(times)} time arrays")
+        raise ValueError(f"positions, times: need M >= 1 demonstrations with one time array each, got "
+                         f"{len(positions)} positions and {len(times)} time arrays")
+    for m, (p, t) in enumerate(zip(positions, times)):
+        shape_of(f"positions[{m}]", p)
+        shape_of(f"times[{m}]", t)
     arrays = [np.asarray(p, dtype=float) for p in positions]
     stamps = [np.asarray(t, dtype=float) for t in times]
     dims = {a.shape[1] if a.ndim == 2 else None for a in arrays}
-    if None in dims or len(dims) != 1:
-        raise ValueError(f"every demonstration must be (T_m, D) with the same D; got shapes {[a.shape for a in arrays]}")
+    if None in dims or len(dims) != 1 or 0 in dims:
+        raise ValueError(f"positions: every demonstration must be (T_m, D) with the same D >= 1; got shapes "
+                         f"{[a.shape for a in arrays]}")
     (num_dims,) = dims
     for m, (a, t) in enumerate(zip(arrays, stamps)):
         if a.shape[0] < 2:
-            raise ValueError(f"demonstration {m} has {a.shape[0]} samples; at least 2 are needed")
+            raise ValueError(f"positions[{m}]: expected at least 2 samples, got {a.shape[0]} (shape {a.shape})")
         if t.shape != (a.shape[0],):
-            raise ValueError(f"demonstration {m}: time has shape {t.shape}, expected ({a.shape[0]},)")
-        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(t))):
-            raise ValueError(f"demonstration {m} contains NaN or inf; expected finite positions and times")
+            raise ValueError(f"times[{m}]: expected shape ({a.shape[0]},) to match positions[{m}], got {t.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"positions[{m}]: expected finite values, got {int(np.sum(~np.isfinite(a)))} NaN or inf "
+                             f"entries")
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"times[{m}]: expected finite values, got {int(np.sum(~np.isfinite(t)))} NaN or inf entries")
         if np.any(np.diff(t) <= 0):
-            raise ValueError(f"demonstration {m}: time stamps must be strictly increasing")
+            raise ValueError(f"times[{m}]: time stamps must be strictly increasing")
     if any(not 0 <= d < num_dims for d in config.angle_dims):
-        raise ValueError(f"angle_dims {config.angle_dims} out of range for D = {num_dims}")
+        raise ValueError(f"config.angle_dims: {config.angle_dims} out of range for D = {num_dims}")
     for name, given in (("velocities", velocities), ("accelerations", accelerations)):
         if given is not None:
-            if len(given) != len(arrays) or any(np.asarray(g).shape != a.shape for g, a in zip(given, arrays)):
-                raise ValueError(f"{name} must match the positions' shapes")
-            if not all(np.all(np.isfinite(g)) for g in given):
-                raise ValueError(f"{name} contain NaN or inf")
+            if isinstance(given, (np.ndarray, jax.Array)) or len(given) != len(arrays):
+                raise ValueError(f"{name}: expected a sequence of {len(arrays)} arrays matching the positions, got "
+                                 f"{type(given).__name__}")
+            for m, (g, a) in enumerate(zip(given, arrays)):
+                check_array(f"{name}[{m}]", g, a.shape, what=f"the shape of positions[{m}]")
     length = max(a.shape[0] for a in arrays)
 
     def pad(list_, width):
@@ -339,8 +359,94 @@ def _consistent_attractors(h, x, xd, xdd, mask, stiffness, damping, ridge: float
     return jnp.linalg.solve(normal, rhs).reshape(k, dims)
 
 
+def _check_config(config) -> DMPConfig:
+    config = DMPConfig() if config is None else config
+    check_instance("config", config, DMPConfig)
+    return config
+
+
+def validate_demonstrations(demos: Demonstrations, batched: bool = False) -> None:
+    """Shapes of padded :class:`Demonstrations` (``(M, L)`` time and mask, ``(M, L, D)`` the rest; one more
+    leading axis B when ``batched``), and finite values where concrete (:mod:`vjax.validation`)."""
+    check_instance("demos", demos, Demonstrations)
+    lead = (None,) if batched else ()
+    grid = check_shape("demos.time", demos.time, lead + (None, None), what="M demonstrations x L samples")
+    shape = check_shape("demos.position", demos.position, grid + (None,), what="time's shape x D dimensions")
+    if shape[-1] < 1 or shape[-2] < 2 or shape[-3] < 1:
+        raise ValueError(f"demos: expected M >= 1 demonstrations of L >= 2 samples in D >= 1 dimensions, got "
+                         f"M = {shape[-3]}, L = {shape[-2]}, D = {shape[-1]}")
+    check_shape("demos.mask", demos.mask, grid, what="the shape of demos.time")
+    for name in ("velocity", "acceleration"):
+        check_shape(f"demos.{name}", getattr(demos, name), shape, what="the shape of demos.position")
+    for name in ("time", "position", "velocity", "acceleration", "mask"):
+        check_finite(f"demos.{name}", getattr(demos, name))
+
+
+def distinct_sample_times(demos: Demonstrations, config: DMPConfig) -> np.ndarray:
+    """The number of distinct (time-aligned) time stamps among the existing samples of concrete
+    ``demos`` (``()``, or ``(B,)`` for a batch of skills with leaves ``(B, M, L, ...)``): the rank of the
+    regression matrix H of eq. 2 when it has at least as many columns (:func:`check_supported_gaussians`).
+    Times closer than 1e-9 of the duration count as one."""
+    time, mask = np.asarray(demos.time, float), np.asarray(demos.mask) > 0
+    duration_each = np.max(np.where(mask, time, 0.0), axis=-1)  # (..., M)
+    t_final = np.mean(duration_each, axis=-1)  # (...)
+    if config.rescale_time:
+        time = time / (duration_each / t_final[..., None])[..., None]
+    scaled = np.where(mask, time / t_final[..., None, None], np.nan).reshape(*time.shape[:-2], -1)
+    ordered = np.sort(scaled, axis=-1)  # NaN (padding) last
+    steps = np.diff(ordered, axis=-1) > 1e-9
+    return np.sum(steps, axis=-1) + np.any(np.isfinite(ordered), axis=-1)
+
+
+def check_supported_gaussians(demos: Demonstrations, config: DMPConfig) -> None:
+    """Raise ``ValueError`` when the data cannot determine ``config.num_gaussians`` attractors.
+
+    The least-squares attractors mu = H^+ Y (eq. 2-3) are unique iff H ``(N, K)``, h_i(t_j), has full
+    column rank K. Its rows are the Gaussians N(t_j; mu_k, sigma) (distinct centres, one width) scaled
+    by the positive normaliser of eq. 1; the Gaussian kernel matrix exp(-(t_j - c_k)^2 / 2 sigma^2) =
+    diag(e^{-t_j^2/2s^2}) [e^{t_j c_k / s^2}] diag(e^{-c_k^2/2s^2}) is a generalised Vandermonde matrix
+    of distinct nodes, strictly totally positive (Karlin 1968, "Total Positivity"; Gantmacher and
+    Krein), so every K x K minor of rows at distinct times is non-zero, and rows at equal times are
+    equal. Hence rank H = min(K, n_t) with n_t the number of distinct aligned sample times
+    (:func:`distinct_sample_times`): the condition is K <= n_t. The consistent re-fit (module
+    docstring) has design matrix (H (x) I_D) blockdiag(K_i^P) with every K_i^P invertible, so the same
+    condition makes it full rank. With K > n_t the fit is underdetermined and only its 1e-10 ridge
+    picks a solution: in float32 K = 200 on 50 samples gives NaN attractors, K = 51 attractors 20x
+    outside the data. Given finite attractors the covariances of eq. 4 are finite, and the relative
+    regularisation keeps them invertible. Skipped for traced ``demos``.
+    """
+    if is_traced(demos):
+        return
+    k = int(config.num_gaussians)
+    counts = np.atleast_1d(distinct_sample_times(demos, config))
+    distinct = int(counts.min())
+    if k > distinct:
+        where = f" (skill {int(np.argmin(counts))} of the batch)" if counts.size > 1 else ""
+        raise ValueError(
+            f"config.num_gaussians: expected K <= {distinct}, the number of distinct (time-aligned) sample times "
+            f"in the demonstrations{where} (least squares for K attractors needs rank(H) = K, and rank(H) = "
+            f"min(K, distinct times)), got K = {k}; use fewer Gaussians or more samples")
+
+
+def _check_fitted(model: "DMPModel", config: DMPConfig) -> None:
+    for name in ("attractors", "stiffness", "damping"):
+        value = np.asarray(getattr(model, name))
+        if not np.all(np.isfinite(value)):
+            raise ValueError(
+                f"the fit produced {int(np.sum(~np.isfinite(value)))} non-finite {name} (K = {config.num_gaussians}, "
+                f"dtype {value.dtype}): the demonstrations are too degenerate for this K (e.g. no motion, or "
+                f"samples clustered in time); use fewer Gaussians, more evenly sampled demonstrations or float64")
+
+
 def fit_from_arrays(demos: Demonstrations, config: DMPConfig) -> DMPModel:
-    """Fit a :class:`DMPModel` to padded demonstrations: pure, jittable (``config`` static), vmappable."""
+    """Fit a :class:`DMPModel` to padded demonstrations: pure, jittable (``config`` static), vmappable.
+
+    Validates shapes always and, for concrete ``demos``, finite values and the Gaussian limit of
+    :func:`check_supported_gaussians` (inside ``jit``/``vmap`` those are the caller's job:
+    :func:`fit_dmp` and :func:`prepare_demonstrations` do them)."""
+    _check_config(config)
+    validate_demonstrations(demos)
+    check_supported_gaussians(demos, config)
     time, velocity, acceleration, t_final, centres, width = _time_basis(demos, config)
     dims = demos.position.shape[-1]
     x = demos.position.reshape(-1, dims)
@@ -372,10 +478,17 @@ def fit_dmp(times: Sequence, positions: Sequence, config: DMPConfig | None = Non
       config: :class:`DMPConfig`.
     Returns:
       the :class:`DMPModel`.
+    Raises:
+      ValueError / TypeError for bad demonstrations (:func:`prepare_demonstrations`), for more Gaussians
+      than the data determine (:func:`check_supported_gaussians`) and, as a last guard, when the fit
+      comes out non-finite.
     """
-    config = config or DMPConfig()
+    config = _check_config(config)
     demos = prepare_demonstrations(times, positions, velocities, accelerations, config)
-    return _fit_jit(demos, config)
+    check_supported_gaussians(demos, config)
+    model = _fit_jit(demos, config)
+    _check_fitted(model, config)
+    return model
 
 
 _fit_jit = jax.jit(fit_from_arrays, static_argnums=1)
@@ -384,5 +497,10 @@ _fit_jit = jax.jit(fit_from_arrays, static_argnums=1)
 def fit_many(demos: Demonstrations, config: DMPConfig, chunk_size: int = 1024) -> DMPModel:
     """Fit a batch of skills ``demos`` (every leaf with a leading axis B) in chunks of ``chunk_size``
     (``lax.map`` over vmapped chunks), so memory stays bounded for very large B (the consistent solve
-    holds an (N, D, K D) design matrix per skill). Jittable with ``config`` and ``chunk_size`` static."""
+    holds an (N, D, K D) design matrix per skill). Jittable with ``config`` and ``chunk_size`` static.
+    Shapes are validated (and, for concrete ``demos``, finite values and the Gaussian limit of every skill)."""
+    _check_config(config)
+    validate_demonstrations(demos, batched=True)
+    check_int("chunk_size", chunk_size, 1)
+    check_supported_gaussians(demos, config)
     return jax.lax.map(lambda d: fit_from_arrays(d, config), demos, batch_size=chunk_size)

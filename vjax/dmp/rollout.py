@@ -29,6 +29,7 @@ from flax import struct
 
 from vjax.dmp.model import DMPModel, time_weights, wrap_angle
 from vjax.numerics import einsum, matmul
+from vjax.validation import check_array, check_finite, check_instance, check_range, check_shape, shape_of
 
 PHASE_CLOCKS = ("exact", "euler")
 
@@ -109,7 +110,43 @@ def advance_phase(model: DMPModel, phase, decision, dt: float, clock: str = "exa
     return jnp.clip(new, final, 1.0)
 
 
+def validate_model(model: DMPModel, name: str = "model") -> None:
+    """Shapes of a :class:`DMPModel` (K attractors in D dimensions) and, where concrete, finite values with
+    width, alpha and duration > 0."""
+    check_instance(name, model, DMPModel)
+    k = check_shape(f"{name}.time_centres", model.time_centres, (None,), what="K Gaussian centres [s]")[0]
+    d = check_shape(f"{name}.attractors", model.attractors, (k, None), what="K attractors x D")[1]
+    for part in ("stiffness", "damping"):
+        check_array(f"{name}.{part}", getattr(model, part), (k, d, d), what="one D x D matrix per attractor")
+    check_array(f"{name}.attractors", model.attractors, (k, d))
+    check_finite(f"{name}.time_centres", model.time_centres)
+    for part in ("time_width", "alpha", "duration"):
+        check_shape(f"{name}.{part}", getattr(model, part), ())
+        check_range(f"{name}.{part}", getattr(model, part), 0.0, None, lo_open=True)
+
+
+def validate_state(model: DMPModel, state: RolloutState, name: str = "state") -> None:
+    """A :class:`RolloutState` for ``model``: position and velocity ``(D,)``, phase ``()`` in (0, 1], done
+    ``()``; finite where concrete."""
+    check_instance(name, state, RolloutState)
+    d = model.num_dims
+    check_array(f"{name}.position", state.position, (d,), what=f"the skill's {d} dimensions")
+    check_array(f"{name}.velocity", state.velocity, (d,), what=f"the skill's {d} dimensions")
+    check_shape(f"{name}.phase", state.phase, ())
+    check_range(f"{name}.phase", state.phase, 0.0, 1.0, lo_open=True, what="s = exp(-alpha t), 1 at the start")
+    check_shape(f"{name}.done", state.done, ())
+
+
 def initial_state(model: DMPModel, position, velocity=None, phase=None) -> RolloutState:
+    """The reproduction state at ``position (D,)`` with ``velocity (D,)`` (zero when None) and ``phase``
+    s in (0, 1] (1, the start, when None); validated (shapes always, values where concrete)."""
+    validate_model(model)
+    check_array("position", position, (model.num_dims,), what=f"the skill's {model.num_dims} dimensions")
+    if velocity is not None:
+        check_array("velocity", velocity, (model.num_dims,), what=f"the skill's {model.num_dims} dimensions")
+    if phase is not None:
+        check_shape("phase", phase, ())
+        check_range("phase", phase, 0.0, 1.0, lo_open=True, what="s = exp(-alpha t), 1 at the start")
     position = jnp.asarray(position)
     return RolloutState(
         position=position,
@@ -150,7 +187,16 @@ def rollout(model: DMPModel, state: RolloutState, config: RolloutConfig, decisio
       contact: optional ``(num_steps,)`` bool, an external stop trigger (F/T contact).
     Returns:
       :class:`Trajectory` with ``num_steps`` rows.
+    Raises:
+      ValueError / TypeError for a state or model of the wrong shape, a NaN state, a decision sequence
+      of the wrong length or outside [-1, 1], a contact of the wrong shape (shapes always; values where
+      concrete, :mod:`vjax.validation`: inside the caller's ``jit``/``grad`` only shapes are checked).
     """
+    validate_model(model)
+    validate_state(model, state)
+    check_instance("config", config, RolloutConfig)
+    validate_decision(decision, config.num_steps)
+    _check_contact(contact, config.num_steps)
     if contact is None:
         contact = jnp.zeros(config.num_steps, bool)
     if callable(decision):
@@ -173,27 +219,37 @@ def rollout(model: DMPModel, state: RolloutState, config: RolloutConfig, decisio
 
 
 def validate_decision(decision, num_steps: int) -> None:
-    """Raise ``ValueError`` for a decision signal outside [-1, 1] or of the wrong length (public boundary)."""
+    """Raise ``ValueError`` for a decision signal of the wrong shape (a constant ``()`` or a sequence
+    ``(num_steps,)``) or, where concrete, outside [-1, 1] or NaN (public boundary). A callable is
+    checked when it is traced, by the scan."""
     if callable(decision):
         return
-    r = np.asarray(decision, dtype=float)
-    if r.ndim > 1 or (r.ndim == 1 and r.shape[0] != num_steps):
-        raise ValueError(f"a decision sequence must have shape ({num_steps},), got {r.shape}")
-    if not np.all(np.isfinite(r)) or np.any(np.abs(r) > 1.0):
-        raise ValueError("the decision signal must lie in [-1, 1] (1 approach, 0 wait, -1 retract); got values "
-                         f"in [{np.nanmin(r):.3g}, {np.nanmax(r):.3g}]")
+    shape = shape_of("decision", decision)
+    if shape not in ((), (num_steps,)):
+        raise ValueError(f"decision: expected a constant or a sequence of shape ({num_steps},) (one per step), "
+                         f"got shape {shape}")
+    check_range("decision", decision, -1.0, 1.0, what="1 approach, 0 wait, -1 retract")
+
+
+def _check_contact(contact, num_steps: int) -> None:
+    if contact is not None:
+        check_shape("contact", contact, (num_steps,), what="one stop flag per step")
 
 
 def reproduce(model: DMPModel, start, config: RolloutConfig | None = None, decision: Decision = 1.0,
               contact=None, start_velocity=None) -> Trajectory:
-    """Public entry: validate the inputs, then :func:`rollout` from ``start (D,)`` at s = 1."""
-    config = config or RolloutConfig()
-    start = np.asarray(start, dtype=float)
-    if start.shape != (model.num_dims,):
-        raise ValueError(f"start must have shape ({model.num_dims},), got {start.shape}")
-    if not np.all(np.isfinite(start)):
-        raise ValueError("start contains NaN or inf")
+    """Public entry: validate the inputs, then :func:`rollout` from ``start (D,)`` at s = 1 with
+    ``start_velocity (D,)`` (zero when None); ``ValueError``/``TypeError`` for bad input (finite start
+    and velocity, decision, contact, model)."""
+    config = RolloutConfig() if config is None else config
+    check_instance("config", config, RolloutConfig)
+    validate_model(model)
+    check_array("start", start, (model.num_dims,), what=f"the skill's {model.num_dims} dimensions")
+    if start_velocity is not None:
+        check_array("start_velocity", start_velocity, (model.num_dims,),
+                    what=f"the skill's {model.num_dims} dimensions")
     validate_decision(decision, config.num_steps)
+    _check_contact(contact, config.num_steps)
     dtype = model.attractors.dtype
     state = initial_state(model, jnp.asarray(start, dtype), None if start_velocity is None else jnp.asarray(start_velocity, dtype))
     return _rollout_jit(model, state, config, decision, contact) if not callable(decision) else rollout(
@@ -205,5 +261,7 @@ _rollout_jit = jax.jit(rollout, static_argnums=2)
 
 def manipulator_command(end_effector_velocity, vehicle_velocity):
     """Manipulator velocity command = end-effector velocity minus AUV velocity (Carrera et al. 2014 §III-F),
-    both ``(..., 3)`` in the same frame."""
+    both ``(..., 3)`` in the same frame (validated: shape, finite where concrete)."""
+    check_array("end_effector_velocity", end_effector_velocity, (..., 3), what="a velocity (x, y, z) [m/s]")
+    check_array("vehicle_velocity", vehicle_velocity, (..., 3), what="a velocity (x, y, z) [m/s]")
     return jnp.asarray(end_effector_velocity) - jnp.asarray(vehicle_velocity)

@@ -90,7 +90,8 @@ def test_body_acceleration_with_current_equals_the_numpy_model(make):
         nu = np.concatenate([rng.normal(scale=0.5, size=3), rng.normal(scale=0.6, size=3)])
         thrust, health, current = rng.uniform(-100, 95, 5), rng.uniform(0, 1, 5), random_current(rng)
         _, expected, _ = fossen_derivative_numpy(p, eta, nu, thrust, np.zeros(5), health, current)
-        force = thrusters.generalised_force(params, thrusters.delivered_thrust(jnp.asarray(thrust), jnp.asarray(health)))
+        delivered = thrusters.delivered_thrust(jnp.asarray(thrust), jnp.asarray(health))
+        force = thrusters.generalised_force(params, delivered)
         got = np.asarray(accel(jnp.asarray(eta), jnp.asarray(nu), force, jnp.asarray(current)))
         np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-10 * np.abs(expected).max())
         _, no_current, _ = fossen_derivative_numpy(p, eta, nu, thrust, np.zeros(5), health)
@@ -129,20 +130,20 @@ def test_fleet_form_with_current_equals_the_matrix_form(make):
                                          integrators.constant_command(c), None, h, config, current_ned=current)
         return states.eta[-1], states.nu[-1], states.thrust[-1]
 
-    expected = jax.vmap(reference)(eta, nu, thrust, command, health)
-    got = simulate_fleet(params, eta.T, nu.T, thrust.T, command.T, health.T, dt, steps, current_ned=current)
-    still = simulate_fleet(params, eta.T, nu.T, thrust.T, command.T, health.T, dt, steps)
+    expected = jax.jit(jax.vmap(reference))(eta, nu, thrust, command, health)
+    got = jax.jit(lambda *a: simulate_fleet(params, *a, dt, steps, current_ned=current))(
+        eta.T, nu.T, thrust.T, command.T, health.T)
     for a, b in zip(got, expected):
         np.testing.assert_allclose(np.asarray(a).T, b, rtol=1e-10, atol=1e-10)
-    assert float(jnp.max(jnp.abs(still[0] - got[0]))) > 0.1  # the current changes the result
-    # and one step against the NumPy model with current
+    # and one step against the NumPy model with current (which the current changes)
     p = numpy_vehicle_params(params)
-    one = simulate_fleet(params, eta.T, nu.T, thrust.T, command.T, health.T, dt, 1, current_ned=current)
+    one = jax.jit(make_fleet_step(params, dt, current))(eta.T, nu.T, thrust.T, command.T, health.T)
     for i in range(n):
-        e, v, f = fossen_step_numpy(p, *(np.asarray(x[i]) for x in (eta, nu, thrust, command, health)), dt,
-                                    current_ned=current)
+        inputs = [np.asarray(x[i]) for x in (eta, nu, thrust, command, health)]
+        e, v, f = fossen_step_numpy(p, *inputs, dt, current_ned=current)
         for a, b in zip(one, (e, v, f)):
             np.testing.assert_allclose(np.asarray(a)[:, i], b, rtol=1e-10, atol=1e-10)
+        assert np.abs(fossen_step_numpy(p, *inputs, dt)[1] - v).max() > 1e-3
 
 
 def test_fleet_current_must_be_three_concrete_numbers():
@@ -159,6 +160,7 @@ def test_fleet_current_must_be_three_concrete_numbers():
 # --- a thruster that breaks mid-run -----------------------------------------------------------------
 
 
+@functools.partial(jax.jit, static_argnames=("dt",))
 def applied_acceleration(params, etas, nus, dt):
     """M^-1 B f_k recovered from a semi-implicit Euler trajectory: (nu_{k+1} - nu_k) / dt minus the
     acceleration with no thrust at (eta_k, nu_k). Independent of what the lag state means."""
@@ -166,6 +168,7 @@ def applied_acceleration(params, etas, nus, dt):
     return (nus[1:] - nus[:-1]) / dt - free
 
 
+@functools.partial(jax.jit, static_argnames=("dt",))
 def matrix_run(params, commands, healths, dt):
     """Semi-implicit Euler with a health per step ``(K, 5)``; returns etas, nus ``(K + 1, 6)``."""
     config = integrators.SimulationConfig(dt=dt, num_steps=1)
@@ -180,7 +183,7 @@ def matrix_run(params, commands, healths, dt):
 
 
 def fleet_run(params, commands, healths, dt):
-    step = make_fleet_step(params, dt)
+    step = jax.jit(make_fleet_step(params, dt))
     eta = jnp.array([[0.0, 0, 0, 0.05, -0.03, 0.2]], F64).T
     nu, thrust = jnp.zeros((6, 1), F64), jnp.zeros((5, 1), F64)
     etas, nus = [eta[:, 0]], [nu[:, 0]]
@@ -215,7 +218,7 @@ def test_partial_health_gives_that_fraction_of_the_healthy_force_at_every_step(r
     """Health 1 -> 0.7 at step 10 on every thruster: from that step on the force is 0.7 x the healthy
     run's (the lag state, the motors' thrust, is the same in both), before it the same."""
     params = cola2_params(F64)
-    dt, steps, switch = 0.1, 30, 10
+    dt, steps, switch = 0.1, 40, 10
     rng = np.random.default_rng(3)
     commands = jnp.asarray(rng.uniform(-90, 90, (steps, 5)), F64)
     healthy = jnp.ones((steps, 5), F64)
@@ -321,16 +324,19 @@ def test_semi_implicit_euler_converges_at_first_order():
     params = geometric_added_mass_params(F64).replace(quadratic_damping=jnp.zeros(6, F64))
     eta0 = jnp.array([0.0, 0.0, 1.0, 0.2, -0.1, 0.3], F64)
     nu0 = jnp.array([0.3, 0.1, -0.1, 0.2, -0.2, 0.4], F64)
-    kwargs = dict(command=[-40.0, -20.0, 30.0, 10.0, 25.0], health=[1.0, 0.7, 1.0, 1.0, 0.5],
-                  current=[0.3, -0.2, 0.05])
+    command = jnp.array([-40.0, -20.0, 30.0, 10.0, 25.0], F64)
+    health = jnp.array([1.0, 0.7, 1.0, 1.0, 0.5], F64)
+    current = jnp.array([0.3, -0.2, 0.05], F64)
+    state = integrators.initial_state(eta0, nu0, F64)
 
-    def final(states):
-        return jnp.concatenate([states.eta[-1], states.nu[-1]])
+    @functools.partial(jax.jit, static_argnames=("method",))
+    def final(method, duration, n):  # dt and the number of steps traced: one compilation per method
+        step = integrators.rk4_step if method == "rk4" else integrators.semi_implicit_euler_step
+        end = jax.lax.fori_loop(0, n, lambda _, s: step(params, s, command, health, duration / n, current), state)
+        return jnp.concatenate([end.eta, end.nu])
 
-    reference = final(rollout(params, eta0, nu0, 0.001, 2000, **kwargs))
-    errors = [float(jnp.linalg.norm(final(rollout(params, eta0, nu0, dt, int(round(2.0 / dt)),
-                                                  method="semi_implicit_euler", **kwargs)) - reference))
-              for dt in (0.04, 0.02, 0.01, 0.005)]
+    reference = final("rk4", 2.0, 2000)
+    errors = [float(jnp.linalg.norm(final("semi_implicit_euler", 2.0, n) - reference)) for n in (50, 100, 200, 400)]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert np.all((orders > 0.8) & (orders < 1.2)), (errors, orders)
     assert errors[-1] > 1e-6  # far above the reference's own error (RK4 at 1 ms: about 1e-13)

@@ -255,19 +255,11 @@ def error_summary(error: BaseException, limit: int = 300) -> str:
 
 
 def status_note(result, label: str) -> str | None:
-    """``vjax.optim.status_summary(result)`` prefixed with ``label`` when the optimiser's result is not
-    clean (budget used up, stalled, diverged, non-finite evaluations), else None."""
-    summary = getattr(_optim(), "status_summary", None)
-    if summary is None:
-        return None
-    text = summary(result)
-    return f"{label}: {text}" if text else None
+    """``vjax.optim.status_summary``'s one line for an optimiser's result (or a vmapped batch of them)
+    labelled ``label``, when it is not clean (non-finite values, diverged, stalled runs), else None."""
+    from vjax.optim import status_summary
 
-
-def _optim():
-    import vjax.optim
-
-    return vjax.optim
+    return status_summary(result, label)
 
 
 def format_table(header, rows, float_format: str = "{:.4f}") -> str:

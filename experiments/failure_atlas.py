@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, cli, format_table, parse_args
+from experiments.common import Progress, base_parser, cli, format_table, parse_args, status_note
 from vjax.auv.params import THRUSTER_NAMES, cola2_params
 from vjax.io import save_figure, write_csv, write_json
 from vjax.optim import CMAES
@@ -67,11 +67,11 @@ def main(argv=None):
         result = optimiser.run(key, objective, jnp.zeros(dim), generations, bounds)
         episode = recovery.policy_episode(params, health_row, policy, result.best_x, controlled, task,
                                           target_xy=target_xy)
-        return result.best_value, episode.final_distance, episode.finite
+        return result.best_value, episode.final_distance, episode.finite, result
 
     progress(f"{len(cells)} cells (thruster x health x target), CMA-ES {generations} generations x 16 each, one call")
     start = time.perf_counter()
-    cost, distance, finite = jax.block_until_ready(sharded_vmap(cell)(
+    cost, distance, finite, results = jax.block_until_ready(sharded_vmap(cell)(
         jax.random.split(jax.random.key(args.seed), len(cells)), jnp.asarray(health, jnp.float32),
         jnp.asarray(target, jnp.float32)))
     wall = time.perf_counter() - start
@@ -98,8 +98,9 @@ def main(argv=None):
                 marks.append(f"{'yes' if reachable[i] else 'no '} {distance[i]:.2f}")
             body.append([THRUSTER_NAMES[t], h, *marks])
     plot(args.out, thrusters, healths, targets, cells, distance, reachable, task.stop_radius_m, generations)
+    note = status_note(results, "CMA-ES over the atlas cells")
     print(f"Failure atlas: reachable within {task.stop_radius_m:g} m (final distance m); {len(cells)} cells in "
-          f"{wall:.1f} s\n" + format_table(header, body, "{:.2f}"), flush=True)
+          f"{wall:.1f} s\n" + format_table(header, body, "{:.2f}") + (f"\nnote: {note}" if note else ""), flush=True)
     return reachable
 
 

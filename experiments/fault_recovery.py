@@ -9,8 +9,12 @@ The right (starboard) surge thruster is broken and the vehicle must move 3 m in 
   policies found by every optimiser over all repeats;
 * ``fig14_trajectories.png``: healthy original controller, broken original controller, learned policy;
 * ``summary.json``: per policy x optimiser ``success_rate`` (final distance < 0.2 m),
-  ``final_distance_mean``, ``final_distance_std``, ``evaluations``, ``wall_s`` (plus diverged runs),
-  and the original controller's final error with and without the failure.
+  ``final_distance_mean``/``_std``/``_median``, ``cost_median`` (eq. 8), ``path_length_median_m``,
+  ``time_to_target_median_s``, ``evaluations_to_first_success_median`` (when the best-so-far policy
+  first succeeds, from 20 checkpoints per run), ``evaluations``, ``wall_s``, ``compile_s`` (plus
+  diverged runs and the optimiser's status when not clean), and the original controller's final
+  error with and without the failure. Where every method succeeds (quick mode), cost, path length,
+  time to target and evaluations to first success are what separate them.
 
 Policies: constant (2 parameters), time-dependent (8), state-dependent (32) Fourier policies on the two
 working horizontal thrusters; optimisers: Modified Price's, simulated annealing and differential
@@ -18,8 +22,9 @@ evolution (the chapter's three), CMA-ES, and gradient descent (Adam) through the
 dynamics (backpropagation through time), each repeated over seeds in one vmapped call sharded over
 the local devices (the chapter repeats each 50 times). Every optimiser gets about the same number of
 episode evaluations. Each finished run is stored at once under ``--out``/parts (its best policies,
-times and engine); a rerun with the same settings on the same device reuses it and replays the
-episodes, so an interrupted experiment resumes where it stopped.
+checkpoints, times and engine); a rerun with the same settings and code on the same device reuses it
+and replays the episodes, so an interrupted experiment resumes where it stopped (``--fresh``
+recomputes).
 
     python -m experiments.fault_recovery --quick
 """
@@ -268,51 +273,71 @@ def plot(out, healthy, broken, traces, task):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     t = np.arange(1, task.num_steps + 1) * task.dt
-    fig, axes = plt.subplots(5, 2, figsize=(9, 9), sharex=True)
-    for col, (label, episode) in enumerate((("healthy", healthy), ("right surge broken", broken))):
+    fig, axes = plt.subplots(5, 2, figsize=(9, 9), sharex=True, sharey="row")
+    for col, (label, episode) in enumerate((("healthy", healthy), ("right surge thruster broken", broken))):
         for i in range(5):
             axes[i, col].plot(t, np.asarray(episode.commands)[:, i], lw=1)
-            axes[i, col].set_ylabel(THRUSTER_NAMES[i], fontsize=7)
+            axes[i, col].axhline(0.0, color="0.8", lw=0.5)
+            if col == 0:
+                axes[i, col].set_ylabel(f"{THRUSTER_NAMES[i]}\n[N]", fontsize=7)
         axes[0, col].set_title(f"original controller, {label}", fontsize=9)
-    axes[-1, 0].set_xlabel("time [s]")
+        axes[-1, col].set_xlabel("time [s]")
+    fig.suptitle(f"Fig. 12: thruster commands of the original controller (target {task.target_xy} m)", fontsize=10)
     fig.tight_layout()
     save_figure(fig, out / "fig12_thruster_commands.png", dpi=90)
     plt.close(fig)
 
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    colors = {"Price": "tab:blue", "SA": "tab:orange", "DE": "tab:green", "CMA-ES": "tab:purple",
+              "GD-BPTT": "tab:brown"}
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
     for row, kind in enumerate(("time", "state")):
-        for name in PAPER_OPTIMISERS:
-            if (kind, name) not in traces:
-                continue
+        names = [n for n in PAPER_OPTIMISERS if (kind, n) in traces]
+        for name in names:
             ep = traces[(kind, name)]
             for r in range(ep.positions.shape[0]):
-                axes[row, 0].plot(ep.positions[r, :, 0], ep.positions[r, :, 1], lw=0.6,
-                                  color={"Price": "tab:blue", "SA": "tab:orange", "DE": "tab:green"}[name],
-                                  label=name if r == 0 else None)
-                axes[row, 1].plot(ep.velocities[r, :, 0], ep.velocities[r, :, 1], lw=0.6,
-                                  color={"Price": "tab:blue", "SA": "tab:orange", "DE": "tab:green"}[name])
+                axes[row, 0].plot(ep.positions[r, :, 0], ep.positions[r, :, 1], lw=0.7, color=colors[name])
+                axes[row, 1].plot(ep.velocities[r, :, 0], ep.velocities[r, :, 1], lw=0.7, color=colors[name])
+        axes[row, 0].plot(*broken.positions[:, :2].T, color="tab:red", lw=1, ls="--")
+        axes[row, 0].plot(0, 0, "ko", ms=5)
         axes[row, 0].plot(*task.target_xy, "k*", ms=12)
-        axes[row, 0].set_title(f"{kind}-dependent policy: trajectories (x, y) [m]", fontsize=9)
-        axes[row, 1].set_title(f"{kind}-dependent policy: velocity profiles (vx, vy) [m/s]", fontsize=9)
-        if axes[row, 0].get_legend_handles_labels()[0]:
-            axes[row, 0].legend(fontsize=7)
+        circle = plt.Circle(task.target_xy, task.stop_radius_m, fill=False, color="k", lw=0.6, ls=":")
+        axes[row, 0].add_patch(circle)
+        axes[row, 0].set_aspect("equal", adjustable="datalim")
+        axes[row, 0].set_title(f"{kind}-dependent policy: trajectories", fontsize=9)
+        axes[row, 0].set_xlabel("north x [m]")
+        axes[row, 0].set_ylabel("east y [m]")
+        axes[row, 1].set_title(f"{kind}-dependent policy: velocity profiles", fontsize=9)
+        axes[row, 1].set_xlabel("north velocity [m/s]")
+        axes[row, 1].set_ylabel("east velocity [m/s]")
+        handles = [Line2D([], [], color=colors[n], label=f"{n} ({traces[(kind, n)].positions.shape[0]} repeats)")
+                   for n in names]
+        handles += [Line2D([], [], color="tab:red", ls="--", label="original controller, broken"),
+                    Line2D([], [], color="k", marker="*", ls="", label=f"target (stop radius {task.stop_radius_m:g} m)")]
+        axes[row, 0].legend(handles=handles, fontsize=7)
+    fig.suptitle("Fig. 13: policies learned with the right surge thruster broken (Price, SA, DE)", fontsize=10)
     fig.tight_layout()
     save_figure(fig, out / "fig13_policies.png", dpi=90)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 5))
+    fig, ax = plt.subplots(figsize=(6.5, 5))
     ax.plot(healthy.positions[:, 0], healthy.positions[:, 1], color="tab:blue", label="healthy, original controller")
     ax.plot(broken.positions[:, 0], broken.positions[:, 1], color="tab:red", label="broken, original controller")
     kind, name = ("state", "DE") if ("state", "DE") in traces else next(iter(traces))
     best = traces[(kind, name)]
     i = int(np.argmin(np.asarray(best.cost)))
-    ax.plot(best.positions[i, :, 0], best.positions[i, :, 1], color="tab:green", label=f"broken, learned {kind} policy")
-    ax.plot(*task.target_xy, "k*", ms=12)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    ax.plot(best.positions[i, :, 0], best.positions[i, :, 1], color="tab:green",
+            label=f"broken, learned {kind}-dependent policy ({name})")
+    ax.plot(0, 0, "ko", ms=5, label="start")
+    ax.plot(*task.target_xy, "k*", ms=12, label="target")
+    ax.set_xlabel("north x [m]")
+    ax.set_ylabel("east y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title("Fig. 14: reaching the target with the right surge thruster broken", fontsize=9)
     ax.legend(fontsize=8)
+    fig.tight_layout()
     save_figure(fig, out / "fig14_trajectories.png", dpi=90)
     plt.close(fig)
 

@@ -29,7 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, cli, ensure_dir, format_table, parse_args, positive_int
+from experiments.common import (Progress, base_parser, cli, ensure_dir, format_table, parse_args, positive_int,
+                                status_note)
 from vjax import apprenticeship, tutor
 from vjax.fuzzy import (
     RFDM2_RULES,
@@ -134,7 +135,8 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
                           for i in range(restarts)])
         best = int(np.nanargmin(np.where(finite, values, np.nan))) if finite.any() else 0
         runs[name] = dict(result=result, rmses=rmses, best=best, compile_s=compile_s, wall_s=wall_s,
-                          iterations=iterations, finite=finite)
+                          iterations=iterations, finite=finite,
+                          status=status_note(result, f"RFDM-{num_inputs} {name}"))
         progress(f"  {name:8s} {iterations:6d} iterations  J = {values[best]:.3e}  RMSE vs Ref (median) "
                  f"{np.nanmedian(rmses) if finite.any() else float('nan'):.4f}  run {wall_s:.2f} s, compile {compile_s:.1f} s")
     return dict(rules=rules, untuned=untuned, reference=reference, session=session, grid=grid, runs=runs,
@@ -223,6 +225,7 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
         pair_rows = [[f"{a} vs {b}", table[(a, b)], PAPER_TABLE2[(a, b)]] for (a, b) in PAPER_TABLE2]
         lines += ["", "Table II (RMSE between solutions): vjax vs the paper",
                   format_table(["pair", "vjax", "paper"], pair_rows)]
+    lines += [f"note: {run['status']}" for run in runs.values() if run.get("status")]
     text = "\n".join(lines)
     progress(f"wrote {out}")
     return summary, text

@@ -17,7 +17,7 @@ import sys
 import jax
 import numpy as np
 
-from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_int
+from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_int, status_note
 from vjax.io import write_csv, write_json
 from vjax.optim import ModifiedPrice
 from vjax.optim.test_functions import TEST_FUNCTIONS
@@ -53,6 +53,7 @@ def evaluate_variant(settings: dict, function_name: str, seeds: int, iterations:
         "median_evaluations_to_success": float(np.median(evaluations[solved])) if solved.any() else None,
         "median_final_gap": float(np.median(np.asarray(result.best_value) - problem.minimum)),
         "evaluations_budget": int(np.max(np.asarray(result.evaluations))),
+        "status": status_note(result, f"{function_name}, {settings or 'default'}"),
     }
 
 
@@ -90,8 +91,10 @@ def main(argv=None):
             evals = o["median_evaluations_to_success"]
             cells.append(f"{o['success_rate']:.2f} ({'-' if evals is None else int(evals)})")
         body.append([variant, *cells])
+    notes = [o["status"] for v in summary.values() for o in v.values() if o.get("status")]
     text = (f"Modified Price variants: success rate (median evaluations to success), {seeds} seeds, "
-            f"{iterations} iterations, population 25 n\n" + format_table(header, body))
+            f"{iterations} iterations, population 25 n\n" + format_table(header, body)
+            + "".join(f"\nnote: {n}" for n in notes))
     print(text, flush=True)
     return summary
 

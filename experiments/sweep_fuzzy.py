@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_float
+from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_float, status_note
 from vjax import apprenticeship, tutor
 from vjax.fuzzy import RFDM2_RULES, from_vector, rfdm2_hidden_reference, rfdm2_untuned, to_vector
 from vjax.io import save_figure, write_csv, write_json
@@ -84,7 +84,8 @@ def sweep_gd(problem, steps, num_guesses, iterations, target, key):
 
     result = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)))(rates, guesses)
     final, success, evaluations = path_statistics(result, problem["rmse"], target, 60)
-    return [dict(setting="step = learning rate x N", value=float(s), **summarise(final[i], success[i], evaluations[i]))
+    return [dict(setting="step = learning rate x N", value=float(s), **summarise(final[i], success[i], evaluations[i]),
+                 status=status_note(jax.tree.map(lambda a: a[i], result), f"GD step {s:g}"))
             for i, s in enumerate(steps)]
 
 
@@ -95,7 +96,8 @@ def sweep_cma(problem, population, num_seeds, iterations, target, key):
     result = jax.jit(jax.vmap(lambda k: optimiser.run(k, objective, x0, iterations, bounds)))(
         jax.random.split(key, num_seeds))
     final, success, evaluations = path_statistics(result, problem["rmse"], target, 60)
-    return [dict(setting="population size", value=population, **summarise(final, success, evaluations))]
+    return [dict(setting="population size", value=population, **summarise(final, success, evaluations),
+                 status=status_note(result, f"CMA-ES population {population}"))]
 
 
 def sweep_cem(problem, samples, fractions, num_seeds, iterations, target, key):
@@ -110,7 +112,9 @@ def sweep_cem(problem, samples, fractions, num_seeds, iterations, target, key):
         jnp.asarray(fractions), jax.random.split(key, num_seeds))
     final, success, evaluations = path_statistics(result, problem["rmse"], target, 40)
     return [dict(setting=f"samples {samples}, elite fraction", value=float(f),
-                 **summarise(final[i], success[i], evaluations[i])) for i, f in enumerate(fractions)]
+                 **summarise(final[i], success[i], evaluations[i]),
+                 status=status_note(jax.tree.map(lambda a: a[i], result), f"CEM {samples} samples, elite {f:g}"))
+            for i, f in enumerate(fractions)]
 
 
 def main(argv=None):
@@ -163,7 +167,8 @@ def main(argv=None):
              "-" if r["median_evaluations_to_target"] is None else int(r["median_evaluations_to_target"]),
              r["median_final_rmse"]] for r in rows]
     text = (f"RFDM-2 tuning sweeps (hidden-TSK tutor), success = surface RMSE <= {args.target}\n"
-            + format_table(["block", "setting", "value", "success", "evals to target", "median RMSE"], body))
+            + format_table(["block", "setting", "value", "success", "evals to target", "median RMSE"], body)
+            + "".join(f"\nnote: {r['status']}" for r in rows if r.get("status")))
     print(text, flush=True)
     return rows
 

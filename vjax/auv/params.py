@@ -1,7 +1,7 @@
 """Girona 500 parameters for the Fossen 6-DoF model, in one frozen dataclass of arrays.
 
 Sources and trust tags (CFG = COLA2 configuration of the vehicle's makers, GEOM = Stonefish geometry,
-EST = a rough geometric estimate, GUESS = placeholder) are those of ../shared/reference/girona500_parameters.md:
+EST = a rough geometric estimate, GUESS = placeholder) are those of docs/reference/girona500_parameters.md:
 cola2_girona500 ``sim_config/dynamics.yaml``; Ribas et al., IEEE/ASME T-Mech 17(1), 2012; Stonefish
 ``girona500auv_full.scn``. The identified coefficients of Karras et al. (IROS 2013) used by the chapter
 were not retrievable, so no set here is "identified"; pass your own :class:`VehicleParams` to use them.

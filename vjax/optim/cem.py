@@ -4,7 +4,7 @@ Each iteration samples ``num_samples`` points from a diagonal Gaussian, keeps th
 ``elite_fraction`` of them (10 % in the paper; initial sample 50-400) and refits the Gaussian's mean
 and standard deviation to the elites (maximum likelihood). ``smoothing`` < 1 blends the refit with
 the old distribution (1 = the plain method). Written here rather than taken from evosax, whose
-SimpleES smooths the spread and measures it around the old mean (../shared/reference/evosax_notes.md).
+SimpleES smooths the spread and measures it around the old mean (docs/reference/evosax_notes.md).
 With ``bounds`` samples are clipped to the box before evaluation. Non-finite objective values rank
 last (they are counted in ``result.status.non_finite``).
 """

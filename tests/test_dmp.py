@@ -257,3 +257,18 @@ def test_chunked_fit_equals_vmapped_fit(demos):
     vmapped = jax.vmap(lambda d: fit_from_arrays(d, config))(batch)
     np.testing.assert_allclose(chunked.attractors, vmapped.attractors, atol=1e-9)
     np.testing.assert_allclose(chunked.stiffness, vmapped.stiffness, atol=1e-7)
+
+
+def test_as_many_gaussians_as_distinct_samples_still_fits():
+    """Issue 10: the limit K <= distinct sample times is exact, not conservative: at K = T the fit is
+    determined (finite, reproduces the curve), at K = T + 1 it is refused."""
+    t, x = smooth_curve(num=40, duration=2.0)
+    config = DMPConfig(num_gaussians=40, kp_min=100.0, kp_max=400.0)
+    model = fit_dmp([t], [x], config)
+    assert np.all(np.isfinite(np.asarray(model.attractors))) and np.all(np.isfinite(np.asarray(model.stiffness)))
+    assert float(jnp.max(jnp.abs(model.attractors))) < 3.0  # the data lie in [-2, 0.5]: no runaway attractors
+    path = reproduce(model, x[0], RolloutConfig(num_steps=len(t), dt=t[1] - t[0])).position
+    length = np.sum(np.linalg.norm(np.diff(x, axis=0), axis=1))
+    assert float(time_aligned_rmse(path, jnp.asarray(x))) < 0.05 * length
+    with pytest.raises(ValueError, match=r"config\.num_gaussians: expected K <= 40"):
+        fit_dmp([t], [x], DMPConfig(num_gaussians=41, kp_min=100.0, kp_max=400.0))

@@ -100,7 +100,8 @@ def test_mid_episode_failure_in_every_engine(params, mid, policy, theta):
     reference = jax.vmap(lambda t, h: recovery.policy_episode(params, h, policy, t, CONTROLLED, mid))(thetas, health)
     from_start = jax.vmap(lambda t, h: recovery.policy_episode(
         params, h, policy, t, CONTROLLED, recovery.RecoveryTask(horizon_s=3.0)))(thetas, health)
-    assert not np.allclose(np.asarray(reference.cost)[[0, 2]], np.asarray(from_start.cost)[[0, 2]], rtol=1e-6)  # t_f matters
+    cost, cost_from_start = np.asarray(reference.cost), np.asarray(from_start.cost)
+    assert not np.allclose(cost[[0, 2]], cost_from_start[[0, 2]], rtol=1e-6)  # t_f matters
     np.testing.assert_allclose(reference.cost[1], from_start.cost[1], rtol=1e-12)  # not for a healthy vehicle
     for engine in ("matrix", "fleet", "fused"):
         got = fleet_episodes(params, health, policy, thetas, CONTROLLED, mid, engine=engine, block_size=4)
@@ -137,3 +138,24 @@ def test_mid_episode_failure_equals_a_step_by_step_rollout(params, mid):
     healthy = recovery.original_controller_episode(params, jnp.ones(5), mid, record=True)
     assert float(jnp.abs(got.commands[-1, 1])) > 1.0
     assert float(jnp.linalg.norm(got.positions[-1] - healthy.positions[-1])) > 1e-3
+
+
+def test_traced_parameters_in_the_matrix_engine(params, policy, theta):
+    """The matrix engine traces the vehicle parameters (the allocation and thrust ranges become traced
+    arrays instead of compiled-in numbers): a vmap over masses equals one concrete call per mass."""
+    task = recovery.RecoveryTask(horizon_s=2.0, failure_time_s=0.5)
+    masses = jnp.array([170.0, 195.0])
+    batched = jax.vmap(lambda m: recovery.policy_episode(params.replace(mass_kg=m), jnp.array(FAILURE), policy,
+                                                         theta, CONTROLLED, task).cost)(masses)
+    single = [recovery.policy_episode(params.replace(mass_kg=m), jnp.array(FAILURE), policy, theta, CONTROLLED,
+                                      task).cost for m in masses]
+    np.testing.assert_allclose(batched, jnp.stack(single), rtol=1e-10)
+    assert abs(float(single[0] - single[1])) > 1e-4
+
+
+def test_mid_episode_fused_kernel_lowers_to_triton(params, mid, policy):
+    """Without a GPU, lower the fused episode with a mid-run failure for CUDA: one Triton call."""
+    episodes = jax.jit(lambda th: fleet_episodes(params, jnp.array(FAILURE), policy, th, CONTROLLED, mid,
+                                                 engine="fused", interpret=False).cost)
+    text = episodes.trace(jnp.zeros((8, policy.num_parameters))).lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("custom_call @__gpu$xla.gpu.triton") == 1

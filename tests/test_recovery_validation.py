@@ -47,8 +47,10 @@ def entry_points(engine):
     fleet = lambda h, c, g, t, th: fleet_episodes(PARAMS, h, POLICY, th, c, t, g, engine)  # noqa: E731
     calls = {f"recovery_objective[{engine}]": objective, f"fleet_episodes[{engine}]": fleet}
     if engine == "matrix":
-        calls["policy_episode"] = lambda h, c, g, t, th: recovery.policy_episode(PARAMS, h, POLICY, th[0], c, t,  # noqa: E731
-                                                                                 target_xy=g)
+        def single(h, c, g, t, th):
+            return recovery.policy_episode(PARAMS, h, POLICY, th[0], c, t, target_xy=g)
+
+        calls["policy_episode"] = single
     return calls
 
 

@@ -183,3 +183,18 @@ def test_rfdm2_table_i():
             assert float(tsk_output(params, RFDM2_RULES, x)[0]) == pytest.approx(
                 PAPER_TABLE_I[delay][movement], abs=1e-12), (delay, movement)
     assert RFDM3_RULES.num_rules == 36 and RFDM3_RULES.num_outputs == 7
+
+
+def test_validation_keeps_vmap_over_parameters_and_checks_concrete_ones():
+    """Issue 10: tsk_output validates its arguments, yet vmapped over parameter vectors (traced widths:
+    only shapes can be checked) it equals the loop of plain, fully validated calls."""
+    thetas = to_vector(rfdm2_hidden_reference())[None] + 0.05 * jnp.asarray(
+        np.random.default_rng(5).standard_normal((4, RFDM2_RULES.num_parameters)))
+    x = jnp.asarray(np.random.default_rng(6).uniform(0, 1, (6, 2)))
+    batched = jax.vmap(lambda t: tsk_output(from_vector(t, RFDM2_RULES), RFDM2_RULES, x))(thetas)
+    looped = [tsk_output(from_vector(t, RFDM2_RULES), RFDM2_RULES, x) for t in thetas]
+    np.testing.assert_allclose(batched, np.stack(looped), rtol=0, atol=1e-14)
+    bad = rfdm2_hidden_reference()
+    bad = bad.replace(widths=(bad.widths[0].at[0].set(0.0), bad.widths[1]))
+    with pytest.raises(ValueError, match=r"params\.widths\[0\]"):
+        tsk_output(bad, RFDM2_RULES, x)

@@ -95,6 +95,7 @@ from vjax.auv.params import (  # noqa: E402
 from vjax.dmp import (  # noqa: E402
     DMPConfig,
     DMPModel,
+    Demonstrations,
     RolloutConfig,
     TargetFrame,
     dtw_distance,
@@ -103,7 +104,6 @@ from vjax.dmp import (  # noqa: E402
     manipulator_command,
     points_to_frame,
     pose8_from_frame,
-    prepare_demonstrations,
     reproduce,
     rollout,
     swept_error_area,
@@ -378,8 +378,13 @@ def curve(num: int, duration: float = 1.0, dims: int = 2):
 def test_distinct_sample_times_counts_aligned_stamps():
     # 50 samples over 1 s and 30 over 2 s, aligned to 1.5 s: stamps k/49 and j/29 of the duration meet only
     # at the two ends (49 and 29 are coprime), so 50 + 30 - 2 distinct times
-    (t1, x1), (t2, x2) = curve(50, 1.0), curve(30, 2.0)
-    demos = prepare_demonstrations([t1, t2], [x1, x2], config=DMPConfig(num_gaussians=5))
+    time = np.zeros((2, 50))
+    time[0], time[1, :30], time[1, 30:] = np.linspace(0, 1, 50), np.linspace(0, 2, 30), 2.0
+    mask = np.zeros((2, 50))
+    mask[0], mask[1, :30] = 1.0, 1.0
+    zeros = jnp.zeros((2, 50, 2))
+    demos = Demonstrations(time=jnp.asarray(time), position=zeros, velocity=zeros, acceleration=zeros,
+                           mask=jnp.asarray(mask))
     assert int(distinct_sample_times(demos, DMPConfig())) == 78
     check_supported_gaussians(demos, DMPConfig(num_gaussians=78))
     with pytest.raises(ValueError, match="config.num_gaussians: expected K <= 78.*got K = 79"):

@@ -53,6 +53,17 @@ Step = Callable[[Lanes, Lanes, Lanes, Lanes, Lanes], tuple[Lanes, Lanes, Lanes]]
 OUTPUTS = ("cost", "final_distance", "reached", "end_time", "finite")
 
 
+class EpisodeParts(NamedTuple):
+    """The episode of :func:`make_episode` in pieces (``episode.parts``): ``initial_carry(target)``,
+    ``advance(k, carry, theta, health, target) -> (carry, trace_row)`` (step ``k``, an int32 scalar) and
+    ``finish(carry, target) -> outputs``; the carry is ``(state 17 lanes, integral 4, cost, done (bool),
+    end_vx, end_vy, end_time)``."""
+
+    initial_carry: Callable
+    advance: Callable
+    finish: Callable
+
+
 class ThrusterRange(NamedTuple):
     """One thruster's force range [N] (floats or traced scalars), for :func:`thrusters.setpoint_to_force`."""
 
@@ -180,38 +191,33 @@ def make_episode(step: Step, constants: LaneConstants, task: RecoveryTask, polic
             command[i] = thrusters.setpoint_to_force(constants.ranges[i], s)
         return integral, command
 
-    def episode(theta: Lanes, health: Lanes, target: Lanes, record: bool = False):
+    def initial_carry(target: Lanes):
         zero = jnp.zeros_like(target[0])
-        dtype = zero.dtype
+        return ([zero] * 17, [zero] * 4, zero, jnp.zeros_like(zero, bool), zero, zero, zero + task.horizon_s)
 
-        def advance(k, carry):
-            state, integral, cost, done, end_vx, end_vy, end_time = carry
-            eta, nu, thrust = state[:6], state[6:12], state[12:]
-            integral, command = controller(integral, eta, nu, theta, target, k.astype(dtype) * dt)
-            if failure_step == 0:
-                current_health = list(health)
-            else:  # healthy before the failure
-                current_health = [jnp.where(k >= failure_step, h, 1.0) for h in health]
-            e, v, f = step(eta, nu, thrust, command, current_health)
-            new = e + v + f
-            if terminate:
-                new = [jnp.where(done, old, upd) for old, upd in zip(state, new)]
-            gap = distance(new[:2], target)
-            cost = cost + jnp.where(done, 0.0, dt * gap)
-            arrived = (~done) & (gap < radius) if terminate else jnp.zeros_like(done)
-            vx, vy = ned_velocity(new[:6], new[6:12])
-            end_vx, end_vy = jnp.where(arrived, vx, end_vx), jnp.where(arrived, vy, end_vy)
-            end_time = jnp.where(arrived, (k + 1).astype(dtype) * dt, end_time)
-            carry = (new, integral, cost, done | arrived, end_vx, end_vy, end_time)
-            return carry, (new[:2], [vx, vy], command)
+    def advance(k, carry, theta: Lanes, health: Lanes, target: Lanes):
+        dtype = carry[2].dtype
+        state, integral, cost, done, end_vx, end_vy, end_time = carry
+        eta, nu, thrust = state[:6], state[6:12], state[12:]
+        integral, command = controller(integral, eta, nu, theta, target, k.astype(dtype) * dt)
+        if failure_step == 0:
+            current_health = list(health)
+        else:  # healthy before the failure
+            current_health = [jnp.where(k >= failure_step, h, 1.0) for h in health]
+        e, v, f = step(eta, nu, thrust, command, current_health)
+        new = e + v + f
+        if terminate:
+            new = [jnp.where(done, old, upd) for old, upd in zip(state, new)]
+        gap = distance(new[:2], target)
+        cost = cost + jnp.where(done, 0.0, dt * gap)
+        arrived = (~done) & (gap < radius) if terminate else jnp.zeros_like(done)
+        vx, vy = ned_velocity(new[:6], new[6:12])
+        end_vx, end_vy = jnp.where(arrived, vx, end_vx), jnp.where(arrived, vy, end_vy)
+        end_time = jnp.where(arrived, (k + 1).astype(dtype) * dt, end_time)
+        carry = (new, integral, cost, done | arrived, end_vx, end_vy, end_time)
+        return carry, (new[:2], [vx, vy], command)
 
-        carry = ([zero] * 17, [zero] * 4, zero, jnp.zeros_like(zero, bool), zero, zero, zero + task.horizon_s)
-        if record:
-            carry, trace = jax.lax.scan(lambda c, k: advance(k, c), carry, jnp.arange(task.num_steps))
-            trace = tuple(jnp.stack(jnp.broadcast_arrays(*values), axis=-1) for values in trace)
-        else:
-            carry = jax.lax.fori_loop(0, task.num_steps, lambda k, c: advance(k, c)[0], carry, unroll=unroll)
-            trace = None
+    def finish(carry, target: Lanes):
         state, _, cost, done, end_vx, end_vy, end_time = carry
         vx, vy = ned_velocity(state[:6], state[6:12])
         end_vx, end_vy = jnp.where(done, end_vx, vx), jnp.where(done, end_vy, vy)
@@ -219,7 +225,23 @@ def make_episode(step: Step, constants: LaneConstants, task: RecoveryTask, polic
         finite = jnp.abs(cost) < jnp.inf
         for x in state[:6]:
             finite = finite & (jnp.abs(x) < jnp.inf)
-        outputs = [jnp.where(finite, cost, jnp.inf), distance(state[:2], target), done, end_time, finite]
-        return outputs, trace
+        return [jnp.where(finite, cost, jnp.inf), distance(state[:2], target), done, end_time, finite]
 
+    def episode(theta: Lanes, health: Lanes, target: Lanes, record: bool = False):
+        carry = initial_carry(target)
+
+        def one(k, c):
+            return advance(k, c, theta, health, target)
+
+        if record:
+            carry, trace = jax.lax.scan(lambda c, k: one(k, c), carry, jnp.arange(task.num_steps))
+            trace = tuple(jnp.stack(jnp.broadcast_arrays(*values), axis=-1) for values in trace)
+        else:
+            carry = jax.lax.fori_loop(0, task.num_steps, lambda k, c: one(k, c)[0], carry, unroll=unroll)
+            trace = None
+        return finish(carry, target), trace
+
+    # the pieces, for a hand-written adjoint (vjax.auv.fused_adjoint): the carry is
+    # (state 17 lanes, integral 4, cost, done (bool), end_vx, end_vy, end_time)
+    episode.parts = EpisodeParts(initial_carry, advance, finish)
     return episode

@@ -22,7 +22,6 @@ controller (:func:`original_controller_episode`). Every entry point checks its i
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from vjax.auv.params import VehicleParams, validate_health
@@ -107,7 +106,8 @@ def recovery_objective(params: VehicleParams, health, policy: FourierPolicy, con
     return lambda thetas: fleet_episodes(params, health, policy, thetas, controlled, task, target_xy, engine).cost
 
 
-def original_controller_episode(params: VehicleParams, health, task: RecoveryTask, record: bool = True) -> EpisodeResult:
+def original_controller_episode(params: VehicleParams, health, task: RecoveryTask,
+                                record: bool = True) -> EpisodeResult:
     """The unaware original controller asked to go to the target (no termination: it holds position)."""
     check_task(task)
     check_engine("matrix", params, task)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from vjax.auv import controller as original
 from vjax.auv.fleet import make_component_step
-from vjax.auv.fused import elementwise_rollout
+from vjax.auv.fused_adjoint import adjoint_rollout
 from vjax.auv.params import VehicleParams, validate_params
 from vjax.policy import episode as lane
 from vjax.policy.fourier import FourierPolicy
@@ -80,6 +80,22 @@ def make_episode(params: VehicleParams, policy: FourierPolicy, controlled: tuple
     return lambda theta, health, target: episode(theta, health, target)[0]
 
 
+def _fused_rollout(parts: lane.EpisodeParts, d: int, num_steps: int, block_size, interpret, checkpoint_every):
+    """The lane episode as one differentiable Pallas rollout over ``(theta d, health 5, target 2)`` lanes."""
+
+    def init(values):
+        return parts.initial_carry(values[d + 5:])
+
+    def advance(k, carry, values):
+        return parts.advance(k, carry, values[:d], values[d:d + 5], values[d + 5:])[0]
+
+    def finish(carry, values):
+        return parts.finish(carry, values[d + 5:])
+
+    return adjoint_rollout(init, advance, finish, num_steps, len(lane.OUTPUTS), checkpoint_every, block_size,
+                           interpret)
+
+
 def _check_thetas(thetas, policy: FourierPolicy):
     shape = shape_of("thetas", thetas)
     if len(shape) != 2 or shape[1] != policy.num_parameters:
@@ -89,14 +105,18 @@ def _check_thetas(thetas, policy: FourierPolicy):
 
 def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas, controlled: tuple[int, ...],
                    task: RecoveryTask, target_xy=None, engine: str = "fleet", unroll: int = 1,
-                   block_size: int | None = None, interpret: bool | None = None) -> EpisodeResult:
+                   block_size: int | None = None, interpret: bool | None = None,
+                   checkpoint_every: int | None = None) -> EpisodeResult:
     """Episodes of P policies ``thetas (P, D)`` on one vehicle model; ``health (5,)`` or ``(P, 5)`` (the
     health from ``task.failure_time_s`` on), ``target_xy (2,)`` or ``(P, 2)`` (default: the task's).
     Returns an :class:`EpisodeResult` of ``(P,)`` arrays (no trajectories: use
     :func:`vjax.policy.fault_recovery.policy_episode` with ``record=True`` for those).
 
     ``unroll``: the fleet engine's ``fori_loop`` unroll; ``block_size``/``interpret``: the fused engine's
-    Pallas settings (:func:`vjax.auv.fused.elementwise_rollout`)."""
+    Pallas settings (:func:`vjax.auv.fused.elementwise_rollout`); ``checkpoint_every``: the fused engine's
+    adjoint segment length (:func:`vjax.auv.fused_adjoint.adjoint_rollout`; default about sqrt(T) steps).
+    Every engine is differentiable in ``thetas``, ``health`` and ``target_xy``: the fused one through its
+    hand-written adjoint (a second kernel), the others through XLA."""
     check_task(task)
     engine = check_engine(engine, params, task)
     if not isinstance(policy, FourierPolicy):
@@ -129,6 +149,7 @@ def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas,
     elif engine == "fleet":
         out = body([*thetas.T, *health.T, *target.T])
     else:
-        out = elementwise_rollout(body, [*thetas.T, *health.T, *target.T], len(lane.OUTPUTS), block_size, interpret)
+        out = _fused_rollout(episode.parts, d, task.num_steps, block_size, interpret, checkpoint_every)(
+            (*thetas.T, *health.T, *target.T))
     return EpisodeResult(cost=out[0], final_distance=out[1], reached=out[2].astype(bool), end_time=out[3],
                          finite=out[4].astype(bool))

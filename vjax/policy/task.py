@@ -132,7 +132,8 @@ def check_task(task) -> RecoveryTask:
 
 def check_health(health, batch: int | None = None):
     """``health`` ``(5,)`` (or ``(P, 5)`` / ``(5,)`` where ``batch`` = P) in [0, 1], no NaN; the values
-    are checked where they are concrete (under ``vmap``/``jit`` only the shape is: :mod:`vjax.validation`). Returns it."""
+    are checked where they are concrete (under ``vmap``/``jit`` only the shape is: :mod:`vjax.validation`).
+    Returns it."""
     shape = shape_of("health", health)
     allowed = [(NUM_THRUSTERS,)] + ([(batch, NUM_THRUSTERS)] if batch is not None else [])
     if shape not in allowed:

@@ -104,3 +104,43 @@ def test_sharded_repeats_equal_single_device_on_8_cpu_devices():
                          timeout=600, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.startswith("OK")
+
+
+def test_no_import_cycle_in_vjax():
+    """No vjax module imports (at module level or inside a function) one that imports it back, directly
+    or through others: the recovery episode's engines build on the episode, not on each other."""
+    import ast
+    import pathlib
+
+    root = pathlib.Path(recovery.__file__).resolve().parents[2]
+    graph = {}
+    for path in (root / "vjax").rglob("*.py"):
+        module = ".".join(path.relative_to(root).with_suffix("").parts).removesuffix(".__init__")
+        targets = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("vjax"):
+                targets.add(node.module)
+                targets.update(f"{node.module}.{a.name}" for a in node.names)  # from vjax.x import module
+            elif isinstance(node, ast.Import):
+                targets.update(a.name for a in node.names if a.name.startswith("vjax"))
+        graph[module] = targets
+    graph = {m: {t for t in targets if t in graph and t != m and not m.startswith(t + ".")}
+             for m, targets in graph.items()}  # a package's own submodules import it first, by design
+    assert "vjax.policy.recovery_fleet" in graph["vjax.policy.fault_recovery"]  # the graph sees the edges
+
+    def cycle_from(node, stack, seen):
+        for nxt in sorted(graph[node]):
+            if nxt in stack:
+                return stack[stack.index(nxt):] + [nxt]
+            if nxt not in seen:
+                seen.add(nxt)
+                found = cycle_from(nxt, stack + [nxt], seen)
+                if found:
+                    return found
+        return None
+
+    seen = set()
+    for module in sorted(graph):
+        if module not in seen:
+            seen.add(module)
+            assert cycle_from(module, [module], seen) is None, cycle_from(module, [module], set())

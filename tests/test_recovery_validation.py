@@ -104,8 +104,13 @@ def test_batched_health_and_targets_of_the_wrong_batch(name):
         CALLS[name](jnp.ones((4, 5)), (0, 4), None, TASK, THETAS)
     with pytest.raises(ValueError, match="target_xy"):
         CALLS[name](BROKEN, (0, 4), jnp.zeros((4, 2)), TASK, THETAS)
-    with pytest.raises(ValueError, match="health"):  # batched health needs fleet_episodes' batch of 3
-        recovery.recovery_objective(PARAMS, jnp.ones((3, 5)), POLICY, (0, 4), TASK)
+    objective = recovery.recovery_objective(PARAMS, jnp.ones((4, 5)), POLICY, (0, 4), TASK)  # one per policy
+    with pytest.raises(ValueError, match="health"):
+        objective(THETAS)  # 3 policies, 4 health rows
+    with pytest.raises(ValueError, match="health"):
+        recovery.recovery_objective(PARAMS, jnp.ones((4, 6)), POLICY, (0, 4), TASK)
+    with pytest.raises(ValueError, match="health"):
+        recovery.recovery_objective(PARAMS, jnp.full((4, 5), 1.5), POLICY, (0, 4), TASK)
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])

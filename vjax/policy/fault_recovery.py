@@ -50,6 +50,14 @@ def _check_policy(policy) -> FourierPolicy:
     return policy
 
 
+def _rows(name: str, x) -> int | None:
+    """The leading size of a per-policy ``(P, n)`` argument (checked against the thetas at the call)."""
+    if x is None:
+        return None
+    shape = shape_of(name, x)
+    return shape[0] if len(shape) == 2 else None
+
+
 def _result(outputs, trace=None) -> EpisodeResult:
     cost, final_distance, reached, end_time, finite = outputs
     result = EpisodeResult(cost=cost, final_distance=final_distance, reached=reached, end_time=end_time,
@@ -93,6 +101,10 @@ def recovery_objective(params: VehicleParams, health, policy: FourierPolicy, con
                        target_xy=None, engine: str = "matrix"):
     """``objective(thetas (P, D)) -> (P,)`` eq. 8 costs, for the shared optimiser interface.
 
+    ``health (5,)`` (or ``(P, 5)``, one per policy) applies from ``task.failure_time_s`` on;
+    ``target_xy (2,)`` or ``(P, 2)`` overrides the task's target; ``controlled``: the horizontal
+    thrusters the policy drives.
+
     ``engine``: ``"matrix"`` (``vmap`` of one-vehicle episodes in matrix form, the reference), or
     ``"fleet"`` / ``"fused"`` (the same episode over lanes in component form: same costs to rounding,
     much faster; ``"fused"`` is one Pallas kernel per evaluation, not differentiable; both need a
@@ -100,8 +112,8 @@ def recovery_objective(params: VehicleParams, health, policy: FourierPolicy, con
     check_task(task)
     check_engine(engine, params, task)
     _check_policy(policy)
-    check_health(health)
-    check_target(target_xy)
+    check_health(health, _rows("health", health))
+    check_target(target_xy, _rows("target_xy", target_xy))
     controlled = check_controlled(controlled, policy.num_outputs)
     return lambda thetas: fleet_episodes(params, health, policy, thetas, controlled, task, target_xy, engine).cost
 

@@ -2,9 +2,10 @@
 
 docs/reference/modified_price.md lists the steps where sources disagree (how the n+1 points are
 drawn, which point is reflected, whether the centroid includes it, what to do outside the box, the
-quadratic step). Starting from vjax's default, each variant changes one choice; every variant runs on
-the standard test functions (Goldstein-Price, Branin, Hartman 3 and 6, Shekel 5/7/10, Rosenbrock 5-D)
-over many seeds in one vmapped call, and the table reports the success rate (|f - f*| <= 1e-4 +
+quadratic step). Starting from vjax's default, each variant changes one choice (the last row is the
+family's reference member, CRS2 with local mutation of Kaelo & Ali 2006, population 10 (n + 1));
+every variant runs on the standard test functions (Goldstein-Price, Branin, Hartman 3 and 6, Shekel
+5/7/10, Rosenbrock 5-D) over many seeds in one vmapped call, and the table reports the success rate (|f - f*| <= 1e-4 +
 1e-4 |f*|) and the median evaluations to success. Writes ``price_variants.csv`` and ``summary.json``.
 
     python -m experiments.price_variants --quick
@@ -19,7 +20,7 @@ import numpy as np
 
 from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_int, status_note
 from vjax.io import write_csv, write_json
-from vjax.optim import ModifiedPrice
+from vjax.optim import ControlledRandomSearch, ModifiedPrice
 from vjax.optim.test_functions import TEST_FUNCTIONS
 
 QUICK_TIME = "about a minute on 2 CPU cores"
@@ -34,12 +35,21 @@ VARIANTS = {
     "reflected=worst, centroid=all": {"reflected": "worst", "centroid": "all"},
     "initial=uniform": {"initial_population": "uniform"},
     "no quadratic step": {"quadratic_step": False},
+    "CRS2-LM (Kaelo & Ali)": {"family": "crs2_lm"},
 }
+
+
+def make_variant(settings: dict, num_dims: int):
+    """The optimiser of one variant: Modified Price (population 25 n) or, for ``family="crs2_lm"``, CRS2-LM."""
+    settings = dict(settings)
+    if settings.pop("family", "price") == "crs2_lm":
+        return ControlledRandomSearch(**settings)
+    return ModifiedPrice(population_size=25 * num_dims, **settings)
 
 
 def evaluate_variant(settings: dict, function_name: str, seeds: int, iterations: int, seed: int) -> dict:
     problem = TEST_FUNCTIONS[function_name]
-    optimiser = ModifiedPrice(population_size=25 * problem.num_dims, **settings)
+    optimiser = make_variant(settings, problem.num_dims)
     bounds = problem.bounds()
     x0 = 0.5 * (bounds[0] + bounds[1])
     run = jax.jit(jax.vmap(lambda k: optimiser.run(k, problem.function, x0, iterations, bounds)))
@@ -93,7 +103,7 @@ def main(argv=None):
         body.append([variant, *cells])
     notes = [o["status"] for v in summary.values() for o in v.values() if o.get("status")]
     text = (f"Modified Price variants: success rate (median evaluations to success), {seeds} seeds, "
-            f"{iterations} iterations, population 25 n\n" + format_table(header, body)
+            f"{iterations} iterations, population 25 n (CRS2-LM: 10 (n + 1))\n" + format_table(header, body)
             + "".join(f"\nnote: {n}" for n in notes))
     print(text, flush=True)
     return summary

@@ -140,7 +140,10 @@ class CMAES:
         if self.restarts != "none":
             return run_restart_cmaes(self, key, objective, x0, num_iterations, bounds)
         es = _EvosaxCMAES(population_size=self.population_size, solution=jnp.zeros_like(x0))
-        params = es.default_params.replace(std_init=jnp.asarray(self.initial_std, x0.dtype))
+        # std_min > 0: evosax divides by the step size, which otherwise underflows to 0 in long runs that
+        # have converged (float32: after ~1000 generations on a local minimum), and the state turns NaN
+        params = es.default_params.replace(std_init=jnp.asarray(self.initial_std, x0.dtype),
+                                           std_min=jnp.finfo(x0.dtype).tiny)
         init_key, key = jax.random.split(key)
         state = es.init(init_key, x0, params)
         return _run_ask_tell(

@@ -5,8 +5,9 @@ As Ahmadzadeh et al. (ICRA 2013, §VI-D) use it: Brachetti, De Felice Ciccoli, D
 centroid, weighted reflection), with the later modification (J. Global Optim., 2006) of a
 number-theoretic initial population and a simplified quadratic step through the three best points
 instead of the separable quadratic model over 2n+1 points. No public implementation of the 2006 variant
-is known; this one is written from those descriptions, and the steps where they leave room are static
-options (below), measured against each other in ``experiments/price_variants.py``.
+is known; this one is written from those descriptions (what is known of them and where they disagree:
+docs/reference/modified_price.md), and the steps where they leave room are static options (below),
+measured against each other in ``experiments/price_variants.py``.
 
 One trial point per iteration (plus, after a new best, one quadratic point):
 

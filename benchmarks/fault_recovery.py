@@ -6,8 +6,8 @@ the matrix form, the reference), ``fleet`` (component form, XLA) and ``fused`` (
 evaluation; GPU only, skipped elsewhere). The second table runs Modified Price's (one trial per
 iteration, the chapter's optimiser) for 50 repeats in one vmapped call, as experiments/fault_recovery
 does, and gives the time per iteration: this is what bounds the Fig. 13 experiment. The third times
-the backpropagation-through-time gradient of 50 policies (GD-BPTT's iteration) on the differentiable
-engines, the fleet one at several loop unroll factors.
+the backpropagation-through-time gradient of 50 policies (GD-BPTT's iteration) on every engine: the
+fleet one at several loop unroll factors, the fused one through its hand-written adjoint (GPU only).
 
     python -m benchmarks.fault_recovery [--quick] [--no-report] [--unrolls 1 2]
 """
@@ -115,30 +115,56 @@ def main(argv=None) -> dict:
 
 def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool) -> list:
     """The gradient of the summed eq. 8 cost of ``repeats`` policies through the 600-step episode
-    (backpropagation through time, what GD-BPTT pays per iteration), matrix engine and fleet engine at
-    several ``fori_loop`` unroll factors (the fused kernel has no VJP)."""
+    (backpropagation through time, what GD-BPTT pays per iteration): the matrix engine, the fleet engine
+    at several ``fori_loop`` unroll factors and, on a GPU, the fused kernel's hand-written adjoint
+    (:mod:`vjax.auv.fused_adjoint`). Each engine's forward pass (the costs alone) is timed too: the
+    ratio gradient / forward, and the gradient against the fused forward (the derivative-free
+    optimisers' evaluation), are what a fair gradient-vs-derivative-free comparison needs."""
     thetas = 0.3 * jax.random.normal(jax.random.key(1), (repeats, policy.num_parameters))
-    variants = {"matrix": jax.value_and_grad(lambda th: recovery.recovery_objective(
-        params, BROKEN, policy, CONTROLLED, task)(th).sum())}
+
+    def cost(engine, unroll=1):
+        return lambda th: fleet_episodes(params, BROKEN, policy, th, CONTROLLED, task, engine=engine,
+                                         unroll=unroll).cost.sum()
+
+    variants = {"matrix": cost("matrix")}
     for unroll in unrolls:
-        variants[f"fleet, unroll {unroll}"] = jax.value_and_grad(lambda th, u=unroll: fleet_episodes(
-            params, BROKEN, policy, th, CONTROLLED, task, engine="fleet", unroll=u).cost.sum())
-    rows, baseline, reference = [], None, None
-    for name, fn in variants.items():
-        fn = jax.jit(fn)
-        start = time.perf_counter()
-        _, gradient = jax.block_until_ready(fn(thetas))
-        first = time.perf_counter() - start
+        variants[f"fleet, unroll {unroll}"] = cost("fleet", unroll)
+    if "fused" in engines():
+        variants["fused adjoint"] = cost("fused")
+    rows, baseline, reference, failures, fused_forward = [], None, None, {}, None
+    timed = []
+    for name, objective in variants.items():
+        fn, forward = jax.jit(jax.value_and_grad(objective)), jax.jit(objective)
+        try:
+            start = time.perf_counter()
+            _, gradient = jax.block_until_ready(fn(thetas))
+            first = time.perf_counter() - start
+            jax.block_until_ready(forward(thetas))
+        except Exception as error:  # a toolchain whose Pallas lowering rejects a kernel
+            report_failure(failures, name, error)
+            continue
         reference = gradient if reference is None else reference
         difference = float(jnp.max(jnp.abs(gradient - reference)) / jnp.max(jnp.abs(reference)))
         seconds = time_call(fn, thetas, repeats=2, min_seconds=0.1)
+        forward_seconds = time_call(forward, thetas, repeats=2, min_seconds=0.1)
+        if name == "fused adjoint":
+            fused_forward = forward_seconds
         baseline = baseline or seconds
-        add_row(rows, [name, repeats, task.num_steps, first, 1e3 * seconds, baseline / seconds, difference])
+        timed.append((name, first, seconds, forward_seconds, difference))
+    for name, first, seconds, forward_seconds, difference in timed:
+        versus_fused = float("nan") if fused_forward is None else seconds / fused_forward
+        add_row(rows, [name, repeats, task.num_steps, first, 1e3 * seconds, 1e3 * forward_seconds,
+                       seconds / forward_seconds, versus_fused, baseline / seconds, difference])
     text = append_report("fault_recovery: BPTT gradient of the eq. 8 cost (600 steps, state policy)",
-                         ["engine", "policies", "steps", "first call s", "ms/gradient", "vs matrix", "grad rel. diff"],
+                         ["engine", "policies", "steps", "first call s", "ms/gradient", "ms/forward", "grad/forward",
+                          "grad/fused forward", "vs matrix", "grad rel. diff"],
                          rows, "ms/gradient: one value_and_grad of the summed cost of all policies (GD-BPTT's "
-                         "iteration, its repeats vmapped); grad rel. diff: the largest difference from the matrix "
-                         "engine's gradient relative to its largest entry.", write=not no_report)
+                         "iteration, its repeats vmapped); ms/forward: the costs alone on the same engine; "
+                         "grad/fused forward: the gradient's time over the fused kernel's forward (GPU only, else "
+                         "nan); fused adjoint: the forward kernel with checkpoints every ~sqrt(600) steps and the "
+                         "reverse kernel (vjax.auv.fused_adjoint); grad rel. diff: the largest difference from the "
+                         "matrix engine's gradient relative to its largest entry."
+                         + "".join(f" {f}" for f in failures.values()), write=not no_report)
     print(text)
     return rows
 

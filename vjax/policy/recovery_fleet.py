@@ -11,9 +11,10 @@ Persistent Autonomy" §4): P policies at once, all running the one lane episode 
 * ``engine="fused"``: one Pallas kernel runs the *whole* episode in registers
   (:func:`vjax.auv.fused.elementwise_rollout`): one launch per evaluation instead of one or more per
   step, which is what a sequential optimiser (Modified Price's: one trial per iteration) needs on a GPU.
-  Not differentiable.
+  Differentiable through a hand-written adjoint (:mod:`vjax.auv.fused_adjoint`: a second kernel runs
+  the discrete adjoint in reverse from checkpoints), so gradient descent runs at kernel speed too.
 
-The three agree to rounding (tests/test_fused.py). The component engines need concrete parameters and
+The three agree to rounding, and so do their gradients (tests/test_fused.py, tests/test_fused_adjoint.py). The component engines need concrete parameters and
 semi-implicit Euler; none models a current.
 """
 
@@ -36,12 +37,13 @@ ENGINES = ("matrix", "fleet", "fused")
 
 def choose_engine(requested: str = "auto", differentiable: bool = False) -> str:
     """Resolve an engine name: ``"auto"`` is ``"fused"`` on a GPU and ``"fleet"`` elsewhere (Pallas
-    only interprets on a CPU); where gradients are needed ``"fused"`` becomes ``"fleet"``."""
+    only interprets on a CPU). ``differentiable``: gradients are needed; every engine gives them (the
+    fused one through its hand-written adjoint), so it changes nothing and is kept for callers."""
     if requested not in ENGINES + ("auto",):
         raise ValueError(f"unknown engine {requested!r}; expected auto, matrix, fleet or fused")
     if requested == "auto":
         requested = "fused" if jax.default_backend() == "gpu" else "fleet"
-    return "fleet" if differentiable and requested == "fused" else requested
+    return requested
 
 
 def check_engine(engine: str, params: VehicleParams, task: RecoveryTask) -> str:
@@ -119,6 +121,10 @@ def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas,
     hand-written adjoint (a second kernel), the others through XLA."""
     check_task(task)
     engine = check_engine(engine, params, task)
+    if checkpoint_every is not None and (isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int)
+                                         or checkpoint_every < 1):
+        raise ValueError(f"checkpoint_every must be None or an integer >= 1 (steps per adjoint segment), "
+                         f"got {checkpoint_every!r}")
     if not isinstance(policy, FourierPolicy):
         raise TypeError(f"policy must be a FourierPolicy, got {type(policy).__name__}")
     _check_thetas(thetas, policy)

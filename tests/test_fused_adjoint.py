@@ -1,0 +1,175 @@
+"""The fused episode's hand-written adjoint (vjax.auv.fused_adjoint, Pallas interpreted on the CPU) equals
+jax.grad through the XLA fleet engine to rounding, for every policy kind, with lanes that stop inside
+the horizon and lanes that do not, with partial health (from the start and from mid-episode); central
+finite differences of the fused forward agree; the generic rollout's adjoint equals jax.grad of the
+plain loop for every segment length (ragged included); the gradient lowers to two Triton kernels."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vjax.auv.fused_adjoint import adjoint_rollout, default_checkpoint_every
+from vjax.auv.params import cola2_params
+from vjax.policy.fourier import FourierPolicy
+from vjax.policy.recovery_fleet import choose_engine, fleet_episodes
+from vjax.policy.task import RecoveryTask
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+HEALTH = (0.8, 0.0, 0.9, 1.0, 0.6)  # partial health on the controlled thrusters (0, 4) and the heave ones
+CONTROLLED = (0, 4)
+# 20 steps; p_d close enough that strong forward policies stop inside the horizon, weak ones do not
+TASKS = {"constant": RecoveryTask(horizon_s=2.0, target_xy=(0.3, 0.05)),
+         "time": RecoveryTask(horizon_s=2.0, target_xy=(0.3, 0.05), failure_time_s=0.5),  # fails mid-episode
+         "state": RecoveryTask(horizon_s=2.0, target_xy=(0.3, 0.05))}
+BIAS = np.array([1.0, 0.15, 0.8, -0.3])  # per lane: the constant feature's weight of both outputs
+
+
+@pytest.fixture(scope="module")
+def params():
+    return cola2_params(jnp.float64)
+
+
+def thetas_for(policy: FourierPolicy) -> jnp.ndarray:
+    noise = 0.1 * jax.random.normal(jax.random.key(3), (len(BIAS), policy.num_parameters), jnp.float64)
+    bias = np.zeros((len(BIAS), policy.num_parameters))
+    bias[:, 0], bias[:, policy.num_features] = BIAS, 0.9 * BIAS
+    return noise + jnp.asarray(bias)
+
+
+def weighted_outputs(params, policy, task, engine, checkpoint_every=7):
+    """sum_p a_p cost_p + b_p final_distance_p as a function of (thetas, health (P, 5), target (P, 2))."""
+    a, b = jnp.arange(1.0, 1.0 + len(BIAS)), jnp.linspace(2.0, 0.5, len(BIAS))
+
+    def value(thetas, health, target):
+        result = fleet_episodes(params, health, policy, thetas, CONTROLLED, task, target, engine=engine,
+                                block_size=8, checkpoint_every=checkpoint_every)
+        return jnp.sum(a * result.cost + b * result.final_distance), result
+
+    return value
+
+
+@pytest.fixture(scope="module", params=["constant", "time", "state"])
+def gradients(request, params):
+    kind = request.param
+    policy, task = FourierPolicy(kind=kind, num_outputs=2), TASKS[kind]
+    thetas = thetas_for(policy)
+    health = jnp.broadcast_to(jnp.asarray(HEALTH), (len(BIAS), 5))
+    target = jnp.broadcast_to(jnp.asarray(task.target_xy), (len(BIAS), 2))
+    out = {}
+    for engine in ("fleet", "fused"):
+        fn = jax.jit(jax.value_and_grad(weighted_outputs(params, policy, task, engine), argnums=(0, 1, 2),
+                                        has_aux=True))
+        (value, result), grads = fn(thetas, health, target)
+        out[engine] = (value, result, grads)
+    return kind, policy, task, thetas, out
+
+
+def test_adjoint_equals_the_xla_fleet_gradient(gradients):
+    kind, _, _, _, out = gradients
+    (value, result, grads), (fused_value, fused_result, fused_grads) = out["fleet"], out["fused"]
+    reached = np.asarray(result.reached)
+    assert reached.any() and not reached.all(), f"{kind}: lanes must stop inside the horizon and not, got {reached}"
+    np.testing.assert_array_equal(np.asarray(fused_result.reached), reached)
+    np.testing.assert_allclose(fused_value, value, rtol=1e-12)
+    for name, fleet_grad, fused_grad in zip(("thetas", "health", "target"), grads, fused_grads):
+        scale = float(jnp.max(jnp.abs(fleet_grad)))
+        assert scale > 1e-3, f"{kind}: d/d{name} is trivially zero"
+        np.testing.assert_allclose(fused_grad, fleet_grad, rtol=1e-9, atol=1e-11 * scale, err_msg=f"{kind}: {name}")
+    # the broken thruster (health 0, no command) has zero thrust: its health gets no gradient
+    np.testing.assert_allclose(fused_grads[1][:, 1], 0.0, atol=1e-12)
+
+
+def test_adjoint_matches_central_differences(gradients, params):
+    """Central differences of the fused forward (its primal kernel) in every parameter of two lanes,
+    one that stops inside the horizon and one that does not (the stop step does not move for h = 1e-6)."""
+    kind, policy, task, thetas, out = gradients
+    _, result, grads = out["fused"]
+    reached = np.asarray(result.reached)
+    lanes = [int(np.argmax(reached)), int(np.argmin(reached))]
+    a, b = np.arange(1.0, 1.0 + len(BIAS)), np.linspace(2.0, 0.5, len(BIAS))
+    h, d = 1e-6, policy.num_parameters
+    rows = [thetas[lane].at[j].add(sign * h) for lane in lanes for j in range(d) for sign in (1.0, -1.0)]
+    episodes = jax.jit(lambda th: fleet_episodes(params, HEALTH, policy, th, CONTROLLED, task, engine="fused",
+                                                 block_size=8))(jnp.stack(rows))
+    assert np.asarray(episodes.reached).reshape(2, -1).all(axis=1).tolist() == [True, False]
+    cost = np.asarray(episodes.cost[0::2] - episodes.cost[1::2]) / (2 * h)
+    final = np.asarray(episodes.final_distance[0::2] - episodes.final_distance[1::2]) / (2 * h)
+    for i, lane in enumerate(lanes):
+        expected = a[lane] * cost[i * d:(i + 1) * d] + b[lane] * final[i * d:(i + 1) * d]
+        adjoint = np.asarray(grads[0][lane])
+        assert np.max(np.abs(adjoint)) > 1e-3
+        np.testing.assert_allclose(adjoint, expected, rtol=1e-5, atol=1e-6 * np.max(np.abs(adjoint)),
+                                   err_msg=f"{kind}, lane {lane}")
+
+
+@pytest.mark.parametrize("every", [1, 3, 7])
+def test_generic_adjoint_equals_grad_of_the_loop(every):
+    """A damped oscillator with a stop mask (the carry freezes once x < 0.2) and a running cost: the
+    adjoint over 7 steps with segments of 1, 3 (ragged: 3 + 3 + 1) and 7 steps equals jax.grad of the
+    plain loop in both inputs (stiffness and damping, per lane)."""
+    steps = 7
+
+    def init(inputs):
+        zero = jnp.zeros_like(inputs[0])
+        return (zero + 1.0, zero, zero, jnp.zeros_like(zero, bool))
+
+    def advance(k, carry, inputs):
+        x, v, cost, done = carry
+        stiffness, damping = inputs
+        v_new = v - 0.3 * (stiffness * x + damping * v * jnp.abs(v))
+        x_new = x + 0.3 * v_new
+        x_new, v_new = jnp.where(done, x, x_new), jnp.where(done, v, v_new)
+        cost = cost + jnp.where(done, 0.0, x_new ** 2 * (1.0 + k.astype(x.dtype)))
+        return x_new, v_new, cost, done | (x_new < 0.2)
+
+    def finish(carry, inputs):
+        x, v, cost, done = carry
+        return [cost + v ** 2, x, done]
+
+    def plain(inputs):
+        carry = jax.lax.fori_loop(0, steps, lambda k, c: advance(k, c, inputs), init(inputs))
+        return finish(carry, inputs)
+
+    inputs = (jnp.linspace(0.1, 1.5, 5), jnp.linspace(0.0, 1.0, 5))  # lanes stop at steps -, 6, 5, 4, 3
+    rollout = adjoint_rollout(init, advance, finish, steps, 3, every, block_size=8, interpret=True)
+    weights = jnp.linspace(1.0, 2.0, 5)
+
+    def loss(fn):
+        return lambda xs: jnp.sum(weights * fn(xs)[0]) + jnp.sum(fn(xs)[1])
+
+    outputs, expected_outputs = rollout(inputs), plain(inputs)
+    np.testing.assert_allclose(outputs[0], expected_outputs[0], rtol=1e-14)
+    done = np.asarray(expected_outputs[2])
+    assert done.any() and not done.all()
+    got, expected = jax.grad(loss(rollout))(inputs), jax.grad(loss(plain))(inputs)
+    for g, e in zip(got, expected):
+        assert np.max(np.abs(e)) > 1e-2
+        np.testing.assert_allclose(g, e, rtol=1e-12, atol=1e-14)
+
+
+def test_checkpoint_settings_and_engine_choice(params):
+    assert [default_checkpoint_every(n) for n in (1, 2, 600, 601)] == [1, 2, 25, 25]
+    with pytest.raises(ValueError, match="checkpoint_every"):
+        adjoint_rollout(lambda x: x, lambda k, c, x: c, lambda c, x: c, 5, 1, checkpoint_every=0)
+    policy = FourierPolicy(kind="constant", num_outputs=2)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="checkpoint_every"):
+            fleet_episodes(params, HEALTH, policy, jnp.zeros((2, 2)), CONTROLLED, RecoveryTask(), engine="fused",
+                           checkpoint_every=bad)
+    # gradients no longer force the fleet engine: the fused one has its adjoint
+    assert choose_engine("fused", differentiable=True) == "fused"
+
+
+def test_adjoint_lowers_to_triton_for_a_gpu(params):
+    """Without a GPU, lower the gradient for CUDA: the forward-with-checkpoints and the reverse kernel
+    must pass Pallas's Triton lowering (dynamic row indexing of the checkpoint and segment buffers)."""
+    policy = FourierPolicy(kind="state", num_outputs=2)
+    cuda_params = cola2_params(jnp.float32)
+    grad = jax.jit(jax.grad(lambda th: fleet_episodes(cuda_params, jnp.array(HEALTH, jnp.float32), policy, th,
+                                                      CONTROLLED, RecoveryTask(), engine="fused",
+                                                      interpret=False).cost.sum()))
+    text = grad.trace(jnp.zeros((50, policy.num_parameters), jnp.float32)).lower(
+        lowering_platforms=("cuda",)).as_text()
+    assert text.count("custom_call @__gpu$xla.gpu.triton") == 2

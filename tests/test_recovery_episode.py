@@ -1,5 +1,5 @@
-"""The one recovery episode (vjax.policy.episode): its component PID equals the matrix-form original
-controller, and a thruster that fails mid-episode (RecoveryTask.failure_time_s): identical to the
+"""The one recovery episode (vjax.policy.episode): its PID (vjax.auv.controller.pid_components) equals an
+independent NumPy controller, and a thruster that fails mid-episode (RecoveryTask.failure_time_s): identical to the
 healthy episode before the failure, different after, the same in every engine, and equal to an
 independent step-by-step rollout of the matrix-form controller and integrator."""
 
@@ -44,8 +44,27 @@ def theta(policy):
     return jnp.array([-0.9, 0.2, -0.1, 0.05, 0.6, -0.3, 0.1, 0.0])  # forward (COLA2: - pushes ahead) and sway
 
 
-def test_component_pid_equals_the_matrix_form_controller(params):
-    """pid_components over (N,) lanes and over scalar lanes = vjax.auv.controller.pid_controller."""
+def _pid_numpy(params, gains, dt, target, integral, eta, nu):
+    """The original controller's law written independently in NumPy, one vehicle at a time: the NED
+    position error rotated into the body frame by R_z(psi)^T, the yaw error wrapped into [-pi, pi),
+    the clamped integral and f = pinv(B[(X, Y, Z, N) rows]) (Kp e + Ki int e - Kd [u v w r])."""
+    b = np.linalg.pinv(np.asarray(params.configuration, float)[[0, 1, 2, 5]])
+    commands, integrals = [], []
+    for i, e, v in zip(np.asarray(integral), np.asarray(eta), np.asarray(nu)):
+        rz = np.array([[np.cos(e[5]), -np.sin(e[5])], [np.sin(e[5]), np.cos(e[5])]])
+        planar = rz.T @ (np.asarray(target[:2]) - e[:2])
+        yaw = np.arctan2(np.sin(target[3] - e[5]), np.cos(target[3] - e[5]))
+        error = np.array([planar[0], planar[1], target[2] - e[2], yaw])
+        new = np.clip(i + dt * error, -gains.integral_limit, gains.integral_limit)
+        wrench = np.array(gains.kp) * error + np.array(gains.ki) * new - np.array(gains.kd) * v[[0, 1, 2, 5]]
+        commands.append(b @ wrench)
+        integrals.append(new)
+    return np.array(integrals), np.array(commands)
+
+
+def test_pid_equals_an_independent_numpy_controller(params):
+    """pid_components over (N,) lanes, over scalar lanes and through pid_controller (one vehicle) =
+    an independent NumPy form of the control law."""
     keys = jax.random.split(jax.random.key(0), 4)
     n = 7
     eta = jax.random.uniform(keys[0], (n, 6), jnp.float64, -4.0, 4.0)  # yaw beyond pi: the wrap is exercised
@@ -53,17 +72,18 @@ def test_component_pid_equals_the_matrix_form_controller(params):
     integral = jax.random.uniform(keys[2], (n, 4), jnp.float64, -25.0, 25.0)  # beyond the clamp too
     target = jnp.array([1.5, -0.5, 2.0, 3.0])
     gains = controller.PIDGains()
+    expected = _pid_numpy(params, gains, 0.1, np.asarray(target), integral, eta, nu)
     matrix, _ = controller.pid_controller(params, target, gains, dt=0.1)
-    expected = jax.jit(jax.vmap(lambda i, e, v: matrix(i, integrators.VehicleState(e, v, jnp.zeros(5)), 0.0)))(
+    one_vehicle = jax.jit(jax.vmap(lambda i, e, v: matrix(i, integrators.VehicleState(e, v, jnp.zeros(5)), 0.0)))(
         integral, eta, nu)
-    pid = lane.pid_components(gains, lane.lane_constants(params).allocation, 0.1)
+    pid = controller.pid_components(gains, lane.lane_constants(params).allocation, 0.1)
     lanes = jax.jit(lambda i, e, v: pid(list(i.T), list(e.T), list(v.T), list(target)))(integral, eta, nu)
     scalars = jax.jit(jax.vmap(lambda i, e, v: tuple(jnp.stack(x) for x in pid(list(i), list(e), list(v),
                                                                                 list(target)))))(integral, eta, nu)
-    for got in ((jnp.stack(lanes[0], 1), jnp.stack(lanes[1], 1)), scalars):
+    for got in ((jnp.stack(lanes[0], 1), jnp.stack(lanes[1], 1)), scalars, one_vehicle):
         np.testing.assert_allclose(got[0], expected[0], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(got[1], expected[1], rtol=1e-10, atol=1e-9)
-    assert float(jnp.max(jnp.abs(expected[1]))) > 10.0  # real commands, not all zero
+    assert np.max(np.abs(expected[1])) > 10.0  # real commands, not all zero
 
 
 def test_failure_step():

@@ -20,7 +20,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from vjax.auv.params import VehicleParams, validate_params
-from vjax.numerics import matmul
 from vjax.validation import check_array, check_instance, check_range, check_real
 
 CONTROLLED_DOFS = (0, 1, 2, 5)  # X, Y, Z, N of the generalised force
@@ -60,22 +59,51 @@ def pid_controller(params: VehicleParams, target, gains: PIDGains = PIDGains(), 
     check_array("target", target, (4,), what="x, y, depth z [m] and yaw [rad] in NED")
     check_real("dt", dt, 0.0, None, lo_open=True)
     target = jnp.asarray(target)
-    kp, ki, kd = (jnp.asarray(g, target.dtype) for g in (gains.kp, gains.ki, gains.kd))
-    allocation = allocation_matrix(params).astype(target.dtype)
+    pid = pid_components(gains, allocation_matrix(params).astype(target.dtype), dt)
 
     def controller(integral, vehicle, time):
-        eta, nu = vehicle.eta, vehicle.nu
-        psi = eta[5]
-        c, s = jnp.cos(psi), jnp.sin(psi)
-        dx, dy = target[0] - eta[0], target[1] - eta[1]
-        error = jnp.stack([c * dx + s * dy, -s * dx + c * dy, target[2] - eta[2],
-                           jnp.mod(target[3] - psi + jnp.pi, 2 * jnp.pi) - jnp.pi])
-        integral = jnp.clip(integral + dt * error, -gains.integral_limit, gains.integral_limit)
-        velocity = jnp.stack([nu[0], nu[1], nu[2], nu[5]])
-        wrench = kp * error + ki * integral - kd * velocity
-        return integral, matmul(allocation, wrench)
+        integral, command = pid(list(integral), list(vehicle.eta), list(vehicle.nu), list(target))
+        return jnp.stack(integral), jnp.stack(command)
 
     return controller, jnp.zeros(4, target.dtype)
+
+
+def _dot(row, vector: list):
+    """sum_j row[j] vector[j] over lanes; entries of a NumPy ``row`` that are exactly zero are skipped
+    (so a concrete allocation compiles into a few multiply-adds, as the fused kernel needs)."""
+    if isinstance(row, np.ndarray):
+        terms = [float(a) * v for a, v in zip(row, vector) if a != 0.0]
+    else:
+        terms = [row[j] * v for j, v in enumerate(vector)]
+    return sum(terms[1:], terms[0]) if terms else 0.0 * vector[0]
+
+
+def pid_components(gains: PIDGains, allocation, dt: float):
+    """The control law (module docstring) written once, component by component over *lanes*: lists of
+    arrays of one common shape (scalars for one vehicle, ``(N,)`` for N; :mod:`vjax.policy.episode`
+    runs it in every recovery engine, :func:`pid_controller` on one vehicle).
+
+    ``allocation``: ``(5, 4)``, NumPy (concrete: its zero entries are skipped) or a JAX array.
+    Returns ``pid(integral, eta, nu, target) -> (integral, command)``: ``integral`` 4 lanes (x, y, z,
+    yaw), ``eta``/``nu`` 6 lanes each, ``target`` 4 values (x, y, z [m], yaw [rad]; floats or lanes);
+    ``command`` 5 lanes [N] = allocation (Kp e_b + Ki int e_b - Kd [u v w r]), with the world-frame
+    error rotated into the body frame by the yaw and the yaw error wrapped to [-pi, pi)."""
+    validate_gains(gains)
+    limit = float(gains.integral_limit)
+
+    def pid(integral, eta, nu, target):
+        c, s = jnp.cos(eta[5]), jnp.sin(eta[5])
+        dx, dy = target[0] - eta[0], target[1] - eta[1]
+        wrapped = target[3] - eta[5] + np.pi
+        error = [c * dx + s * dy, -s * dx + c * dy, target[2] - eta[2],
+                 wrapped - 2 * np.pi * jnp.floor(wrapped / (2 * np.pi)) - np.pi]
+        integral = [jnp.clip(i + dt * e, -limit, limit) for i, e in zip(integral, error)]
+        velocity = [nu[0], nu[1], nu[2], nu[5]]
+        wrench = [float(gains.kp[j]) * error[j] + float(gains.ki[j]) * integral[j] - float(gains.kd[j]) * velocity[j]
+                  for j in range(4)]
+        return integral, [_dot(row, wrench) for row in allocation]
+
+    return pid
 
 
 def validate_gains(gains: PIDGains) -> None:

@@ -16,8 +16,8 @@ step they give it:
 
 One step of the episode (:func:`make_episode`):
 
-1. the controller: the original PID (:func:`pid_components`, the control law of
-   :func:`vjax.auv.controller.pid_controller` in component form; tests tie the two) on all five
+1. the controller: the original PID (:func:`vjax.auv.controller.pid_components`, the one
+   implementation of the control law, which :func:`vjax.auv.controller.pid_controller` also runs) on all five
    thrusters; in a policy episode its horizontal commands are replaced: the ``controlled`` thrusters
    get the Fourier policy's setpoints (:func:`vjax.policy.fourier.policy_output_components`) as forces
    (:func:`vjax.auv.thrusters.setpoint_to_force`), the other horizontal ones nothing (the chapter:
@@ -92,40 +92,6 @@ def lane_constants(params: VehicleParams) -> LaneConstants:
     return LaneConstants(allocation, tuple(ThrusterRange(float(high[i]), float(low[i])) for i in range(5)))
 
 
-def _dot(row, vector: Lanes):
-    """sum_j row[j] vector[j] over lanes; entries of a NumPy ``row`` that are exactly zero are skipped."""
-    if isinstance(row, np.ndarray):
-        terms = [float(a) * v for a, v in zip(row, vector) if a != 0.0]
-    else:
-        terms = [row[j] * v for j, v in enumerate(vector)]
-    return sum(terms[1:], terms[0]) if terms else 0.0 * vector[0]
-
-
-def pid_components(gains: original.PIDGains, allocation, dt: float):
-    """The original controller's law (:func:`vjax.auv.controller.pid_controller`) over lanes.
-
-    Returns ``pid(integral, eta, nu, target) -> (integral, command)``: ``integral`` 4 lanes (x, y, z,
-    yaw), ``eta``/``nu`` 6 lanes each, ``target`` 4 values (x, y, z [m], yaw [rad]; floats or lanes);
-    ``command`` 5 lanes [N] = allocation (Kp e_b + Ki int e_b - Kd [u v w r]), with the world-frame
-    error rotated into the body frame by the yaw and the yaw error wrapped to [-pi, pi)."""
-    original.validate_gains(gains)
-    limit = float(gains.integral_limit)
-
-    def pid(integral, eta, nu, target):
-        c, s = jnp.cos(eta[5]), jnp.sin(eta[5])
-        dx, dy = target[0] - eta[0], target[1] - eta[1]
-        wrapped = target[3] - eta[5] + np.pi
-        error = [c * dx + s * dy, -s * dx + c * dy, target[2] - eta[2],
-                 wrapped - 2 * np.pi * jnp.floor(wrapped / (2 * np.pi)) - np.pi]
-        integral = [jnp.clip(i + dt * e, -limit, limit) for i, e in zip(integral, error)]
-        velocity = [nu[0], nu[1], nu[2], nu[5]]
-        wrench = [float(gains.kp[j]) * error[j] + float(gains.ki[j]) * integral[j] - float(gains.kd[j]) * velocity[j]
-                  for j in range(4)]
-        return integral, [_dot(row, wrench) for row in allocation]
-
-    return pid
-
-
 def ned_velocity(eta: Lanes, nu: Lanes) -> Lanes:
     """The (north, east) velocity [m/s]: the first two rows of R(eta) nu[:3]."""
     trig = [f(angle) for angle in eta[3:6] for f in (jnp.sin, jnp.cos)]
@@ -175,7 +141,7 @@ def make_episode(step: Step, constants: LaneConstants, task: RecoveryTask, polic
     (T, 2), commands (T, 5))`` over scalar lanes, else None. The loop is a ``fori_loop`` without
     ``record`` (the form a Pallas kernel runs)."""
     controlled = tuple(controlled)
-    pid = pid_components(gains, constants.allocation, task.dt)
+    pid = original.pid_components(gains, constants.allocation, task.dt)
     dt, radius, failure_step = float(task.dt), float(task.stop_radius_m), task.failure_step
     depth = float(task.depth_m)
 

@@ -21,6 +21,7 @@ import vjax
 from vjax.io import load_part, source_fingerprint, store_part
 
 SEED_MAX = 2**32 - 1
+QUIET_INTERRUPT = "VJAX_QUIET_INTERRUPT"  # set by reproduce for its child processes: it prints the one line
 # Flags that never change a stored result: where it goes, whether to recompute, which parts to run.
 NOT_CONFIGURATION = frozenset({"out", "fresh", "only", "optimisers"})
 
@@ -171,14 +172,26 @@ def enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 
 
+def compiler_options(quick: bool) -> dict | None:
+    """XLA options for the programs an experiment compiles itself: in quick mode on a CPU, the
+    backend's optimisation level 0, which halves the compile time of these scan-heavy programs (for
+    example 3.1 -> 1.6 CPU s for a Modified Price run) and about doubles their run time (0.36 -> 0.62
+    s): a good trade where the budgets are small and compiling is most of the time. None otherwise
+    (full mode, or an accelerator: XLA's defaults). The results agree to rounding."""
+    if quick and jax.default_backend() == "cpu":
+        return {"xla_backend_optimization_level": 0}
+    return None
+
+
 def cli(main, argv=None) -> int:
     """Run ``main(argv)`` as a command: Ctrl-C prints one line and gives exit status 130 (what a shell
     reports for SIGINT); whatever was finished is kept (every file is written atomically)."""
     try:
         status = main(argv)
     except KeyboardInterrupt:
-        print("\ninterrupted (Ctrl-C): finished results and parts are kept; run the same command again to resume",
-              file=sys.stderr, flush=True)
+        if not os.environ.get(QUIET_INTERRUPT):
+            print("\ninterrupted (Ctrl-C): finished results and parts are kept; run the same command again to "
+                  "resume", file=sys.stderr, flush=True)
         return 130
     return status if isinstance(status, int) and not isinstance(status, bool) else 0
 

@@ -25,6 +25,7 @@ dimension for the peer DMP. Writes ``lasa.csv``, ``summary.json`` (``mean_rmse``
 
 from __future__ import annotations
 
+import functools
 import sys
 
 import jax
@@ -67,13 +68,19 @@ def _metrics(reproduction, demonstration):
                       swept_error_area(reproduction, demonstration), final_point_error(reproduction, demonstration)])
 
 
+@functools.partial(jax.jit, static_argnames="config")
+def _reproduce_all(model, starts, config: RolloutConfig):
+    """Reproductions ``(S, T, 2)`` from ``starts (S, 2)``: the model is an argument (not a closed-over
+    constant), so the three vjax methods of a shape share one compilation."""
+    return jax.vmap(lambda s: rollout(model, initial_state(model, s), config).position)(starts)
+
+
 def vjax_reproductions(times, positions, velocities, accelerations, config: DMPConfig):
     model = fit_dmp(times, positions, config, velocities=velocities, accelerations=accelerations)
     dt = float(np.mean([np.mean(np.diff(t)) for t in times]))
     rollout_config = RolloutConfig(num_steps=int(round(float(model.duration) / dt)), dt=dt)
     starts = jnp.asarray(np.stack([p[0] for p in positions]))
-    reproduce_all = jax.jit(jax.vmap(lambda s: rollout(model, initial_state(model, s), rollout_config).position))
-    return list(np.asarray(reproduce_all(starts)))
+    return list(np.asarray(_reproduce_all(model, starts, rollout_config)))
 
 
 def peer_reproductions(times, positions, own: bool):

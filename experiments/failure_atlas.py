@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Progress, base_parser, cli, format_table, parse_args, status_note
+from experiments.common import Progress, base_parser, cli, compiler_options, format_table, parse_args, status_note
 from vjax.auv.params import THRUSTER_NAMES, cola2_params
 from vjax.io import save_figure, write_csv, write_json
 from vjax.optim import CMAES
@@ -71,7 +71,9 @@ def main(argv=None):
 
     progress(f"{len(cells)} cells (thruster x health x target), CMA-ES {generations} generations x 16 each, one call")
     start = time.perf_counter()
-    cost, distance, finite, results = jax.block_until_ready(sharded_vmap(cell)(
+    options = compiler_options(args.quick)
+    run = jax.jit(jax.vmap(cell), compiler_options=options) if options else sharded_vmap(cell)
+    cost, distance, finite, results = jax.block_until_ready(run(
         jax.random.split(jax.random.key(args.seed), len(cells)), jnp.asarray(health, jnp.float32),
         jnp.asarray(target, jnp.float32)))
     wall = time.perf_counter() - start

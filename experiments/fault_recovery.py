@@ -40,8 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import (Parts, Progress, base_parser, cli, error_summary, format_table, parse_args, positive_int,
-                                status_note)
+from experiments.common import (Parts, Progress, base_parser, cli, compiler_options, error_summary, format_table,
+                                parse_args, positive_int, status_note)
 from vjax.auv.params import THRUSTER_NAMES, cola2_params
 from vjax.io import save_figure, write_json
 from vjax.optim import CMAES, DifferentialEvolution, GradientDescent, ModifiedPrice, SimulatedAnnealing
@@ -50,7 +50,8 @@ from vjax.policy import fault_recovery as recovery
 from vjax.policy.fourier import FourierPolicy
 from vjax.policy.recovery_fleet import choose_engine
 
-BROKEN = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])  # right (starboard) surge thruster off
+BROKEN = np.array([1.0, 0.0, 1.0, 1.0, 1.0], np.float32)  # right (starboard) surge thruster off (NumPy: importing
+# this module must not start a JAX backend)
 POLICY_KINDS = ("constant", "time", "state")
 PAPER_OPTIMISERS = ("Price", "SA", "DE")
 OPTIMISERS = ("Price", "SA", "DE", "CMA-ES", "GD-BPTT")
@@ -70,8 +71,10 @@ def make_optimisers(num_parameters: int, evaluations: int) -> dict:
 
 
 def search(params, kind: str, name: str, optimiser, iterations: int, repeats: int, seed: int, task,
-           engine: str = "auto"):
-    """Run ``repeats`` searches in one call; returns (result, wall_s, compile_s, engine)."""
+           engine: str = "auto", options: dict | None = None):
+    """Run ``repeats`` searches in one call; returns (result, wall_s, compile_s, engine). With XLA
+    ``options`` (quick mode on a CPU, :func:`experiments.common.compiler_options`) the repeats are one
+    ``jit(vmap)`` compiled with them, else :func:`vjax.parallel.sharded_vmap` over the local devices."""
     engine = choose_engine(engine, name == "GD-BPTT")
     controlled = recovery.working_thrusters(BROKEN)
     policy = FourierPolicy(kind=kind, num_outputs=len(controlled))
@@ -82,16 +85,19 @@ def search(params, kind: str, name: str, optimiser, iterations: int, repeats: in
     # GD starts from small random policies (from zero all repeats would be identical)
     starts = 0.05 * jax.random.normal(jax.random.key(seed + 1), (repeats, dim)) if name == "GD-BPTT" else jnp.zeros(
         (repeats, dim))
-    run = sharded_vmap(lambda k, x: optimiser.run(k, objective, x, iterations, bounds))
+    one = lambda k, x: optimiser.run(k, objective, x, iterations, bounds)  # noqa: E731
     start = time.perf_counter()
     try:
-        compiled = run.compile(keys, starts)
+        if options:
+            compiled = jax.jit(jax.vmap(one)).lower(keys, starts).compile(compiler_options=options)
+        else:
+            compiled = sharded_vmap(one).compile(keys, starts)
     except Exception as error:  # a GPU toolchain whose Pallas/Triton lowering rejects the kernel
         if engine != "fused":
             raise
         warnings.warn(f"the fused (Pallas) engine did not compile ({error_summary(error)}); "
                       "falling back to the fleet engine", stacklevel=2)
-        return search(params, kind, name, optimiser, iterations, repeats, seed, task, "fleet")
+        return search(params, kind, name, optimiser, iterations, repeats, seed, task, "fleet", options)
     compile_s = time.perf_counter() - start
     start = time.perf_counter()
     result = jax.block_until_ready(compiled(keys, starts))
@@ -184,6 +190,7 @@ def main(argv=None):
     args = parse_args(parser, argv)
     progress = Progress("fault_recovery")
     parts = Parts(args, __file__, progress)
+    options = compiler_options(args.quick)
     repeats = args.repeats or (3 if args.quick else 50)
     evaluations = args.evaluations or (160 if args.quick else 3000)
     params = cola2_params()
@@ -213,7 +220,7 @@ def main(argv=None):
 
             def run_search(kind=kind, name=name, optimiser=optimiser, iterations=iterations):
                 result, wall, compile_s, engine = search(
-                    params, kind, name, optimiser, iterations, repeats, args.seed, task, args.engine)
+                    params, kind, name, optimiser, iterations, repeats, args.seed, task, args.engine, options)
                 index = checkpoint_index(iterations)
                 note = status_note(result, f"{kind} {name}")
                 return {"best_x": np.asarray(result.best_x).tolist(),

@@ -18,7 +18,8 @@ import sys
 import jax
 import numpy as np
 
-from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_int, status_note
+from experiments.common import (Parts, Progress, base_parser, cli, compiler_options, format_table, parse_args,
+                                positive_int, status_note)
 from vjax.io import write_csv, write_json
 from vjax.optim import ControlledRandomSearch, ModifiedPrice
 from vjax.optim.test_functions import TEST_FUNCTIONS
@@ -47,12 +48,14 @@ def make_variant(settings: dict, num_dims: int):
     return ModifiedPrice(population_size=25 * num_dims, **settings)
 
 
-def evaluate_variant(settings: dict, function_name: str, seeds: int, iterations: int, seed: int) -> dict:
+def evaluate_variant(settings: dict, function_name: str, seeds: int, iterations: int, seed: int,
+                     options: dict | None = None) -> dict:
     problem = TEST_FUNCTIONS[function_name]
     optimiser = make_variant(settings, problem.num_dims)
     bounds = problem.bounds()
     x0 = 0.5 * (bounds[0] + bounds[1])
-    run = jax.jit(jax.vmap(lambda k: optimiser.run(k, problem.function, x0, iterations, bounds)))
+    run = jax.jit(jax.vmap(lambda k: optimiser.run(k, problem.function, x0, iterations, bounds)),
+                  compiler_options=options)
     result = run(jax.random.split(jax.random.key(seed), seeds))
     solved_path = np.asarray(problem.solved(result.history.best_value))
     solved = solved_path[:, -1]
@@ -76,6 +79,7 @@ def main(argv=None):
     args = parse_args(parser, argv)
     progress = Progress("price_variants")
     parts = Parts(args, __file__, progress)
+    options = compiler_options(args.quick)
     seeds = args.seeds or (6 if args.quick else 50)
     iterations = args.iterations or (2000 if args.quick else 20000)
     functions = ("hartman3", "shekel5") if args.quick else tuple(TEST_FUNCTIONS)
@@ -83,7 +87,7 @@ def main(argv=None):
     progress(f"{len(VARIANTS)} variants x {len(functions)} functions, {seeds} seeds x {iterations} iterations each")
     for variant, settings in VARIANTS.items():
         for name in functions:
-            outcome = parts.get(f"{variant}__{name}", lambda: evaluate_variant(settings, name, seeds, iterations, args.seed),
+            outcome = parts.get(f"{variant}__{name}", lambda: evaluate_variant(settings, name, seeds, iterations, args.seed, options),
                                 variant=settings, function=name, seeds=seeds, iterations=iterations)
             summary.setdefault(variant, {})[name] = outcome
             rows.append([variant, name, outcome["success_rate"], outcome["median_evaluations_to_success"],

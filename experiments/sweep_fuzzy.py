@@ -24,7 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_float, status_note
+from experiments.common import (Parts, Progress, base_parser, cli, compiler_options, format_table, parse_args,
+                                positive_float, status_note)
 from vjax import apprenticeship, tutor
 from vjax.fuzzy import RFDM2_RULES, from_vector, rfdm2_hidden_reference, rfdm2_untuned, to_vector
 from vjax.io import save_figure, write_csv, write_json
@@ -44,12 +45,26 @@ def setup(seed: int, session_s: float):
     def rmse(theta):
         return apprenticeship.surface_rmse(from_vector(theta, rules), reference, rules, grid)
 
-    return dict(rules=rules, objective=objective, rmse=rmse, bounds=apprenticeship.parameter_bounds(rules),
-                untuned=rfdm2_untuned(), samples=session.inputs.shape[0])
+    return dict(rules=rules, objective=objective, rmse=jax.jit(jax.vmap(rmse)),
+                bounds=apprenticeship.parameter_bounds(rules), untuned=rfdm2_untuned(),
+                samples=session.inputs.shape[0])
+
+
+RMSE_CHUNK = 256  # parameter vectors per call of the RMSE: one compilation for every block of the sweep
+
+
+def batched_rmse(rmse, thetas: np.ndarray) -> np.ndarray:
+    """``rmse`` (jitted, ``(RMSE_CHUNK, D) -> (RMSE_CHUNK,)``) over ``thetas (..., D)`` in chunks of one size."""
+    flat = np.asarray(thetas).reshape(-1, thetas.shape[-1])
+    padded = -(-flat.shape[0] // RMSE_CHUNK) * RMSE_CHUNK
+    flat = np.concatenate([flat, np.repeat(flat[-1:], padded - flat.shape[0], axis=0)])
+    values = np.concatenate([np.asarray(rmse(jnp.asarray(chunk))) for chunk in np.split(flat, padded // RMSE_CHUNK)])
+    return values[:np.prod(thetas.shape[:-1], dtype=int)].reshape(thetas.shape[:-1])
 
 
 def path_statistics(result, rmse, target: float, checkpoints: int):
     """RMSE along the best-so-far path at ``checkpoints`` iterations -> success and evaluations to target.
+    ``rmse``: the batched surface RMSE of :func:`setup`.
 
     ``result`` is batched over runs (leading axes). Returns arrays over runs: final RMSE, success,
     evaluations at the first checkpoint whose RMSE <= target (NaN if never).
@@ -57,8 +72,8 @@ def path_statistics(result, rmse, target: float, checkpoints: int):
     best_x = result.history.best_x  # (..., I, D)
     iterations = best_x.shape[-2]
     index = np.unique(np.linspace(0, iterations - 1, checkpoints).round().astype(int))
-    path = jax.jit(jnp.vectorize(rmse, signature="(d)->()"))(best_x[..., index, :])
-    path = np.where(np.isfinite(np.asarray(path)), np.asarray(path), np.inf)
+    path = batched_rmse(rmse, np.asarray(best_x)[..., index, :])
+    path = np.where(np.isfinite(path), path, np.inf)
     reached = path <= target
     first = np.argmax(reached, axis=-1)
     evaluations = np.take_along_axis(np.asarray(result.history.evaluations)[..., index], first[..., None], -1)[..., 0]
@@ -74,7 +89,7 @@ def summarise(final, success, evaluations):
     }
 
 
-def sweep_gd(problem, steps, num_guesses, iterations, target, key):
+def sweep_gd(problem, steps, num_guesses, iterations, target, key, options=None):
     guesses = apprenticeship.random_initial_guesses(key, problem["untuned"], num_guesses)
     rates = jnp.asarray(steps) / problem["samples"]
     objective = problem["objective"]
@@ -82,25 +97,26 @@ def sweep_gd(problem, steps, num_guesses, iterations, target, key):
     def one(rate, x0):
         return GradientDescent(rate, "sgd").run(None, objective, x0, iterations, None)
 
-    result = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)))(rates, guesses)
+    result = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)), compiler_options=options)(
+        rates, guesses)
     final, success, evaluations = path_statistics(result, problem["rmse"], target, 60)
     return [dict(setting="step = learning rate x N", value=float(s), **summarise(final[i], success[i], evaluations[i]),
                  status=status_note(jax.tree.map(lambda a: a[i], result), f"GD step {s:g}"))
             for i, s in enumerate(steps)]
 
 
-def sweep_cma(problem, population, num_seeds, iterations, target, key):
+def sweep_cma(problem, population, num_seeds, iterations, target, key, options=None):
     x0 = to_vector(problem["untuned"])
     optimiser = CMAES(initial_std=0.1, population_size=population)
     objective, bounds = problem["objective"], problem["bounds"]
-    result = jax.jit(jax.vmap(lambda k: optimiser.run(k, objective, x0, iterations, bounds)))(
+    result = jax.jit(jax.vmap(lambda k: optimiser.run(k, objective, x0, iterations, bounds)), compiler_options=options)(
         jax.random.split(key, num_seeds))
     final, success, evaluations = path_statistics(result, problem["rmse"], target, 60)
     return [dict(setting="population size", value=population, **summarise(final, success, evaluations),
                  status=status_note(result, f"CMA-ES population {population}"))]
 
 
-def sweep_cem(problem, samples, fractions, num_seeds, iterations, target, key):
+def sweep_cem(problem, samples, fractions, num_seeds, iterations, target, key, options=None):
     x0 = to_vector(problem["untuned"])
     objective, bounds = problem["objective"], problem["bounds"]
 
@@ -108,7 +124,7 @@ def sweep_cem(problem, samples, fractions, num_seeds, iterations, target, key):
         return CrossEntropyMethod(initial_std=0.2, elite_fraction=fraction, num_samples=samples).run(
             k, objective, x0, iterations, bounds)
 
-    result = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)))(
+    result = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)), compiler_options=options)(
         jnp.asarray(fractions), jax.random.split(key, num_seeds))
     final, success, evaluations = path_statistics(result, problem["rmse"], target, 40)
     return [dict(setting=f"samples {samples}, elite fraction", value=float(f),
@@ -124,6 +140,7 @@ def main(argv=None):
     args = parse_args(parser, argv)
     progress = Progress("sweep_fuzzy")
     parts = Parts(args, __file__, progress)
+    options = compiler_options(args.quick)
     if args.quick:
         session_s, guesses, seeds = 45.0, 6, 4
         gd_steps, gd_iterations = [0.3, 1.0, 3.0], 2000
@@ -139,19 +156,20 @@ def main(argv=None):
     base = dict(session_s=session_s)
     rows = []
     progress(f"GD: {len(gd_steps)} learning rates x {guesses} initial guesses x {gd_iterations} iterations, one call")
-    gd = parts.get("gd", lambda: sweep_gd(problem, gd_steps, guesses, gd_iterations, args.target, keys[0]),
+    gd = parts.get("gd", lambda: sweep_gd(problem, gd_steps, guesses, gd_iterations, args.target, keys[0], options),
                    **base, steps=gd_steps, guesses=guesses, iterations=gd_iterations)
     rows += [dict(block="GD", **r) for r in gd]
     progress("GD done: success " + ", ".join(f"step {r['value']:g}: {r[SUCCESS]:.2f}" for r in gd))
     for population in populations:
         part = parts.get(f"cma_pop{population}",
-                         lambda: sweep_cma(problem, population, seeds, cma_iterations, args.target, keys[1]),
+                         lambda: sweep_cma(problem, population, seeds, cma_iterations, args.target, keys[1], options),
                          **base, population=population, seeds=seeds, iterations=cma_iterations)
         rows += [dict(block="CMA-ES", **r) for r in part]
         progress(f"CMA-ES population {population}: {seeds} seeds done, success {part[0][SUCCESS]:.2f}")
     for samples in cem_samples:
         part = parts.get(f"cem_samples{samples}",
-                         lambda: sweep_cem(problem, samples, cem_fractions, seeds, cem_iterations, args.target, keys[2]),
+                         lambda: sweep_cem(problem, samples, cem_fractions, seeds, cem_iterations, args.target, keys[2],
+                                           options),
                          **base, samples=samples, fractions=cem_fractions, seeds=seeds, iterations=cem_iterations)
         rows += [dict(block="CEM", **r) for r in part]
         progress(f"CEM {samples} samples: {len(cem_fractions)} elite fractions x {seeds} seeds done")

@@ -182,7 +182,7 @@ def test_ctrl_c_exits_130_with_one_line_and_resumes(tmp_path, monkeypatch, capsy
     monkeypatch.setattr(price_variants, "VARIANTS", {"a": {}, "b": {"outside": "redraw"}})
     calls, interrupt_at = [], [3]
 
-    def interrupted_on_the_third(settings, name, seeds, iterations, seed):
+    def interrupted_on_the_third(settings, name, seeds, iterations, seed, options=None):
         calls.append((tuple(settings.items()), name))
         if len(calls) == interrupt_at[0]:
             raise KeyboardInterrupt
@@ -217,3 +217,76 @@ def test_reproduce_help_runs_from_the_repository_root():
     done = subprocess.run([sys.executable, "-m", "experiments.reproduce", "--help"], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0 and "--fresh" in done.stdout and "--only" in done.stdout
+
+
+FAKE_EXPERIMENTS = '''
+import os, sys, time
+from experiments.common import base_parser, parse_args
+
+
+def fast(argv=None):
+    args = parse_args(base_parser("a fake experiment", "x"), argv)
+    (args.out / "done").write_text(str(os.getpid()))
+    print(f"table of {args.out.name}")
+
+
+def slow(argv=None):
+    args = parse_args(base_parser("a fake experiment", "x"), argv)
+    (args.out / "started").write_text(str(os.getpid()))
+    time.sleep(300)
+    (args.out / "done").write_text("1")
+'''
+
+
+@pytest.fixture
+def fake_experiments(tmp_path, monkeypatch):
+    folder = tmp_path / "fake"
+    folder.mkdir()
+    (folder / "fake_experiments.py").write_text(FAKE_EXPERIMENTS)
+    monkeypatch.syspath_prepend(str(folder))
+    monkeypatch.setenv("PYTHONPATH", str(folder))
+    import fake_experiments
+
+    return fake_experiments
+
+
+def test_reproduce_runs_experiments_in_parallel_processes(tmp_path, monkeypatch, capsys, fake_experiments):
+    monkeypatch.setattr(reproduce, "EXPERIMENTS", {"one": (fake_experiments.fast, []), "two": (fake_experiments.fast, []),
+                                                   "three": (fake_experiments.fast, [])})
+    assert reproduce.main(["--quick", "--jobs", "2", "--out", str(tmp_path / "all")]) == 0
+    out = capsys.readouterr().out
+    for name in ("one", "two", "three"):
+        assert f"table of {name}" in out
+        assert int((tmp_path / "all" / name / "done").read_text()) != os.getpid()  # its own process
+    assert out.rstrip().splitlines()[-1].split()[-1] == "ok"  # the summary table's total row
+
+
+def test_ctrl_c_stops_the_parallel_experiments(tmp_path):
+    folder = tmp_path / "fake"
+    folder.mkdir()
+    (folder / "fake_experiments.py").write_text(FAKE_EXPERIMENTS)
+    out = tmp_path / "all"
+    code = ("import sys\nimport fake_experiments\nfrom experiments import common, reproduce\n"
+            "reproduce.EXPERIMENTS = {'a': (fake_experiments.slow, []), 'b': (fake_experiments.slow, [])}\n"
+            f"sys.exit(common.cli(reproduce.main, ['--jobs', '2', '--out', {str(out)!r}]))\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(folder), str(ROOT)]))
+    parent = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    import signal
+    import time
+
+    started = [out / "a" / "started", out / "b" / "started"]
+    deadline = time.monotonic() + 120
+    while not all(p.exists() and p.read_text() for p in started):
+        assert time.monotonic() < deadline and parent.poll() is None, "the experiments did not start"
+        time.sleep(0.2)
+    parent.send_signal(signal.SIGINT)
+    _, err = parent.communicate(timeout=60)
+    assert parent.returncode == 130
+    assert [line for line in err.splitlines() if "interrupted" in line] == [
+        "interrupted (Ctrl-C): finished results and parts are kept; run the same command again to resume"]
+    assert "Traceback" not in err
+    for p in started:  # the children are gone and did not finish
+        with pytest.raises(ProcessLookupError):
+            os.kill(int(p.read_text()), 0)
+        assert not (p.parent / "done").exists()

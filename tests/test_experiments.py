@@ -106,6 +106,13 @@ def test_fault_recovery_quick(tmp_path, monkeypatch):
     for r in records.values():
         assert 0.0 <= r["success_rate"] <= 1.0 and r["evaluations"] > 0 and r["diverged_runs"] == 0
         assert math.isfinite(r["final_distance_mean"]) and r["compile_s"] > 0 and r["wall_s"] > 0
+        # what separates methods that all succeed: cost, path length, time and evaluations to success
+        assert finite(r["cost_median"]) and r["path_length_median_m"] >= 3.0 - 0.2  # at least start-to-target
+        if r["success_rate"] > 0:
+            assert 0 < r["evaluations_to_first_success_median"] <= r["evaluations"]
+            assert 0 < r["time_to_target_median_s"] <= 60.0
+        else:
+            assert r["evaluations_to_first_success_median"] is None
     from vjax.policy.recovery_fleet import choose_engine
 
     assert records["GD-BPTT"]["engine"] == "fleet" and records["DE"]["engine"] == choose_engine("auto")
@@ -134,6 +141,7 @@ def test_failure_atlas_quick(tmp_path):
 
     reachable = failure_atlas.main(["--quick", "--out", str(tmp_path)])
     assert reachable.shape == (8,)
+    assert (tmp_path / "atlas.png").read_bytes()[:4] == b"\x89PNG"
     rows = list(csv.DictReader(open(tmp_path / "atlas.csv")))
     assert len(rows) == 8 and all(math.isfinite(float(r["final_distance_m"])) for r in rows)
 

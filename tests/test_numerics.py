@@ -14,7 +14,15 @@ from vjax.dmp import DMPConfig, fit_dmp, fit_from_arrays, initial_state, prepare
 from vjax.dmp.rollout import RolloutConfig
 from vjax.fuzzy import RFDM2_RULES, rfdm2_hidden_reference, rfdm2_untuned, tsk_output
 from vjax.numerics import HIGHEST, einsum, matmul
-from vjax.optim import CrossEntropyMethod, ModifiedPrice
+from vjax.optim import (
+    CMAES,
+    ControlledRandomSearch,
+    CrossEntropyMethod,
+    DifferentialEvolution,
+    GradientDescent,
+    ModifiedPrice,
+    SimulatedAnnealing,
+)
 from vjax.policy import fault_recovery as recovery
 from vjax.policy.fourier import FourierPolicy
 
@@ -100,10 +108,44 @@ def test_fuzzy_inference_and_tutor():
                                        jax.random.key(0))
 
 
-@pytest.mark.parametrize("optimiser", [CrossEntropyMethod(num_samples=8), ModifiedPrice(population_size=8)])
+@pytest.mark.parametrize("optimiser", [
+    CrossEntropyMethod(num_samples=8), ModifiedPrice(population_size=8), ControlledRandomSearch(),
+    CMAES(), CMAES(restarts="ipop", name="IPOP"), CMAES(restarts="bipop", name="BIPOP"),
+    SimulatedAnnealing(), DifferentialEvolution(population_size=8), GradientDescent(0.1, "adam"),
+], ids=lambda o: o.name)
 def test_optimisers(optimiser):
     def sphere(x):
         return jnp.sum(x ** 2, axis=-1)
     bounds = (-jnp.ones(3), jnp.ones(3))
     assert_all_products_full_precision(lambda k: optimiser.run(k, sphere, jnp.zeros(3), 4, bounds).best_x,
+                                       jax.random.key(0))
+
+
+def test_evosax_strategies_alone_would_run_at_default_precision():
+    """Why the optimisers trace under ``jax.default_matmul_precision("highest")``: evosax's CMA-ES computes
+    its own products (sampling, covariance update) at default precision, TF32 on a GPU."""
+    from evosax.algorithms import CMA_ES
+
+    es = CMA_ES(population_size=8, solution=jnp.zeros(3))
+    params = es.default_params
+
+    def generation(key):
+        state = es.init(key, jnp.zeros(3), params)
+        population, state = es.ask(key, state, params)
+        return es.tell(key, population, jnp.sum(population**2, -1), state, params)[0].C
+
+    precisions = dot_precisions(jax.make_jaxpr(generation)(jax.random.key(0)).jaxpr)
+    assert precisions and not all(is_full_precision(p) for p in precisions)
+    with jax.default_matmul_precision("highest"):
+        assert_all_products_full_precision(generation, jax.random.key(0))
+
+
+def test_the_objective_is_traced_at_full_precision_too():
+    """A user's objective with a plain ``@`` is traced inside the optimiser's full-precision context."""
+    a = jnp.eye(3) + 0.1
+
+    def quadratic(x):
+        return jnp.sum((x @ a) * x, -1)
+    bounds = (-jnp.ones(3), jnp.ones(3))
+    assert_all_products_full_precision(lambda k: CMAES().run(k, quadratic, jnp.ones(3), 3, bounds).best_x,
                                        jax.random.key(0))

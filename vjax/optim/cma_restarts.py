@@ -276,7 +276,7 @@ def run_restart_cmaes(settings, key, objective, x0, num_iterations: int, bounds)
         best_x, best_value = update_best(best_x, best_value, feasible, values)
         start = run.slot * batch
         run = run.replace(
-            steps=jax.lax.dynamic_update_slice(run.steps, y, (start, 0)),
+            steps=jax.lax.dynamic_update_slice(run.steps, y, (start, jnp.zeros_like(start))),
             fitness=jax.lax.dynamic_update_slice(run.fitness, jnp.where(valid, penalised, jnp.inf), (start,)),
             run_evaluations=run.run_evaluations + used,
         )

@@ -23,7 +23,7 @@ CONTROLLED = (0, 4)
 TASKS = {"constant": RecoveryTask(horizon_s=2.0, target_xy=(0.3, 0.05)),
          "time": RecoveryTask(horizon_s=2.0, target_xy=(0.3, 0.05), failure_time_s=0.5),  # fails mid-episode
          "state": RecoveryTask(horizon_s=2.0, target_xy=(0.3, 0.05))}
-BIAS = np.array([1.0, 0.15, 0.8, -0.3])  # per lane: the constant feature's weight of both outputs
+BIAS = np.array([-1.0, -0.15, -0.8, 0.3])  # per lane: the constant feature's weight (negative: ahead)
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +87,7 @@ def test_adjoint_matches_central_differences(gradients, params):
     kind, policy, task, thetas, out = gradients
     _, result, grads = out["fused"]
     reached = np.asarray(result.reached)
-    lanes = [int(np.argmax(reached)), int(np.argmin(reached))]
+    lanes = [int(np.argmax(reached)), 1]  # lane 1 (weak, unsaturated policy) stops in no kind
     a, b = np.arange(1.0, 1.0 + len(BIAS)), np.linspace(2.0, 0.5, len(BIAS))
     h, d = 1e-6, policy.num_parameters
     rows = [thetas[lane].at[j].add(sign * h) for lane in lanes for j in range(d) for sign in (1.0, -1.0)]

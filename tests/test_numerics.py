@@ -109,11 +109,12 @@ def test_fuzzy_inference_and_tutor():
 
 
 @pytest.mark.parametrize("optimiser", [
-    CrossEntropyMethod(num_samples=8), ModifiedPrice(population_size=8), ControlledRandomSearch(),
+    CrossEntropyMethod(num_samples=8), ModifiedPrice(population_size=8),
     CMAES(), CMAES(restarts="ipop", name="IPOP"), CMAES(restarts="bipop", name="BIPOP"),
-    SimulatedAnnealing(), DifferentialEvolution(population_size=8), GradientDescent(0.1, "adam"),
 ], ids=lambda o: o.name)
 def test_optimisers(optimiser):
+    """The optimisers' own products (CRS2-LM, SA, DE and GD have none of their own: the objective test
+    below covers them, with an objective whose product they must trace at full precision)."""
     def sphere(x):
         return jnp.sum(x ** 2, axis=-1)
     bounds = (-jnp.ones(3), jnp.ones(3))
@@ -140,12 +141,18 @@ def test_evosax_strategies_alone_would_run_at_default_precision():
         assert_all_products_full_precision(generation, jax.random.key(0))
 
 
-def test_the_objective_is_traced_at_full_precision_too():
-    """A user's objective with a plain ``@`` is traced inside the optimiser's full-precision context."""
+@pytest.mark.parametrize("optimiser", [
+    CMAES(), CMAES(restarts="ipop", name="IPOP"), ControlledRandomSearch(), GradientDescent(0.1, "adam"),
+    ModifiedPrice(population_size=8), SimulatedAnnealing(), DifferentialEvolution(population_size=8),
+    CrossEntropyMethod(num_samples=8),
+], ids=lambda o: o.name)
+def test_the_objective_is_traced_at_full_precision_too(optimiser):
+    """A user's objective with a plain ``@`` (and, for GD, its gradient) is traced inside the optimiser's
+    full-precision context."""
     a = jnp.eye(3) + 0.1
 
     def quadratic(x):
         return jnp.sum((x @ a) * x, -1)
     bounds = (-jnp.ones(3), jnp.ones(3))
-    assert_all_products_full_precision(lambda k: CMAES().run(k, quadratic, jnp.ones(3), 3, bounds).best_x,
+    assert_all_products_full_precision(lambda k: optimiser.run(k, quadratic, 0.5 * jnp.ones(3), 3, bounds).best_x,
                                        jax.random.key(0))

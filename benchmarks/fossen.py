@@ -118,27 +118,30 @@ def measure_fleet(setting: Setting, tables: Tables):
 
 
 def measure_fused(setting: Setting, tables: Tables):
-    """All steps of a block of vehicles in one Pallas kernel (GPU only: interpret mode elsewhere is
-    correct, not a speed), checked against the XLA fleet first."""
+    """All steps of a block of vehicles in one Pallas kernel, semi-implicit Euler and RK4 (GPU only:
+    interpret mode elsewhere is correct, not a speed), each checked against the XLA fleet first."""
     if jax.default_backend() != "gpu":
         return
-    s, numpy_rate = setting, setting.numpy_rate["semi_implicit_euler"]
-    try:
-        fused = {n: jax.jit(lambda *a, n=n: simulate_fleet_fused(s.params, *a, 0.05, n, block_size=128))
-                 for n in (s.steps, 10 * s.steps)}
-        for size in s.sizes:
-            args = fleet_inputs(size, s.params.mass_kg.dtype)
-            reference = simulate_fleet(s.params, *args, 0.05, s.steps)
-            difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(fused[s.steps](*args), reference))
-            if not difference < (1e-3 if s.dtype_name == "float32" else 1e-9):
-                raise AssertionError(f"fused kernel differs from the XLA fleet by {difference} at N={size}")
-            for fused_steps, run in fused.items():
-                seconds = time_call(run, *args, repeats=2)
-                rate = size * fused_steps / seconds
-                add_row(tables.rows, [s.dtype_name, "fused Pallas euler", size, fused_steps, seconds, rate,
-                                      numpy_rate, rate / numpy_rate])
-    except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel
-        report_failure(tables.failures, f"fused Pallas ({s.dtype_name})", error)
+    s = setting
+    for method, name in (("semi_implicit_euler", "euler"), ("rk4", "rk4")):
+        numpy_rate = s.numpy_rate[method]
+        try:
+            fused = {n: jax.jit(lambda *a, n=n: simulate_fleet_fused(s.params, *a, 0.05, n, block_size=128,
+                                                                     integrator=method))
+                     for n in (s.steps, 10 * s.steps)}
+            for size in s.sizes:
+                args = fleet_inputs(size, s.params.mass_kg.dtype)
+                reference = simulate_fleet(s.params, *args, 0.05, s.steps, integrator=method)
+                difference = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(fused[s.steps](*args), reference))
+                if not difference < (1e-3 if s.dtype_name == "float32" else 1e-9):
+                    raise AssertionError(f"fused {name} kernel differs from the XLA fleet by {difference} at N={size}")
+                for fused_steps, run in fused.items():
+                    seconds = time_call(run, *args, repeats=2)
+                    rate = size * fused_steps / seconds
+                    add_row(tables.rows, [s.dtype_name, f"fused Pallas {name}", size, fused_steps, seconds, rate,
+                                          numpy_rate, rate / numpy_rate])
+        except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel
+            report_failure(tables.failures, f"fused Pallas {name} ({s.dtype_name})", error)
 
 
 def main(argv=None) -> Tables:
@@ -185,7 +188,7 @@ def main(argv=None) -> Tables:
                          "vmap: jax.vmap of the matrix form (integrators.step) inside a lax.scan; fleet SoA: "
                          "vjax.auv.fleet, the same equations expanded component-wise over (6, N) arrays so that XLA "
                          "fuses a step; fused Pallas: vjax.auv.fused, all steps of a block of vehicles in one GPU kernel, the "
-                         "state in registers (GPU only). NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
+                         "state in registers (GPU only; euler and rk4, the RK4 goal on one H100 >= 1e10 at N >= 1e5). NumPy: one vehicle at a time, float64, the same equations. Goal on one H100: >= 1e10 "
                          "vehicle-steps/s at N >= 1e5 (naive vmap + scan: about 4e8; the float32 compute limit "
                          "is about 5e10)." + "".join(f" {f}" for f in tables.failures.values()), write=not args.no_report)
     print(text)

@@ -7,7 +7,8 @@ Here every quantity is a length-N array and every matrix product is expanded int
 multiply-adds with the (constant) parameters, skipping the entries that are exactly zero, so that
 XLA fuses a whole step into a few elementwise kernels. Semi-implicit Euler with the exact thruster
 lag and health scaling the lagged thrust (the integrator of
-:func:`vjax.auv.integrators.semi_implicit_euler_step`), and an optional ocean current constant in NED,
+:func:`vjax.auv.integrators.semi_implicit_euler_step`), or classical RK4 of the whole state
+(:func:`vjax.auv.integrators.rk4_step`), and an optional ocean current constant in NED,
 entered as in :func:`vjax.auv.fossen.body_acceleration` (Fossen 2011 §10.3: C_A, D on nu_r = nu - nu_c,
 plus M_A nu_c' with nu_c' = [-omega x R^T v_c; 0]). Results agree with the matrix form to rounding,
 with and without current (tests/test_fleet.py, tests/test_physics.py).
@@ -96,14 +97,23 @@ def fleet_constants(params: VehicleParams) -> tuple[VehicleParams, np.ndarray, n
     return constants, m_rb, np.linalg.inv(m_rb + arrays.added_mass)
 
 
-def make_component_step(params: VehicleParams, dt: float, current_ned=None):
+INTEGRATORS = ("semi_implicit_euler", "rk4")
+
+
+def make_component_step(params: VehicleParams, dt: float, current_ned=None, integrator: str = "semi_implicit_euler"):
     """Return ``step(eta, nu, thrust, command, health) -> (eta, nu, thrust)`` over *lists* of arrays
     (6, 6, 5, 5 and 5 components, each of one common shape, e.g. ``(N,)``): the form that both the
     XLA fleet step and the Pallas kernels of :mod:`vjax.auv.fused` run. ``health`` entries may be floats;
     they are the health of this step (a failure can start at any step) and scale the lagged thrust.
 
     ``params`` and ``current_ned`` (optional ``(3,)`` ocean current constant in NED [m/s]; None: still
-    water) must be concrete (their numbers are compiled in as constants)."""
+    water) must be concrete (their numbers are compiled in as constants). ``integrator``:
+    ``"semi_implicit_euler"`` (velocity first, then the pose with the new velocity, the lag exact: the
+    step of :func:`vjax.auv.integrators.semi_implicit_euler_step`) or ``"rk4"`` (classical RK4 of the
+    whole 17-component state with the command held, the lag integrated by RK4 as well: the step of
+    :func:`vjax.auv.integrators.rk4_step`; four evaluations of the dynamics)."""
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
     current = concrete_current(current_ned)
     p, m_rb, inverse = fleet_constants(params)
     m_a = np.asarray(p.added_mass)
@@ -111,11 +121,12 @@ def make_component_step(params: VehicleParams, dt: float, current_ned=None):
     tau = p.thruster_time_constant_s
     blend = float(1.0 - np.exp(-dt / tau)) if tau > 0 else 1.0
 
-    def step(eta, nu, thrust, command, health):
-        e, v, f = list(eta), list(nu), list(thrust)
+    def angles(e):
+        return (jnp.sin(e[3]), jnp.cos(e[3]), jnp.sin(e[4]), jnp.cos(e[4]), jnp.sin(e[5]), jnp.cos(e[5]))
+
+    def acceleration(e, v, f, health, trig):
+        """nu' (6 components), Fossen's eq. 6 with the current (the matrix form's body_acceleration)."""
         restoring = restoring_components(p, e[3], e[4])
-        trig = (jnp.sin(e[3]), jnp.cos(e[3]), jnp.sin(e[4]), jnp.cos(e[4]), jnp.sin(e[5]), jnp.cos(e[5]))
-        sf, cf, st, ct = trig[:4]
         force = _matvec(configuration, [health[i] * f[i] for i in range(5)])  # B (health * lagged thrust)
         c_rb = _coriolis_times_velocity(m_rb, v)
         relative = v
@@ -129,23 +140,51 @@ def make_component_step(params: VehicleParams, dt: float, current_ned=None):
         if current is not None:  # + M_A nu_c', nu_c' = [-omega x R^T v_c; 0]
             current_term = _matvec(m_a[:, :3], [-x for x in _cross(v[3:], current_body)])
             total = [t + c if np.any(m_a[i, :3]) else t for i, (t, c) in enumerate(zip(total, current_term))]
-        acceleration = _matvec(inverse, total)
-        v = [v[i] + dt * acceleration[i] for i in range(6)]
+        return _matvec(inverse, total)
+
+    def pose_rate(trig, v):
+        """eta' = J(eta) nu (6 components), J from ``trig`` of eta."""
+        sf, cf, st, ct = trig[:4]
         tt = st / ct
         linear = body_to_ned_components(trig, v[:3])
-        angular = [v[3] + sf * tt * v[4] + cf * tt * v[5], cf * v[4] - sf * v[5], (sf * v[4] + cf * v[5]) / ct]
-        e = [e[i] + dt * d for i, d in enumerate(linear + angular)]
+        return linear + [v[3] + sf * tt * v[4] + cf * tt * v[5], cf * v[4] - sf * v[5], (sf * v[4] + cf * v[5]) / ct]
+
+    def euler(eta, nu, thrust, command, health):
+        e, v, f = list(eta), list(nu), list(thrust)
+        trig = angles(e)
+        a = acceleration(e, v, f, health, trig)
+        v = [v[i] + dt * a[i] for i in range(6)]
+        e = [e[i] + dt * d for i, d in enumerate(pose_rate(trig, v))]
         target = [jnp.clip(command[i], p.thrust_min_n[i], p.thrust_max_n[i]) for i in range(5)]
         f = [f[i] + blend * (target[i] - f[i]) for i in range(5)]
         return e, v, f
 
-    return step
+    def rk4(eta, nu, thrust, command, health):
+        target = [jnp.clip(command[i], p.thrust_min_n[i], p.thrust_max_n[i]) for i in range(5)]
+        lag = max(tau, 1e-6)
+
+        def rate(s):
+            e, v, f = s[:6], s[6:12], s[12:]
+            trig = angles(e)
+            return pose_rate(trig, v) + acceleration(e, v, f, health, trig) + [(t - x) / lag for t, x in
+                                                                                zip(target, f)]
+
+        s = list(eta) + list(nu) + list(thrust)
+        k1 = rate(s)
+        k2 = rate([x + (dt / 2) * k for x, k in zip(s, k1)])
+        k3 = rate([x + (dt / 2) * k for x, k in zip(s, k2)])
+        k4 = rate([x + dt * k for x, k in zip(s, k3)])
+        new = [x + dt / 6 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip(s, k1, k2, k3, k4)]
+        return new[:6], new[6:12], new[12:]
+
+    return euler if integrator == "semi_implicit_euler" else rk4
 
 
-def make_fleet_step(params: VehicleParams, dt: float, current_ned=None):
+def make_fleet_step(params: VehicleParams, dt: float, current_ned=None, integrator: str = "semi_implicit_euler"):
     """Return ``step(eta, nu, thrust, command, health) -> (eta, nu, thrust)`` for the fleet in the
-    ``(6, N)`` / ``(5, N)`` layout. ``params`` and ``current_ned`` (optional ``(3,)`` [m/s]) must be concrete."""
-    component_step = make_component_step(params, dt, current_ned)
+    ``(6, N)`` / ``(5, N)`` layout. ``params`` and ``current_ned`` (optional ``(3,)`` [m/s]) must be concrete;
+    ``integrator`` as :func:`make_component_step`."""
+    component_step = make_component_step(params, dt, current_ned, integrator)
 
     def step(eta, nu, thrust, command, health):
         e, v, f = component_step(list(eta), list(nu), list(thrust), list(command), list(health))
@@ -155,10 +194,10 @@ def make_fleet_step(params: VehicleParams, dt: float, current_ned=None):
 
 
 def simulate_fleet(params: VehicleParams, eta, nu, thrust, command, health, dt: float, num_steps: int,
-                   unroll: int = 1, current_ned=None):
+                   unroll: int = 1, current_ned=None, integrator: str = "semi_implicit_euler"):
     """``num_steps`` fleet steps under constant commands and health in one ``lax.scan``, in an optional
     concrete ocean current ``current_ned (3,)`` [m/s] constant in NED; returns the final state."""
-    step = make_fleet_step(params, dt, current_ned)
+    step = make_fleet_step(params, dt, current_ned, integrator)
 
     def body(carry, _):
         return step(*carry, command, health), None

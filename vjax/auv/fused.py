@@ -9,8 +9,9 @@ registers (a ``fori_loop`` inside the kernel) and writes the final state once: t
 compute-bound. The arithmetic is the component-wise step of :func:`vjax.auv.fleet.make_component_step`,
 the same equations as the matrix form (tests/test_fused.py checks both to rounding).
 
-Not differentiable (Pallas kernels have no automatic VJP here): gradients go through
-:mod:`vjax.auv.fleet` or the matrix form. On a machine without a GPU the kernels run in Pallas's
+Pallas kernels have no automatic VJP: :mod:`vjax.auv.fused_adjoint` gives a rollout a hand-written
+one (a second kernel running the discrete adjoint from checkpoints; the recovery episode uses it);
+gradients of :func:`simulate_fleet_fused` go through :mod:`vjax.auv.fleet` or the matrix form. On a machine without a GPU the kernels run in Pallas's
 interpret mode (correct, slow): use them for tests there, the XLA forms for work.
 """
 
@@ -83,14 +84,16 @@ def elementwise_rollout(body: Callable[[list], list], inputs: Sequence[jax.Array
 
 
 def simulate_fleet_fused(params: VehicleParams, eta, nu, thrust, command, health, dt: float, num_steps: int,
-                         block_size: int | None = None, interpret: bool | None = None, current_ned=None):
-    """``num_steps`` semi-implicit Euler steps of N vehicles under constant commands, in one kernel.
+                         block_size: int | None = None, interpret: bool | None = None, current_ned=None,
+                        integrator: str = "semi_implicit_euler"):
+    """``num_steps`` steps of N vehicles under constant commands, in one kernel (semi-implicit Euler,
+    or ``integrator="rk4"``: :func:`vjax.auv.fleet.make_component_step`).
 
     Same layout and result as :func:`vjax.auv.fleet.simulate_fleet`: ``eta (6, N)``, ``nu (6, N)``,
     ``thrust (5, N)`` (the lag state), ``command (5, N)`` [N], ``health (5, N)``, and an optional ocean
     current ``current_ned (3,)`` [m/s] constant in NED; returns the final ``(eta, nu, thrust)``.
     ``params`` and ``current_ned`` must be concrete."""
-    step = make_component_step(params, dt, current_ned)
+    step = make_component_step(params, dt, current_ned, integrator)
 
     def body(values):
         state, command_, health_ = values[:17], values[17:22], values[22:]

@@ -1,0 +1,121 @@
+"""RK4 in component form (vjax.auv.fleet.make_component_step(integrator="rk4")) equals the matrix form's
+RK4 (vjax.auv.integrators.rk4_step) to rounding, with and without a current; the fused (Pallas,
+interpreted) RK4 rollout equals the XLA one; its hand-written adjoint (vjax.auv.fused_adjoint) equals
+jax.grad of the XLA rollout; the Euler path is unchanged; the RK4 kernel lowers to Triton."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vjax.auv import fossen, integrators
+from vjax.auv.fleet import make_component_step, make_fleet_step, simulate_fleet
+from vjax.auv.fused import simulate_fleet_fused
+from vjax.auv.fused_adjoint import adjoint_rollout
+from vjax.auv.params import cola2_params
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+DT, N = 0.1, 9
+
+
+@pytest.fixture(scope="module")
+def params():
+    return cola2_params(jnp.float64).replace(cog_m=jnp.array([0.0, 0.01, 0.02]))
+
+
+@pytest.fixture(scope="module")
+def fleet():
+    keys = jax.random.split(jax.random.key(4), 5)
+    eta = 0.3 * jax.random.normal(keys[0], (6, N), jnp.float64)
+    nu = 0.3 * jax.random.normal(keys[1], (6, N), jnp.float64)
+    thrust = 50 * jax.random.uniform(keys[2], (5, N), jnp.float64, -1, 1)
+    command = 80 * jax.random.uniform(keys[3], (5, N), jnp.float64, -1.5, 1.5)  # some beyond saturation
+    health = jax.random.uniform(keys[4], (5, N), jnp.float64)
+    return eta, nu, thrust, command, health
+
+
+def matrix_rk4(params, current):
+    inverse = fossen.mass_inverse(params)
+    current = None if current is None else jnp.asarray(current, jnp.float64)
+
+    def one(eta, nu, thrust, command, health):
+        state = integrators.VehicleState(eta=eta, nu=nu, thrust=thrust)
+        new = integrators.rk4_step(params, state, command, health, DT, current, inverse)
+        return new.eta, new.nu, new.thrust
+
+    return jax.vmap(one, in_axes=1, out_axes=1)
+
+
+@pytest.mark.parametrize("current", [None, (0.3, 0.5, -0.1)], ids=["still", "current"])
+def test_component_rk4_step_equals_the_matrix_form(params, fleet, current):
+    got = make_fleet_step(params, DT, current, integrator="rk4")(*fleet)
+    expected = matrix_rk4(params, current)(*fleet)
+    for a, b in zip(got, expected):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    # and it is not the Euler step (which would differ at O(dt^2))
+    euler = make_fleet_step(params, DT, current)(*fleet)
+    assert float(jnp.max(jnp.abs(euler[1] - got[1]))) > 1e-4
+
+
+def test_twenty_rk4_steps_equal_the_matrix_scan_and_the_fused_kernel(params, fleet):
+    eta, nu, thrust, command, health = fleet
+    steps = 20
+    xla = simulate_fleet(params, eta, nu, thrust, command, health, DT, steps, integrator="rk4")
+    step = matrix_rk4(params, None)
+    state = (eta, nu, thrust)
+    for _ in range(steps):
+        state = step(*state, command, health)
+    fused = simulate_fleet_fused(params, eta, nu, thrust, command, health, DT, steps, block_size=8,
+                                 integrator="rk4")
+    for a, b, c in zip(xla, state, fused):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(c, a, rtol=1e-12, atol=1e-12)
+
+
+def test_fused_rk4_adjoint_equals_grad_of_the_xla_rollout(params, fleet):
+    """d(final pose and velocity terms)/d(command, health, initial state) through 6 RK4 steps: the
+    adjoint rollout (segments of 4: ragged) equals jax.grad of the XLA loop."""
+    eta, nu, thrust, command, health = fleet
+    step = make_component_step(params, DT, integrator="rk4")
+    steps = 6
+
+    def init(inputs):
+        return list(inputs[10:])
+
+    def advance(k, carry, inputs):
+        e, v, f = step(carry[:6], carry[6:12], carry[12:], inputs[:5], inputs[5:10])
+        return e + v + f
+
+    def finish(carry, inputs):
+        return [carry[0] + 2 * carry[1] + carry[5], carry[6] * carry[7] + 1e-3 * carry[12]]
+
+    def plain(inputs):
+        return finish(jax.lax.fori_loop(0, steps, lambda k, c: advance(k, c, inputs), init(inputs)), inputs)
+
+    rollout = adjoint_rollout(init, advance, finish, steps, 2, checkpoint_every=4, block_size=8, interpret=True)
+    inputs = tuple(command) + tuple(health) + tuple(eta) + tuple(nu) + tuple(thrust)
+
+    def loss(fn):
+        return lambda xs: jnp.sum(jnp.stack(fn(xs)) * jnp.array([[1.0], [3.0]]))
+
+    np.testing.assert_allclose(jnp.stack(rollout(inputs)), jnp.stack(plain(inputs)), rtol=1e-12, atol=1e-12)
+    got, expected = jax.grad(loss(rollout))(inputs), jax.grad(loss(plain))(inputs)
+    scale = max(float(jnp.max(jnp.abs(e))) for e in expected)
+    assert scale > 1e-3 and float(jnp.max(jnp.abs(expected[0]))) > 0  # commands matter
+    for g, e in zip(got, expected):
+        np.testing.assert_allclose(g, e, rtol=1e-9, atol=1e-12 * scale)
+
+
+def test_unknown_integrator_is_refused(params):
+    with pytest.raises(ValueError, match="integrator"):
+        make_component_step(params, DT, integrator="euler")
+
+
+def test_rk4_kernel_lowers_to_triton_for_a_gpu():
+    params = cola2_params(jnp.float32)
+    eta, nu, thrust = jnp.zeros((6, 40)), jnp.zeros((6, 40)), jnp.zeros((5, 40))
+    command, health = jnp.ones((5, 40)), jnp.ones((5, 40))
+    rollout = jax.jit(lambda *a: simulate_fleet_fused(params, *a, 0.05, 10, interpret=False, integrator="rk4"))
+    text = rollout.trace(eta, nu, thrust, command, health).lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("custom_call @__gpu$xla.gpu.triton") == 1

@@ -173,3 +173,20 @@ def test_adjoint_lowers_to_triton_for_a_gpu(params):
     text = grad.trace(jnp.zeros((50, policy.num_parameters), jnp.float32)).lower(
         lowering_platforms=("cuda",)).as_text()
     assert text.count("custom_call @__gpu$xla.gpu.triton") == 2
+
+
+def test_vmapped_gradient_as_gd_bptt_runs_it(params):
+    """GD-BPTT's form: value_and_grad of a one-policy objective, vmapped over repeats (the batched
+    Pallas kernels), equals the fleet engine's."""
+    policy, task = FourierPolicy(kind="constant", num_outputs=2), RecoveryTask(horizon_s=1.0, target_xy=(0.3, 0.05))
+    thetas = jnp.array([[-0.7, -0.6], [0.2, -0.4], [-0.1, 0.5]])
+
+    def per_repeat(engine):
+        objective = lambda x: fleet_episodes(params, HEALTH, policy, x[None], CONTROLLED, task,  # noqa: E731
+                                             engine=engine, block_size=8).cost[0]
+        return jax.jit(jax.vmap(jax.value_and_grad(objective)))
+
+    (value, grad), (fused_value, fused_grad) = per_repeat("fleet")(thetas), per_repeat("fused")(thetas)
+    assert float(jnp.min(jnp.abs(grad))) > 1e-3
+    np.testing.assert_allclose(fused_value, value, rtol=1e-12)
+    np.testing.assert_allclose(fused_grad, grad, rtol=1e-9, atol=1e-12)

@@ -64,7 +64,7 @@ class State:
 
 def _param_shapes(n_valves: int, n_arm_bodies: int) -> dict:
     return dict(added_mass=(6, 6), linear_damping=(6,), quadratic_damping=(6,), buoyancy_n=(), cob_m=(3,),
-                current_ned=(3,), health=(5,), valve_friction_nm=(n_valves,), valve_damping_nms=(n_valves,),
+                current_ned=(3,), health=(5,), valve_friction_nm=(n_valves,), valve_damping_nms=(n_valves,), valve_locked=(n_valves,),
                 arm_drag=(n_arm_bodies,), arm_buoyancy_ratio=())
 
 
@@ -128,16 +128,17 @@ class World:
             for name, angle in zip(mjcf.JOINT_NAMES, self.config.folded_arm):
                 data.qpos[m.jnt_qposadr[m.joint(name).id]] = angle
         mujoco.mj_kinematics(m, data)  # vehicle at the origin, identity: world = FLU body frame
-        valves = np.array([m.jnt_dofadr[m.joint(f"valve{i + 1}").id] for i in range(len(mjcf.VALVE_LAYOUT))]
+        joints = np.array([m.joint(f"valve{i + 1}").id for i in range(len(mjcf.VALVE_LAYOUT))]
                           ) if self.config.panel else np.zeros(0, int)
+        valves = m.jnt_dofadr[joints] if joints.size else np.zeros(0, int)
         adr, row, col = hydro.sparse_block_entries(m)
         return hydro.Layout(vehicle_body=int(vehicle), arm_bodies=arm, arm_masses=m.body_mass[arm].copy(),
-                            arm_folded_com=data.xipos[arm].copy(), valve_dofs=valves,
+                            arm_folded_com=data.xipos[arm].copy(), valve_dofs=valves, valve_joints=joints,
                             sparse=self.config.jacobian == "sparse", mass_adr=adr, mass_row=row, mass_col=col)
 
     def default_params(self, **overrides) -> WorldParams:
         """The world's parameters: the vehicle's hydrodynamics, still water, healthy thrusters, valves with
-        1 N m friction and 1 N m s/rad damping [GUESS: no public valve torque], the arm drag of
+        1 N m friction and 1 N m s/rad damping [GUESS: no public valve torque], none locked, the arm drag of
         :func:`vjax.sim.mjcf.arm_drag_defaults` and neutrally buoyant links. ``overrides`` replace fields
         by name (unknown names raise ``ValueError``); the result is validated."""
         unknown = sorted(set(overrides) - set(self._shapes))
@@ -148,6 +149,7 @@ class World:
                       quadratic_damping=self.vehicle.quadratic_damping, buoyancy_n=self.vehicle.buoyancy_n,
                       cob_m=self.vehicle.cob_m, current_ned=jnp.zeros(3, dtype), health=jnp.ones(5, dtype),
                       valve_friction_nm=jnp.ones(self.n_valves, dtype), valve_damping_nms=jnp.ones(self.n_valves, dtype),
+                      valve_locked=jnp.zeros(self.n_valves, dtype),
                       arm_drag=jnp.asarray(mjcf.arm_drag_defaults(self.config)[:self.layout.arm_bodies.size], dtype),
                       arm_buoyancy_ratio=jnp.asarray(1.0, dtype))
         for name, value in overrides.items():
@@ -173,6 +175,7 @@ class World:
         for name in self._shapes:
             validation.check_finite(f"params.{name}", getattr(p, name))
         validation.check_range("params.health", p.health, 0.0, 1.0, what="1 healthy, 0 broken")
+        validation.check_range("params.valve_locked", p.valve_locked, 0.0, 1.0, what="1 blocked, 0 free")
         for name in ("linear_damping", "quadratic_damping", "valve_damping_nms", "arm_drag", "arm_buoyancy_ratio",
                      "valve_friction_nm", "buoyancy_n"):
             validation.check_range(f"params.{name}", getattr(p, name), 0.0, what="a magnitude")
@@ -209,7 +212,7 @@ class World:
         ctrl = d.ctrl
         if self.n_arm:
             ctrl = ctrl.at[:].set(qpos[self._arm_qpos])
-        return d.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+        return _uncommitted(d.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
 
     def _observe(self, d: mjx.Data, thrust):
         parts = [frames.qpos_to_eta(d.qpos[:7]), frames.qvel_to_nu(d.qpos[:7], d.qvel[:6])]
@@ -340,6 +343,13 @@ class World:
     def mass_matrix_rigid(self) -> np.ndarray:
         """M_RB ``(6, 6)`` of the vjax.auv parameters (FRD, about CO)."""
         return np.asarray(rigid_body_mass_matrix(self.vehicle))
+
+
+def _uncommitted(tree):
+    """Concrete leaves as uncommitted device arrays. ``mjx.make_data`` commits some leaves to a device and
+    not others; a jitted step called on such a mix compiles again for its own (uniform) outputs, a
+    minute of compile time for the whole world on a CPU. Traced leaves are left as they are."""
+    return jax.tree.map(lambda x: x if validation.is_traced(x) else jnp.asarray(np.asarray(x)), tree)
 
 
 def make_params_batch(world: World, n: int, **overrides) -> WorldParams:

@@ -55,7 +55,7 @@ from mujoco import mjx
 from vjax.auv import fossen, thrusters
 from vjax.auv.params import GRAVITY, VehicleParams
 from vjax.numerics import matmul
-from vjax.sim import frames
+from vjax.sim import frames, mjcf
 
 
 @struct.dataclass
@@ -73,6 +73,7 @@ class WorldParams:
       health: ``(5,)`` thruster health in [0, 1] (scales each thruster's output).
       valve_friction_nm: ``(n_valves,)`` Coulomb friction (MuJoCo ``frictionloss``) [N m], > 0.
       valve_damping_nms: ``(n_valves,)`` viscous damping [N m s/rad], >= 0.
+      valve_locked: ``(n_valves,)`` 1 = blocked (locked at angle 0, its start), 0 = free.
       arm_drag: ``(n_arm_bodies,)`` quadratic drag coefficients of the arm bodies [N s^2/m^2].
       arm_buoyancy_ratio: ``()`` buoyancy / weight of each arm link.
     """
@@ -86,6 +87,7 @@ class WorldParams:
     health: jax.Array
     valve_friction_nm: jax.Array
     valve_damping_nms: jax.Array
+    valve_locked: jax.Array
     arm_drag: jax.Array
     arm_buoyancy_ratio: jax.Array
 
@@ -98,7 +100,7 @@ class Layout:
       vehicle_body: body id of the vehicle (its free joint owns dofs 0-5, qpos 0-6).
       arm_bodies: ``(n,)`` body ids of the arm bodies; arm_masses ``(n,)`` [kg];
       arm_folded_com: ``(n, 3)`` their centres of mass in the vehicle's FLU frame, arm folded.
-      valve_dofs: ``(n_valves,)`` dof ids of the valve hinges.
+      valve_dofs, valve_joints: ``(n_valves,)`` dof and joint ids of the valve hinges.
       mass_adr, mass_row, mass_col: entries of the free joint's block in the sparse mass matrix.
     """
 
@@ -107,6 +109,7 @@ class Layout:
     arm_masses: np.ndarray
     arm_folded_com: np.ndarray
     valve_dofs: np.ndarray
+    valve_joints: np.ndarray
     sparse: bool
     mass_adr: np.ndarray
     mass_row: np.ndarray
@@ -198,12 +201,16 @@ def body_wrenches(m, d, layout: Layout, p: WorldParams):
 
 
 def model_with_params(m, layout: Layout, p: WorldParams):
-    """The MJX model with the valves' friction and damping of ``p`` (traced leaves are fine: MJX decides
-    which dofs get friction rows from the compiled model, where every valve has frictionloss > 0)."""
+    """The MJX model with the valves' friction, damping and lock of ``p`` (traced leaves are fine: MJX
+    decides which dofs get friction and limit rows from the compiled model, where every valve has
+    frictionloss > 0 and a limited range)."""
     if layout.valve_dofs.size == 0:
         return m
+    free = jnp.asarray([-mjcf.VALVE_FREE_RANGE, mjcf.VALVE_FREE_RANGE], m.jnt_range.dtype)
+    ranges = jnp.where(p.valve_locked[:, None] > 0.5, jnp.zeros_like(free), free)
     return m.replace(dof_frictionloss=m.dof_frictionloss.at[layout.valve_dofs].set(p.valve_friction_nm),
-                     dof_damping=m.dof_damping.at[layout.valve_dofs].set(p.valve_damping_nms))
+                     dof_damping=m.dof_damping.at[layout.valve_dofs].set(p.valve_damping_nms),
+                     jnt_range=m.jnt_range.at[layout.valve_joints].set(ranges))
 
 
 def forward(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delivered_n, qfrc_extra=None):

@@ -15,7 +15,7 @@ an ECA 5E Micro arm turning T-handle valves on a panel):
   the line closest to CO) with its z axis along f_i. The force enters the step as B f through
   :func:`vjax.auv.thrusters.generalised_force` (:mod:`vjax.sim.hydro`), so MJX and vjax.auv share one
   implementation; the sites show where it acts (tests/test_sim.py checks sum_i (p_i x f_i, f_i) = B).
-  Stonefish's mesh positions of the thrusters (girona500_parameters.md) differ by up to 3 cm from
+  Stonefish's mesh positions of the thrusters (docs/reference/girona500_parameters.md) differ by up to 3 cm from
   these lines; the matrix is the truth used by the controller, so it is used here.
 * **ECA 5E Micro arm** (udg_cirs ``girona500_eca5emicro_gripper.scn``; Stonefish
   ``UnderwaterTestManager.cpp``): mounted at (0.74, -0.011, 0.386) m (FRD) from the body origin
@@ -36,7 +36,12 @@ an ECA 5E Micro arm turning T-handle valves on a panel):
   :class:`vjax.sim.hydro.WorldParams`). The handle bar (a capsule 0.12 m long, radius 1.2 cm) and the
   panel face (a plane: an infinite wall) are the only geoms the end-effector touches: the only contact
   pairs are ``ee``-handle and ``ee``-panel; every other geom is visual (contype = conaffinity = 0).
-  A blocked valve is a valve whose friction exceeds any torque the arm can apply (e.g. 1e4 N m).
+  A blocked valve is locked: its joint range collapses to [0, 0] (``WorldParams.valve_locked`` = 1), a
+  position constraint that holds it within about R tau / k (5e-5 rad at 3 N m here). A high friction
+  alone does not hold a valve still: MuJoCo's friction loss is a soft constraint, and below the friction
+  torque a valve creeps at about R tau / b (R = (1 - d)/d / J the regulariser, b = 2/(d t_c) the
+  reference damping; MuJoCo documentation, "Solver parameters"), about 1e-3 rad/s per N m with the
+  valves' solref (t_c = 2 time steps) and solimp (d = 0.99) and 0.01 kg m^2 armature.
 * MuJoCo's fluid model is off (density = viscosity = 0); the hydrodynamics are :mod:`vjax.sim.hydro`.
 
 Open the model in MuJoCo's viewer: ``python -m vjax.sim.mjcf --out world.xml && python -m
@@ -75,6 +80,7 @@ VALVE_LAYOUT = ((-0.25, -0.125, 0.11), (0.0, -0.125, 0.11), (0.0, 0.125, 0.11), 
 HANDLE_HALF_LENGTH = 0.06  # [m] [EST]
 HANDLE_RADIUS = 0.012  # [m] [EST]
 EE_RADIUS = 0.02  # [m] [EST]
+VALVE_FREE_RANGE = 1000.0  # [rad] joint range of a valve that is not locked (about 160 turns: no limit in practice)
 ARM_BODIES = ("arm_base", "link1", "link2", "link3", "link4", "gripper")
 
 
@@ -278,8 +284,14 @@ def _build(params: VehicleParams, config: WorldConfig, hull: tuple | None) -> st
         ET.SubElement(panel, "geom", name="panel_face", type="plane", size="0.5 0.3 0.01", rgba="0.7 0.7 0.7 1")
         for i, (x, y, z) in enumerate(VALVE_LAYOUT):
             valve = ET.SubElement(panel, "body", name=f"valve{i + 1}", pos=_fmt([x, y, 0.0]))
+            # frictionloss > 0 and limited so that MJX makes friction and limit rows for every valve (their
+            # values are parameters); stiff solref/solimp (timeconst 2 steps, d = 0.99) limit the creep of
+            # MuJoCo's soft friction below the friction torque (module docstring).
+            stiff = f"{2 * config.timestep:.12g} 1"
             ET.SubElement(valve, "joint", name=f"valve{i + 1}", type="hinge", axis="0 0 1", damping="1",
-                          frictionloss="1", armature=f"{config.valve_armature:.12g}")
+                          frictionloss="1", armature=f"{config.valve_armature:.12g}", limited="true",
+                          range=_fmt([-VALVE_FREE_RANGE, VALVE_FREE_RANGE]), solreffriction=stiff,
+                          solimpfriction="0.99 0.99 0.001", solreflimit=stiff, solimplimit="0.99 0.99 0.001")
             ET.SubElement(valve, "inertial", pos=_fmt([0, 0, z]), mass="0.2", diaginertia="1e-4 1e-4 1e-4")
             ET.SubElement(valve, "geom", type="cylinder", size=f"0.01 {z / 2}", pos=_fmt([0, 0, z / 2]),
                           rgba="0.4 0.4 0.4 1")

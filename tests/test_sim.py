@@ -1,0 +1,425 @@
+"""The MJX I-AUV world (vjax.sim) is right: exact added-mass statics, agreement with vjax.auv, analytic
+restoring and rise speed, the force-torque sensor against MuJoCo C, valve friction, jit/vmap/grad,
+and bad inputs. CPU, float64. MJX compiles slowly on 2 cores, so every world is built once per module
+and each compiled function is reused (one vmapped 20 s rollout serves the agreement and restoring tests).
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from vjax.auv import fossen, integrators
+from vjax.auv.params import GRAVITY, cola2_params, geometric_added_mass_params, rigid_body_mass_matrix
+from vjax.sim import frames, hydro, mjcf
+from vjax.sim.env import World, make_params_batch
+
+pytestmark = pytest.mark.usefixtures("x64")
+F64 = jnp.float64
+DT_AGREEMENT = 5e-4  # [s] both semi-implicit Euler schemes are converged to < 1e-3 m / rad over 20 s here
+T_AGREEMENT = 20.0  # [s]
+HOLD = 2.0  # [s] each random command is held this long
+CURRENT = jnp.array([0.2, -0.1, 0.05])  # [m/s] NED
+HEALTH = jnp.array([1.0, 0.7, 1.0, 1.0, 0.5])
+COG_OFFSET = jnp.array([0.02, -0.01, 0.05])  # [m] a CG away from CO (exercises M_RB's coupling)
+
+
+def stack(trees):
+    return jax.tree.map(lambda *x: jnp.stack(x), *trees)
+
+
+def start(world, params, eta=None, nu=None):
+    state = world.reset(jax.random.PRNGKey(0), params)
+    return state.replace(data=world.initial_data(eta=eta, nu=nu))
+
+
+def rotation_angle(r_a, r_b):
+    """Geodesic angle [rad] between rotation matrices ``(..., 3, 3)``."""
+    rel = jnp.einsum("...ji,...jk->...ik", r_a, r_b)
+    return jnp.arccos(jnp.clip((jnp.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0))
+
+
+# ---------------------------------------------------------------------------------------------------
+# The generated MJCF (MuJoCo C only, no MJX compile)
+# ---------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("arm", mjcf.ARM_MODES)
+def test_mjcf_composite_body_is_the_vehicle_and_thruster_sites_give_b(arm):
+    params = cola2_params(F64, cog_m=COG_OFFSET)
+    config = mjcf.WorldConfig(arm=arm)
+    model = mujoco.MjModel.from_xml_string(mjcf.build_mjcf(params, config))
+    data = mujoco.MjData(model)
+    if arm == "actuated":
+        for name, angle in zip(mjcf.JOINT_NAMES, config.folded_arm):
+            data.qpos[model.jnt_qposadr[model.joint(name).id]] = angle
+    mujoco.mj_forward(model, data)
+    full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, full)
+    # At identity pose qvel = [v; omega] in FLU, so M[:6, :6] = F M_RB F (M_RB about CO, FRD).
+    expected = frames.FLIP6 @ np.asarray(rigid_body_mass_matrix(params)) @ frames.FLIP6
+    np.testing.assert_allclose(full[:6, :6], expected, atol=1e-9)
+    assert model.opt.density == 0 and model.opt.viscosity == 0  # MuJoCo's fluid model is off
+    assert np.all(model.geom_contype == 0) and np.all(model.geom_conaffinity == 0)  # only explicit pairs
+    assert model.npair == (5 if arm != "none" else 0)
+    # Thruster sites: sum_i [f_i; p_i x f_i] per unit thrust is the configuration matrix B.
+    b = np.zeros((6, 5))
+    for i in range(5):
+        site = model.site(f"thruster{i + 1}")
+        p = frames.FLIP @ data.site_xpos[site.id]
+        f = frames.FLIP @ data.site_xmat[site.id].reshape(3, 3)[:, 2]
+        b[:, i] = np.concatenate([f, np.cross(p, f)])
+    np.testing.assert_allclose(b, np.asarray(params.configuration), atol=1e-9)
+
+
+def test_frames_round_trip_and_velocity_jacobian():
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        eta = jnp.asarray(np.concatenate([rng.normal(size=3), rng.uniform(-1.2, 1.2, 3)]))
+        qpos = frames.eta_to_qpos(eta)
+        np.testing.assert_allclose(frames.qpos_to_eta(qpos), eta, atol=1e-12)
+        # R_mj = P R_ned P and the quaternion represent the same rotation.
+        r_ned = fossen.rotation_matrix(eta[3], eta[4], eta[5])
+        np.testing.assert_allclose(frames.qpos_rotation_ned(qpos), r_ned, atol=1e-12)
+        nu = jnp.asarray(rng.normal(size=6))
+        qvel = frames.nu_to_qvel(qpos, nu)
+        np.testing.assert_allclose(frames.qvel_to_nu(qpos, qvel), nu, atol=1e-12)
+        # qvel[:3] is the world-frame velocity: P (R_ned v_body) in z-up axes.
+        np.testing.assert_allclose(qvel[:3], frames.FLIP @ (r_ned @ nu[:3]), atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------------
+# A small world: the vehicle alone, with a CG offset (statics, jit/vmap/grad, bad inputs)
+# ---------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def alone(x64):
+    return World(cola2_params(F64, cog_m=COG_OFFSET), mjcf.WorldConfig(arm="none", panel=False, timestep=0.01))
+
+
+@pytest.fixture(scope="module")
+def alone_sparse(x64):
+    return World(cola2_params(F64, cog_m=COG_OFFSET),
+                 mjcf.WorldConfig(arm="none", panel=False, timestep=0.01, jacobian="sparse"))
+
+
+def _static_accelerations(world):
+    """nu' of a vehicle at rest, tilted, neutrally buoyant with CB = CG, under a body wrench, for both sets."""
+    tau = jnp.array([10.0, -20.0, 30.0, 5.0, -7.0, 9.0])
+    eta = jnp.array([1.0, 2.0, 3.0, 0.3, -0.2, 0.7])
+    vehicle = world.vehicle
+    forward = jax.jit(lambda d, p, q: hydro.forward(world.model, d, world.layout,
+                                                     hydro.vehicle_params(world.vehicle, p), p, jnp.zeros(5), q))
+    out = []
+    for make in (cola2_params, geometric_added_mass_params):
+        added = make(F64).added_mass
+        p = world.default_params(added_mass=added, buoyancy_n=vehicle.mass_kg * GRAVITY, cob_m=vehicle.cog_m)
+        d = world.initial_data(eta=eta)
+        qfrc = jnp.zeros(world.mj_model.nv).at[:6].set(frames.velocity_jacobian(d.qpos[3:7]).T @ tau)
+        d = forward(d, p, qfrc)
+        nu_dot = frames.velocity_jacobian(d.qpos[3:7]) @ d.qacc[:6]
+        expected = jnp.linalg.solve(rigid_body_mass_matrix(vehicle) + added, tau)
+        out.append((nu_dot, expected))
+    return out
+
+
+def test_vehicle_at_rest_accelerates_at_mass_inverse_times_wrench(alone):
+    """Fails loudly if MJX's private mass matrix (d._impl.M, 3.17.0) moves or stops being what
+    factor_m/solve read: without the added mass the acceleration would be M_RB^-1 tau."""
+    for nu_dot, expected in _static_accelerations(alone):
+        np.testing.assert_allclose(nu_dot, expected, rtol=1e-10, atol=1e-12)
+        rigid_only = jnp.linalg.solve(rigid_body_mass_matrix(alone.vehicle), jnp.array([10.0, -20, 30, 5, -7, 9]))
+        assert float(jnp.max(jnp.abs(rigid_only - expected))) > 1e-2  # the added mass matters here
+
+
+def test_sparse_mass_matrix_gives_the_same_statics(alone_sparse):
+    assert alone_sparse.layout.sparse and alone_sparse.layout.mass_adr.size == 21  # lower triangle of 6 x 6
+    for nu_dot, expected in _static_accelerations(alone_sparse):
+        np.testing.assert_allclose(nu_dot, expected, rtol=1e-10, atol=1e-12)
+
+
+def test_vmap_and_jit_agree_with_single_calls(alone):
+    params = make_params_batch(alone, 2, health=jnp.array([[1.0, 1, 1, 1, 1], [0.3, 1, 0.5, 1, 0.0]]),
+                               current_ned=jnp.array([[0.0, 0, 0], [0.3, -0.2, 0.1]]))
+    states = stack([start(alone, jax.tree.map(lambda x: x[i], params), nu=jnp.array([0.2, 0, 0, 0, 0, 0.1]))
+                    for i in range(2)])
+    actions = jnp.array([[[-40.0, 20, -30, 10, 50]] * 3, [[60.0, -50, 20, 30, -40]] * 3]).at[:, 1].multiply(-0.5)
+    batched_final, batched = jax.jit(jax.vmap(alone.rollout))(states, actions)
+    for i in range(2):
+        final, single = alone.rollout(jax.tree.map(lambda x: x[i], states), actions[i])
+        np.testing.assert_allclose(batched["qpos"][i], single["qpos"], atol=1e-12)
+        np.testing.assert_allclose(batched["observation"][i], single["observation"], atol=1e-12)
+        np.testing.assert_allclose(batched_final.info["thrust_n"][i], final.info["thrust_n"], atol=1e-12)
+        assert int(final.info["steps"]) == 3 and not bool(final.done)
+    # The two worlds differ (their parameters are vmapped leaves, not shared constants).
+    assert float(jnp.max(jnp.abs(batched["qpos"][0] - batched["qpos"][1]))) > 1e-4
+
+
+def test_grad_of_rollout_wrt_added_mass_matches_finite_differences(alone):
+    base = alone.default_params(current_ned=jnp.array([0.1, 0.2, 0.0]))
+    state = start(alone, base)
+    actions = jnp.tile(jnp.array([-30.0, -10.0, 20.0, -20.0, 60.0]), (20, 1))
+
+    def final_sway(m_a):
+        p = base.replace(added_mass=base.added_mass.at[1, 1].set(m_a))
+        final, _ = alone.rollout(state.replace(params=p), actions)
+        return final.data.qpos[1] + 0.3 * final.data.qpos[5]  # sway position and a quaternion entry
+
+    value_and_grad = jax.jit(jax.value_and_grad(final_sway))
+    m_a, h = 90.0, 1e-2
+    _, grad = value_and_grad(m_a)
+    fd = (value_and_grad(m_a + h)[0] - value_and_grad(m_a - h)[0]) / (2 * h)
+    assert abs(float(grad)) > 1e-6
+    np.testing.assert_allclose(grad, fd, rtol=1e-6)
+
+
+def test_bad_inputs_raise_value_errors(alone):
+    with pytest.raises(ValueError, match="unknown parameter"):
+        alone.default_params(added_mas=jnp.zeros((6, 6)))
+    with pytest.raises(ValueError, match="health"):
+        alone.default_params(health=jnp.array([1.0, 1.0, 1.2, 1.0, 1.0]))
+    with pytest.raises(ValueError, match="health"):
+        alone.default_params(health=jnp.ones(4))
+    with pytest.raises(ValueError, match="added_mass.*semi-definite"):
+        alone.default_params(added_mass=-jnp.eye(6))
+    with pytest.raises(ValueError, match="added_mass.*symmetric"):
+        alone.default_params(added_mass=jnp.zeros((6, 6)).at[0, 1].set(5.0))
+    with pytest.raises(ValueError, match="linear_damping"):
+        alone.default_params(linear_damping=-jnp.ones(6))
+    with pytest.raises(ValueError, match="current_ned"):
+        alone.default_params(current_ned=jnp.array([0.0, jnp.nan, 0.0]))
+    with pytest.raises(ValueError, match="mass"):
+        World(cola2_params(F64, mass_kg=-180.0), mjcf.WorldConfig(arm="none", panel=False))
+    with pytest.raises(ValueError, match="mass_kg"):
+        mjcf.build_mjcf(cola2_params(F64, mass_kg=10.0), mjcf.WorldConfig(arm="locked"))  # lighter than the arm
+    with pytest.raises(ValueError, match="arm"):
+        mjcf.WorldConfig(arm="folded")
+    with pytest.raises(ValueError, match="folded_arm"):
+        mjcf.WorldConfig(folded_arm=(0.0, 3.0, 0.0, 0.0))
+    state = start(alone, alone.default_params())
+    with pytest.raises(ValueError, match="action"):
+        alone.step(state, jnp.zeros(4))
+    with pytest.raises(ValueError, match="action"):
+        alone.step(state, jnp.full(5, jnp.nan))
+    with pytest.raises(ValueError, match="action"):
+        alone.rollout(state, jnp.zeros(5))
+    with pytest.raises(ValueError, match="qvel"):
+        alone.step(state.replace(data=state.data.replace(qvel=state.data.qvel.at[2].set(jnp.nan))), jnp.zeros(5))
+    with pytest.raises(ValueError, match="params"):
+        alone.reset(jax.random.PRNGKey(0), make_params_batch(alone, 3))  # a batch needs vmap
+    with pytest.raises(ValueError, match="health"):
+        make_params_batch(alone, 2, health=jnp.ones((3, 5)))
+    with pytest.raises(TypeError, match="params"):
+        alone.reset(jax.random.PRNGKey(0), {"health": jnp.ones(5)})
+
+
+# ---------------------------------------------------------------------------------------------------
+# The vehicle with its arm folded and locked, 20 s at dt = 5e-4: one vmapped rollout of 10 worlds
+# ---------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def locked(x64):
+    world = World(cola2_params(F64), mjcf.WorldConfig(arm="locked", panel=False, timestep=DT_AGREEMENT))
+    rollout = jax.jit(jax.vmap(lambda s, a: world.rollout(s, a)[1]["qpos"]))
+    return world, rollout
+
+
+def _commands(seed, n_sequences, n_steps):
+    rng = np.random.default_rng(seed)
+    hold = int(round(HOLD / DT_AGREEMENT))
+    values = rng.uniform(-60.0, 60.0, size=(n_sequences, n_steps // hold + 1, 5))
+    return jnp.asarray(np.repeat(values, hold, axis=1)[:, :n_steps])
+
+
+@pytest.fixture(scope="module")
+def agreement(locked):
+    world, rollout = locked
+    n = int(round(T_AGREEMENT / DT_AGREEMENT))
+    commands = _commands(0, 10, n)
+    sets = [geometric_added_mass_params(F64)] * 5 + [cola2_params(F64)] * 5
+    states = stack([start(world, world.default_params(added_mass=v.added_mass, current_ned=CURRENT, health=HEALTH,
+                                                      arm_drag=jnp.zeros(6)))
+                    for v in sets])
+    qpos = rollout(states, commands)
+
+    def reference(vehicle, command):
+        config = integrators.SimulationConfig(dt=DT_AGREEMENT, num_steps=n, integrator="semi_implicit_euler")
+        controller = lambda k, v, t: (k + 1, command[k])  # noqa: E731
+        states, _ = integrators.simulate(vehicle, integrators.initial_state(dtype=F64), controller, jnp.asarray(0),
+                                         HEALTH, config, CURRENT)
+        return states.eta
+
+    eta = jnp.stack([jax.jit(reference)(v, c) for v, c in zip(sets, commands)])
+    return qpos, eta
+
+
+def test_locked_arm_vehicle_follows_vjax_auv_over_20_s_with_current(agreement):
+    qpos, eta = agreement
+    position = frames.vec_mj_to_ned(qpos[..., :3])
+    rotation = jax.vmap(jax.vmap(frames.qpos_rotation_ned))(qpos)
+    reference = jax.vmap(jax.vmap(lambda e: fossen.rotation_matrix(e[3], e[4], e[5])))(eta)
+    position_error = float(jnp.max(jnp.abs(position - eta[..., :3])))
+    angle_error = float(jnp.max(rotation_angle(rotation, reference)))
+    assert position_error < 1e-3, position_error
+    assert angle_error < 1e-3, angle_error
+    # The runs are not trivial: metres travelled and large attitude changes.
+    assert float(jnp.max(jnp.abs(eta[:, -1, :3]))) > 2.0
+    assert float(jnp.max(jnp.abs(eta[..., 3:5]))) > 0.3
+
+
+@pytest.fixture(scope="module")
+def restoring(locked):
+    """Roll and pitch oscillations of a neutrally buoyant, undamped vehicle (both sets), and the free rise of
+    the buoyant vehicle (both sets), padded to the rollout's batch of 10 with still-water command runs."""
+    world, rollout = locked
+    n = int(round(T_AGREEMENT / DT_AGREEMENT))
+    weight = float(world.vehicle.mass_kg) * GRAVITY
+    states, cases = [], []
+    for make in (cola2_params, geometric_added_mass_params):
+        added = make(F64).added_mass
+        neutral = world.default_params(added_mass=added, buoyancy_n=weight, linear_damping=jnp.zeros(6),
+                                       quadratic_damping=jnp.zeros(6), arm_drag=jnp.zeros(6))
+        for axis in (3, 4):
+            states.append(start(world, neutral, eta=jnp.zeros(6).at[axis].set(0.05)))
+            cases.append(("oscillation", make, axis))
+        states.append(start(world, world.default_params(added_mass=added, arm_drag=jnp.zeros(6))))
+        cases.append(("rise", make, None))
+    commands = jnp.zeros((10, n, 5)).at[6:].set(_commands(1, 4, n))
+    for _ in range(4):
+        states.append(start(world, world.default_params()))
+    return rollout(stack(states), commands), cases, world
+
+
+def _zero_crossings(t, x):
+    i = np.nonzero(np.sign(x[:-1]) != np.sign(x[1:]))[0]
+    return t[i] - x[i] * (t[i + 1] - t[i]) / (x[i + 1] - x[i])
+
+
+def test_tilted_neutral_vehicle_oscillates_at_the_small_angle_frequency(restoring):
+    qpos, cases, world = restoring
+    t = DT_AGREEMENT * np.arange(1, qpos.shape[1] + 1)
+    bg = -float(world.vehicle.cob_m[2])  # CB 4 cm above CG
+    weight = float(world.vehicle.mass_kg) * GRAVITY
+    checked = 0
+    for k, (kind, make, axis) in enumerate(cases):
+        if kind != "oscillation":
+            continue
+        angle = np.asarray(jax.vmap(frames.qpos_to_eta)(qpos[k]))[:, axis]
+        inertia = float(world.vehicle.inertia_kgm2[axis - 3, axis - 3]) + float(make(F64).added_mass[axis, axis])
+        omega = np.sqrt(weight * bg / inertia)  # small-angle roll/pitch: (I + A) phi'' = -W BG phi
+        crossings = _zero_crossings(t, angle)
+        period = 2 * (crossings[-1] - crossings[0]) / (len(crossings) - 1)
+        assert len(crossings) >= 4
+        np.testing.assert_allclose(2 * np.pi / period, omega, rtol=1e-3)
+        np.testing.assert_allclose(np.max(np.abs(angle)), 0.05, rtol=1e-3)  # no damping: amplitude kept
+        checked += 1
+    assert checked == 4
+
+
+def test_buoyant_vehicle_rises_at_the_analytic_terminal_speed(restoring):
+    qpos, cases, world = restoring
+    excess = float(world.vehicle.buoyancy_n) - float(world.vehicle.mass_kg) * GRAVITY  # +19.6 N
+    d_l, d_q = float(world.vehicle.linear_damping[2]), float(world.vehicle.quadratic_damping[2])
+    terminal = (-d_l + np.sqrt(d_l ** 2 + 4 * d_q * excess)) / (2 * d_q)  # d_l w + d_q w^2 = B - W
+    for k, (kind, _, _) in enumerate(cases):
+        if kind != "rise":
+            continue
+        z = np.asarray(qpos[k, :, 2])  # MuJoCo z up
+        speed = (z[-1] - z[-101]) / (100 * DT_AGREEMENT)
+        np.testing.assert_allclose(speed, terminal, rtol=1e-4)
+        assert np.max(np.abs(np.asarray(qpos[k, :, 4:7]))) < 1e-9  # upright: it rises without turning
+
+
+# ---------------------------------------------------------------------------------------------------
+# The whole world: arm, panel, contact, force-torque sensor, valves (one compiled step)
+# ---------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def full(x64):
+    return World(cola2_params(F64), mjcf.WorldConfig(arm="actuated", panel=True, timestep=0.002))
+
+
+def _c_model_with_point_added_mass(world, added_mass_kg):
+    """MuJoCo C model equal to the MJX world with COLA2's added mass diag(m_a I, 0) at CO: a welded point
+    mass m_a at the body origin adds exactly diag(m_a I, 0) to the free joint's block of M (its velocity is
+    qvel[:3]); gravcomp = 1 cancels its weight. Invweights are copied so the constraint softness matches."""
+    xml = world.xml
+    close = xml.rindex("</body>", 0, xml.index('<body name="panel"'))
+    point = (f'<body name="added_mass" gravcomp="1"><inertial pos="0 0 0" mass="{added_mass_kg}" '
+             'diaginertia="1e-9 1e-9 1e-9"/></body>\n')
+    model = mujoco.MjModel.from_xml_string(xml[:close] + point + xml[close:])
+    source = world.mj_model
+    for b in range(source.nbody):
+        model.body_invweight0[model.body(source.body(b).name).id] = source.body_invweight0[b]
+    model.dof_invweight0[:] = source.dof_invweight0
+    return model
+
+
+def test_ft_sensor_reads_the_contact_force_as_mujoco_c_does(full):
+    assert np.allclose(np.asarray(full.default_params().added_mass), np.diag([90.0, 90, 90, 0, 0, 0]))
+    m = full.mj_model
+    data = mujoco.MjData(m)
+    for name, angle in zip(mjcf.JOINT_NAMES, full.config.folded_arm):
+        data.qpos[m.jnt_qposadr[m.joint(name).id]] = angle
+    mujoco.mj_kinematics(m, data)
+    tip, handle = data.site("ee_tip").xpos.copy(), data.geom("handle1").xpos.copy()
+    # Place the vehicle so the end-effector sphere presses 1 mm into handle 1's bar, thrusters pushing forward.
+    gap = mjcf.EE_RADIUS + mjcf.HANDLE_RADIUS - 1e-3
+    position = np.array([handle[0] - gap - tip[0], handle[1] - tip[1], handle[2] - tip[2]])
+    params = full.default_params()
+    state = start(full, params, eta=jnp.concatenate([frames.vec_mj_to_ned(jnp.asarray(position)), jnp.zeros(3)]))
+    state = state.replace(info=dict(state.info, thrust_n=jnp.array([-15.0, -15.0, 0.0, 0.0, 0.0])))
+    action = jnp.concatenate([jnp.zeros(5), jnp.asarray(full.config.folded_arm)])
+    after = jax.device_get(full.step(state, action).data)  # sensors and applied forces of the pre-step state
+    ft_mjx = np.asarray(full.ft_reading(after))
+
+    model = _c_model_with_point_added_mass(full, 90.0)
+    valves = m.jnt_dofadr[[m.joint(f"valve{i + 1}").id for i in range(4)]]
+    model.dof_frictionloss[valves] = np.asarray(params.valve_friction_nm)
+    model.dof_damping[valves] = np.asarray(params.valve_damping_nms)
+    c = mujoco.MjData(model)
+    before = jax.device_get(state.data)
+    c.qpos[:], c.qvel[:], c.ctrl[:] = before.qpos, before.qvel, np.asarray(action[5:])
+    c.qfrc_applied[:] = after.qfrc_applied  # hull hydrodynamics and thrust, as MJX used them
+    for b in range(m.nbody):
+        c.xfrc_applied[model.body(m.body(b).name).id] = after.xfrc_applied[b]  # buoyancy, arm drag
+    mujoco.mj_forward(model, c)
+    ft_c = np.concatenate([c.sensor("ft_force").data, c.sensor("ft_torque").data])
+    assert c.ncon == 1 and {model.geom(c.contact[0].geom1).name, model.geom(c.contact[0].geom2).name} == {"ee", "handle1"}
+    np.testing.assert_allclose(ft_mjx[:3], ft_c[:3], atol=2e-3)  # MJX vs C solver and collision: ~1e-4 relative
+    np.testing.assert_allclose(ft_mjx[3:], ft_c[3:], atol=2e-4)
+    assert np.linalg.norm(ft_c[:3]) > 3.0  # a real push
+
+    # What the sensor reads: the wrist's force on the gripper subtree, by Newton's law for the gripper (C):
+    # F_ft = m_g (a_g - g) - F_contact - buoyancy - drag (world frame); mj_objectAcceleration reports a - g
+    # (mj_rnePostConstraint gives the world body the acceleration -g, as an accelerometer reads).
+    gripper = model.body("gripper").id
+    force6 = np.zeros(6)
+    mujoco.mj_contactForce(model, c, 0, force6)
+    contact = c.contact[0]
+    on_geom2 = contact.frame.reshape(3, 3).T @ force6[:3]  # contact frame normal points from geom1 to geom2
+    on_gripper = -on_geom2 if model.geom_bodyid[contact.geom1] == gripper else on_geom2
+    accel = np.zeros(6)
+    mujoco.mj_objectAcceleration(model, c, mujoco.mjtObj.mjOBJ_BODY, gripper, accel, 0)
+    mass = model.body_mass[gripper]
+    expected = mass * accel[3:] - on_gripper - c.xfrc_applied[gripper, :3]
+    ft_world = c.site("ft").xmat.reshape(3, 3) @ ft_c[:3]
+    np.testing.assert_allclose(ft_world, expected, atol=1e-8)
+
+
+def test_valve_turns_against_its_friction_and_a_blocked_valve_does_not(full):
+    friction = jnp.array([1.0, 1.0, 1.0, 1.0])
+    damping = jnp.array([1.0, 1.0, 1.0, 2.0])
+    locked = jnp.array([0.0, 0.0, 1.0, 0.0])  # valve 3 blocked
+    params = full.default_params(valve_friction_nm=friction, valve_damping_nms=damping, valve_locked=locked)
+    state = start(full, params)
+    torque = np.array([3.0, 0.5, 3.0, 4.0])  # [N m]; valve 2 below its friction
+    dofs = full.layout.valve_dofs
+    state = state.replace(info=dict(state.info, qfrc_external=jnp.zeros(full.mj_model.nv).at[dofs].set(torque)))
+    action = jnp.concatenate([jnp.zeros(5), jnp.asarray(full.config.folded_arm)])
+    for _ in range(200):  # 0.4 s
+        state = full.step(state, action)
+    speed = np.asarray(state.data.qvel[dofs])
+    angle = np.asarray(state.data.qpos[full._valve_qpos])
+    # Slipping: J w' = tau - f - b w, steady w = (tau - f) / b (time constant J / b = 0.01 s).
+    expected = (torque - np.asarray(friction)) / np.asarray(damping)
+    np.testing.assert_allclose(speed[[0, 3]], expected[[0, 3]], rtol=1e-2)
+    np.testing.assert_allclose(angle[[0, 3]], expected[[0, 3]] * 0.4, rtol=0.05)
+    assert abs(angle[1]) < 1e-3  # below its friction: holds (MuJoCo's soft friction creeps ~1e-3 rad/s per N m)
+    assert abs(angle[2]) < 1e-4  # blocked: the collapsed range holds it

@@ -468,7 +468,7 @@ def test_restart_cmaes_matches_pycma_on_an_ellipsoid(x64):
         result = CMAES(initial_std=0.5, population_size=lam, restarts="ipop").run(
             jax.random.key(seed), ellipsoid, jnp.asarray(x0), 400)
         path = np.asarray(result.history.best_value)
-        assert int(result.status.restarts) == 0 or path.min() < target
+        assert path.min() < target
         ours.append(int(result.history.evaluations[np.argmax(path < target)]))
     theirs = []
     for seed in range(5):

@@ -185,8 +185,8 @@ def status_summary(result: OptimiserResult, name: str | None = None) -> str | No
         problems.append(text + ")")
     if int(np.sum(stalled)):
         problems.append(f"{of(int(np.sum(stalled)))} stalled (no improvement over the last "
-                        f"{STALL_FRACTION:.0%} of the iterations; used {int(np.median(evaluations))} of "
-                        f"{int(np.max(budget))} evaluations (median))")
+                        f"{STALL_FRACTION:.0%} of the iterations: converged before the budget ran out, or stuck; "
+                        f"median {int(np.median(evaluations))} of {int(np.max(budget))} evaluations used)")
     if not problems:
         return None
     return (f"{name}: " if name else "") + "; ".join(problems)

@@ -344,8 +344,9 @@ def check_bounds(bounds, x: jax.Array, name: str) -> None:
     if bounds is None:
         return
     if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
+        items = f" of {len(bounds)} items" if hasattr(bounds, "__len__") else ""
         raise ValueError(f"{name}: bounds must be a pair (lower, upper), each a scalar or ({x.shape[0]},), "
-                         f"got {type(bounds).__name__}" + (f" of {len(bounds)} items" if hasattr(bounds, "__len__") else ""))
+                         f"got {type(bounds).__name__}{items}")
     for label, b in zip(("lower", "upper"), bounds):
         shape = tuple(np.shape(b))
         if shape not in ((), (1,), x.shape):

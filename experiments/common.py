@@ -176,8 +176,10 @@ def compiler_options(quick: bool) -> dict | None:
     """XLA options for the programs an experiment compiles itself: in quick mode on a CPU, the
     backend's optimisation level 0, which halves the compile time of these scan-heavy programs (for
     example 3.1 -> 1.6 CPU s for a Modified Price run) and about doubles their run time (0.36 -> 0.62
-    s): a good trade where the budgets are small and compiling is most of the time. None otherwise
-    (full mode, or an accelerator: XLA's defaults). The results agree to rounding."""
+    s): a good trade where the budgets are small and compiling is most of the time (an experiment
+    uses it only for such programs). None otherwise (full mode, or an accelerator: XLA's defaults).
+    Every evaluation agrees with the default compilation to rounding; a chaotic search (CMA-ES with a
+    small population, say) can still take another path from such a difference."""
     if quick and jax.default_backend() == "cpu":
         return {"xla_backend_optimization_level": 0}
     return None

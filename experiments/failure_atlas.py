@@ -123,28 +123,32 @@ def plot(out, thrusters, healths, targets, cells, distance, reachable, radius, g
         grids[index], marks[index] = distance[c], reachable[c]
     finite = grids[np.isfinite(grids)]
     norm = LogNorm(max(min(finite.min(), radius) / 2, 1e-3), max(finite.max(), 2 * radius)) if finite.size else None
-    fig, axes = plt.subplots(1, len(targets), figsize=(2.2 + 1.1 * len(healths) * len(targets), 1.6 + 0.55 * len(thrusters)),
-                             squeeze=False, constrained_layout=True)
-    for k, ((x, y), ax) in enumerate(zip(targets, axes[0])):
+    panel = max(2.6, 0.9 * len(healths))
+    cols = min(3, len(targets))
+    rows = -(-len(targets) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(max(8.0, 2.5 + panel * cols), (1.4 + 0.5 * len(thrusters)) * rows + 0.8),
+                             squeeze=False, constrained_layout=True, sharey=True)
+    for ax in axes.ravel()[len(targets):]:
+        ax.axis("off")
+    for k, ((x, y), ax) in enumerate(zip(targets, axes.ravel())):
         im = ax.imshow(np.ma.masked_invalid(grids[k]), cmap="viridis_r", norm=norm, aspect="auto")
         ax.set_facecolor("0.85")
         for (i, j), d in np.ndenumerate(grids[k]):
-            ax.text(j, i, "diverged" if not np.isfinite(d) else f"{d:.2f}" + (" ok" if marks[k, i, j] else ""),
+            ax.text(j, i, "diverged" if not np.isfinite(d) else f"{d:.3f}" + (" ok" if marks[k, i, j] else ""),
                     ha="center", va="center", fontsize=8,
                     color="white" if np.isfinite(d) and norm(d) > 0.55 else "black")
             if marks[k, i, j]:
                 ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="red", lw=2))
         ax.set_xticks(range(len(healths)), [f"{h:g}" for h in healths])
-        ax.set_xlabel("health of the failed thruster (1 = healthy)")
+        ax.set_xlabel("its health (1 = healthy)", fontsize=8)
         ax.set_yticks(range(len(thrusters)), [THRUSTER_NAMES[t] for t in thrusters])
-        if k == 0:
+        if k % cols == 0:
             ax.set_ylabel("failed thruster")
         ax.set_title(f"target ({x:g}, {y:g}) m", fontsize=9)
     if norm is not None:
-        fig.colorbar(im, ax=axes[0].tolist(), label="final distance to target [m]")
-    fig.suptitle(f"Girona 500 failure atlas: state-dependent Fourier policy (order 3) searched by CMA-ES "
-                 f"({generations} generations x 16);\nred box = target reached (final distance < {radius:g} m)",
-                 fontsize=9)
+        fig.colorbar(im, ax=axes.ravel().tolist(), label="final distance to target [m]")
+    fig.suptitle(f"Girona 500 failure atlas: best state-dependent Fourier policy (order 3),\nCMA-ES {generations} "
+                 f"generations x 16; red box: target reached (final distance < {radius:g} m)", fontsize=9)
     save_figure(fig, out / "atlas.png", dpi=100)
     plt.close(fig)
 

@@ -233,7 +233,8 @@ def main(argv=None):
             # each run is stored under OUT/parts as soon as it ends: an interrupted experiment resumes there
             part = parts.get(f"run_{kind}_{name}", run_search, kind=kind, optimiser=name, iterations=iterations,
                              repeats=repeats, engine=choose_engine(args.engine, name == "GD-BPTT"),
-                             device=jax.devices()[0].device_kind, task=repr(task), optimiser_settings=repr(optimiser))
+                             device=jax.devices()[0].device_kind, task=repr(task), optimiser_settings=repr(optimiser),
+                             xla=options)
             record, episodes = describe(kind, part, task, dim)
             summary["policies"].setdefault(kind, {})[name] = record
             traces[(kind, name)] = episodes

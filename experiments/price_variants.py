@@ -88,7 +88,7 @@ def main(argv=None):
     for variant, settings in VARIANTS.items():
         for name in functions:
             outcome = parts.get(f"{variant}__{name}", lambda: evaluate_variant(settings, name, seeds, iterations, args.seed, options),
-                                variant=settings, function=name, seeds=seeds, iterations=iterations)
+                                variant=settings, function=name, seeds=seeds, iterations=iterations, xla=options)
             summary.setdefault(variant, {})[name] = outcome
             rows.append([variant, name, outcome["success_rate"], outcome["median_evaluations_to_success"],
                          outcome["median_final_gap"]])

@@ -48,8 +48,8 @@ EXPERIMENTS = {
 }
 RESUMABLE = ("dmp_lasa", "sweep_fuzzy", "price_variants", "fault_recovery")
 # Rough quick-mode CPU seconds (2 cores, cold cache): the longest start first, so that the jobs end together.
-QUICK_SECONDS = {"fault_recovery": 110, "fuzzy_tuning": 85, "price_variants": 60, "sweep_fuzzy": 50,
-                 "fuzzy_tuning_human": 36, "dmp_lasa": 20, "dmp_reaching": 21, "failure_atlas": 20}
+QUICK_SECONDS = {"fault_recovery": 90, "fuzzy_tuning": 85, "sweep_fuzzy": 50, "price_variants": 42,
+                 "fuzzy_tuning_human": 36, "dmp_reaching": 21, "dmp_lasa": 17, "failure_atlas": 9}
 
 
 CHILD = ("import sys\nfrom experiments.common import cli\nfrom {module} import {function}\n"

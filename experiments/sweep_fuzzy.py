@@ -156,21 +156,23 @@ def main(argv=None):
     base = dict(session_s=session_s)
     rows = []
     progress(f"GD: {len(gd_steps)} learning rates x {guesses} initial guesses x {gd_iterations} iterations, one call")
-    gd = parts.get("gd", lambda: sweep_gd(problem, gd_steps, guesses, gd_iterations, args.target, keys[0], options),
+    # GD is bound by its run time (2000 steps of a 15-D gradient): compiled with XLA's defaults
+    gd = parts.get("gd", lambda: sweep_gd(problem, gd_steps, guesses, gd_iterations, args.target, keys[0]),
                    **base, steps=gd_steps, guesses=guesses, iterations=gd_iterations)
     rows += [dict(block="GD", **r) for r in gd]
     progress("GD done: success " + ", ".join(f"step {r['value']:g}: {r[SUCCESS]:.2f}" for r in gd))
     for population in populations:
         part = parts.get(f"cma_pop{population}",
                          lambda: sweep_cma(problem, population, seeds, cma_iterations, args.target, keys[1], options),
-                         **base, population=population, seeds=seeds, iterations=cma_iterations)
+                         **base, population=population, seeds=seeds, iterations=cma_iterations, xla=options)
         rows += [dict(block="CMA-ES", **r) for r in part]
         progress(f"CMA-ES population {population}: {seeds} seeds done, success {part[0][SUCCESS]:.2f}")
     for samples in cem_samples:
         part = parts.get(f"cem_samples{samples}",
                          lambda: sweep_cem(problem, samples, cem_fractions, seeds, cem_iterations, args.target, keys[2],
                                            options),
-                         **base, samples=samples, fractions=cem_fractions, seeds=seeds, iterations=cem_iterations)
+                         **base, samples=samples, fractions=cem_fractions, seeds=seeds, iterations=cem_iterations,
+                         xla=options)
         rows += [dict(block="CEM", **r) for r in part]
         progress(f"CEM {samples} samples: {len(cem_fractions)} elite fractions x {seeds} seeds done")
 

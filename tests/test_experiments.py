@@ -61,7 +61,7 @@ def test_price_variants_and_reproduce(tmp_path, monkeypatch):
     assert set(summary) == {"default (biased, project)", "outside=redraw"}
     assert summary["outside=redraw"]["hartman3"]["success_rate"] == 1.0
     monkeypatch.setattr(reproduce, "EXPERIMENTS", {"price_variants": (price_variants.main, [])})
-    assert reproduce.main(["--quick", "--out", str(tmp_path / "all")]) == 0
+    assert reproduce.main(["--quick", "--jobs", "1", "--out", str(tmp_path / "all")]) == 0
     assert (tmp_path / "all" / "price_variants" / "price_variants.csv").exists()
 
 

@@ -165,6 +165,9 @@ def main(argv=None) -> int:
     rows = [times[n] for n in names] + [["total (wall)", f"{time.perf_counter() - start_all:.1f}",
                                          "FAILED" if failures else "ok"]]
     print(format_table(["experiment", "seconds", "status"], rows), flush=True)
+    from experiments.report import write_report  # the papers' numbers beside the summaries just written
+
+    print(f"report: {write_report(args.out, setting='quick' if args.quick else 'full')}", flush=True)
     if failures:
         print(f"FAILED: {', '.join(failures)}", file=sys.stderr)
         return 1

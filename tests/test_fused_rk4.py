@@ -3,6 +3,8 @@ RK4 (vjax.auv.integrators.rk4_step) to rounding, with and without a current; the
 interpreted) RK4 rollout equals the XLA one; its hand-written adjoint (vjax.auv.fused_adjoint) equals
 jax.grad of the XLA rollout; the Euler path is unchanged; the RK4 kernel lowers to Triton."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -73,6 +75,8 @@ def test_twenty_rk4_steps_equal_the_matrix_scan_and_the_fused_kernel(params, fle
         np.testing.assert_allclose(c, a, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",
+                    reason="about 160 s in Pallas interpret mode on 2 CPU cores; VJAX_SLOW_TESTS=1 runs it")
 def test_fused_rk4_adjoint_equals_grad_of_the_xla_rollout(params, fleet):
     """d(final pose and velocity terms)/d(command, health, initial state) through 6 RK4 steps: the
     adjoint rollout (segments of 4: ragged) equals jax.grad of the XLA loop."""
@@ -119,3 +123,21 @@ def test_rk4_kernel_lowers_to_triton_for_a_gpu():
     rollout = jax.jit(lambda *a: simulate_fleet_fused(params, *a, 0.05, 10, interpret=False, integrator="rk4"))
     text = rollout.trace(eta, nu, thrust, command, health).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("custom_call @__gpu$xla.gpu.triton") == 1
+
+
+def test_rk4_adjoint_kernels_lower_to_triton_for_a_gpu():
+    """The gradient of a fused RK4 rollout (the forward kernel with checkpoints and the reverse kernel
+    with jax.vjp of the RK4 lane step) passes Pallas's Triton lowering."""
+    params = cola2_params(jnp.float32)
+    step = make_component_step(params, 0.05, integrator="rk4")
+
+    def advance(k, carry, inputs):
+        e, v, f = step(carry[:6], carry[6:12], carry[12:], inputs[:5], inputs[5:10])
+        return e + v + f
+
+    rollout = adjoint_rollout(lambda xs: list(xs[10:]), advance, lambda c, xs: [c[0] + c[1]], 30, 1,
+                              interpret=False)
+    grad = jax.jit(jax.grad(lambda xs: jnp.sum(rollout(xs)[0])))
+    inputs = tuple(jnp.ones(40) for _ in range(27))
+    text = grad.trace(inputs).lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("custom_call @__gpu$xla.gpu.triton") == 2

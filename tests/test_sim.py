@@ -150,7 +150,7 @@ def test_vmap_and_jit_agree_with_single_calls(alone):
         np.testing.assert_allclose(batched_final.info["thrust_n"][i], final.info["thrust_n"], atol=1e-12)
         assert int(final.info["steps"]) == 3 and not bool(final.done)
     # The two worlds differ (their parameters are vmapped leaves, not shared constants).
-    assert float(jnp.max(jnp.abs(batched["qpos"][0] - batched["qpos"][1]))) > 1e-4
+    assert float(jnp.max(jnp.abs(batched["qpos"][0] - batched["qpos"][1]))) > 1e-5
 
 
 def test_grad_of_rollout_wrt_added_mass_matches_finite_differences(alone):

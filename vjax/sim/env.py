@@ -18,7 +18,7 @@ velocity), arm joint angles and rates (2 n_arm), the force-torque reading (6: fo
 [N m] in the ``ft`` site frame; only with an arm), valve angles (n_valves), thruster lag state (5) [N].
 
 Reward: minus the distance [m] from the end-effector tip to the handle of valve ``target_valve``
-(arm and panel present), else minus the vehicle's distance to its start. ``done``: the state became
+(arm and panel present), else minus the vehicle's distance to the NED origin (the start). ``done``: the state became
 non-finite or left a 50 m box; a done world is not stepped again (its data stay at the last finite
 state), so a NaN never propagates silently.
 
@@ -156,7 +156,7 @@ class World:
             validation.shape_of(name, value)
             values[name] = jnp.asarray(value, dtype)
         params = WorldParams(**values)
-        self.validate_params(params)
+        self._check_single(params)
         return params
 
     def validate_params(self, params: WorldParams) -> None:

@@ -38,6 +38,9 @@ Pitfalls of MJX 3.17.0 handled here (mujoco/mjx/_src/forward.py, smooth.py): the
 private field ``d._impl.M`` (dense nv x nv, or MuJoCo's sparse M_rowadr/M_colind layout, both
 supported); ``mjx.rungekutta4`` calls the stock forward, so only Euler is offered; ``mjx.forward``
 skips ``sensor_acc`` without constraint rows (force sensors would read 0), so it is always called.
+MJX's own matrix products use JAX's default precision (TensorFloat-32 on NVIDIA GPUs since Ampere;
+JAX documentation, "Matmul precision"), so the whole step is traced under
+``jax.default_matmul_precision("highest")`` (:mod:`vjax.numerics`).
 tests/test_sim.py fails loudly if the private field moves (a body at rest under a wrench must
 accelerate at (M_RB + M_A)^-1 tau).
 """
@@ -223,6 +226,11 @@ def forward(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delive
     Returns:
       the data with ``qacc``, sensors, and ``qfrc_applied``/``xfrc_applied`` set to the forces used.
     """
+    with jax.default_matmul_precision("highest"):  # MJX's own products too (TF32 on GPUs otherwise)
+        return _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra)
+
+
+def _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra):
     d = mjx.kinematics(m, d)
     d = mjx.com_pos(m, d)
     d = mjx.camlight(m, d)
@@ -254,4 +262,6 @@ def forward(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delive
 
 def step(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delivered_n, qfrc_extra=None):
     """One MuJoCo Euler step (semi-implicit in velocity) of :func:`forward`."""
-    return mjx.euler(m, forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra))
+    d = forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra)
+    with jax.default_matmul_precision("highest"):
+        return mjx.euler(m, d)

@@ -156,7 +156,7 @@ def test_fault_recovery_falls_back_when_the_fused_kernel_does_not_compile(monkey
     def unsupported(*args, **kwargs):
         raise NotImplementedError("no Triton lowering for this primitive")
 
-    monkeypatch.setattr(recovery_fleet, "elementwise_rollout", unsupported)
+    monkeypatch.setattr(recovery_fleet, "adjoint_rollout", unsupported)  # the fused engine's Pallas rollout
     with pytest.warns(UserWarning, match="falling back to the fleet engine"):
         *_, wall, compile_s, engine = fault_recovery.search(
             cola2_params(), "constant", "DE", DifferentialEvolution(population_size=4), 2, 2, 0,

@@ -423,3 +423,43 @@ def test_valve_turns_against_its_friction_and_a_blocked_valve_does_not(full):
     np.testing.assert_allclose(angle[[0, 3]], expected[[0, 3]] * 0.4, rtol=0.05)
     assert abs(angle[1]) < 1e-3  # below its friction: holds (MuJoCo's soft friction creeps ~1e-3 rad/s per N m)
     assert abs(angle[2]) < 1e-4  # blocked: the collapsed range holds it
+
+
+def test_buoyancy_of_the_folded_vehicle_and_arm_link_drag(full):
+    """The arm-link model against MuJoCo C's kinematics (no MJX compile): with the arm folded, hull and link
+    buoyancy add up to B acting at the vehicle's CB (Fossen's g(eta)); each arm body's drag is
+    -c |v_r| v_r at its COM with v_r its COM velocity (mj_objectVelocity) relative to the current."""
+    from mujoco import mjx
+
+    m = full.mj_model
+    params = full.default_params(current_ned=jnp.array([0.3, -0.2, 0.1]))
+    c = mujoco.MjData(m)
+    c.qpos[:7] = np.asarray(frames.eta_to_qpos(jnp.array([1.0, -2.0, 3.0, 0.2, -0.3, 0.5])))
+    c.qpos[full._arm_qpos] = full.config.folded_arm
+    rng = np.random.default_rng(3)
+    c.qvel[:] = rng.normal(size=m.nv) * 0.3
+    mujoco.mj_forward(m, c)
+    xfrc = np.asarray(hydro.body_wrenches(full.model, mjx.put_data(m, c), full.layout, params))
+    bodies = full.layout.arm_bodies
+    # Drag: remove the (known) buoyancy of each arm body and compare with the quadratic law.
+    lift = float(params.arm_buoyancy_ratio) * GRAVITY * m.body_mass[bodies]
+    current = frames.FLIP @ np.asarray(params.current_ned)
+    for k, b in enumerate(bodies):
+        velocity = np.zeros(6)
+        mujoco.mj_objectVelocity(m, c, mujoco.mjtObj.mjOBJ_BODY, b, velocity, 0)
+        relative = velocity[3:] - current
+        drag = -float(params.arm_drag[k]) * np.linalg.norm(relative) * relative
+        np.testing.assert_allclose(xfrc[b, :3] - np.array([0, 0, lift[k]]), drag, atol=1e-9)
+        np.testing.assert_allclose(xfrc[b, 3:], 0.0, atol=1e-12)
+    # Buoyancy: total B up, moment about CO = (R cb) x B with the arm folded (drag removed).
+    force, moment = np.zeros(3), np.zeros(3)
+    origin = c.xpos[full.layout.vehicle_body]
+    for b in [full.layout.vehicle_body, *bodies]:
+        f = xfrc[b, :3] if b == full.layout.vehicle_body else np.array([0, 0, lift[list(bodies).index(b)]])
+        tau = xfrc[b, 3:] if b == full.layout.vehicle_body else np.zeros(3)
+        force += f
+        moment += tau + np.cross(c.xipos[b] - origin, f)
+    buoyancy = float(params.buoyancy_n)
+    np.testing.assert_allclose(force, [0, 0, buoyancy], atol=1e-9)
+    cb_world = c.xmat[full.layout.vehicle_body].reshape(3, 3) @ (frames.FLIP @ np.asarray(params.cob_m))
+    np.testing.assert_allclose(moment, np.cross(cb_world, [0, 0, buoyancy]), atol=1e-9)

@@ -254,6 +254,9 @@ def plot_figures(out: Path, outcome, tutor_kind: str) -> None:
         ax.set_title(f"{name}")
         ax.set_xlabel("iteration")
     axes[0][0].set_ylabel("parameter value\n(- centre, -- width, : output)")
+    tutor_label = {"tsk": "hidden-TSK tutor", "human": "simulated human tutor"}.get(tutor_kind, f"{tutor_kind} tutor")
+    fig.suptitle(f"Fig. 3-6: parameter convergence, RFDM-{rules.num_inputs} on the {tutor_label} (best run of each "
+                 "optimiser; centres and widths in normalised input units)", fontsize=9)
     fig.tight_layout()
     save_figure(fig, out / "fig3-6_parameter_convergence.png", dpi=110)
     plt.close(fig)
@@ -265,6 +268,7 @@ def plot_figures(out: Path, outcome, tutor_kind: str) -> None:
         ax.loglog(np.asarray(hist.evaluations[run["best"]]), np.asarray(hist.best_value[run["best"]]), label=name)
     ax.set_xlabel("objective evaluations")
     ax.set_ylabel("best J (eq. 4)")
+    ax.set_title(f"RFDM-{rules.num_inputs} tuning on the {tutor_label}: objective", fontsize=9)
     ax.legend()
     fig.tight_layout()
     save_figure(fig, out / "objective_convergence.png", dpi=110)
@@ -292,6 +296,7 @@ def plot_figures(out: Path, outcome, tutor_kind: str) -> None:
         ax.set_xlabel(labels[0], fontsize=7)
         ax.set_ylabel(labels[1], fontsize=7)
         ax.set_zlim(-1, 1)
+        ax.set_zlabel("decision", fontsize=7)
         ax2 = fig.add_subplot(2, len(systems), len(systems) + i + 1)
         for j in range(rules.num_inputs):
             x = np.zeros((xs.size, rules.num_inputs))
@@ -301,6 +306,10 @@ def plot_figures(out: Path, outcome, tutor_kind: str) -> None:
         ax2.set_yticks([0.5 + 1.1 * j for j in range(rules.num_inputs)], [n[:10] for n in rules.input_names],
                        fontsize=7)
         ax2.set_xlabel("normalised input")
+        if i == 0:
+            ax2.set_ylabel("membership (one row per input)", fontsize=7)
+    fig.suptitle(f"Fig. 7: RFDM-{rules.num_inputs} decision surfaces (top) and membership functions (bottom), "
+                 f"tuned on the {tutor_label}", fontsize=9)
     fig.tight_layout()
     save_figure(fig, out / "fig7_surfaces.png", dpi=100)
     plt.close(fig)

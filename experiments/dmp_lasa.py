@@ -58,7 +58,7 @@ VJAX_METHODS = {
 }
 PEER_METHODS = ("movement_primitives-mean", "movement_primitives-own")
 QUICK_SHAPES = ("Angle", "CShape", "GShape", "Sshape", "Worm", "Leaf_1")
-QUICK_TIME = "6 shapes, about a minute on 2 CPU cores"
+QUICK_TIME = "6 shapes, about 20 s on 2 CPU cores"
 
 
 @jax.jit

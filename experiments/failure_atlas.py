@@ -33,7 +33,7 @@ from vjax.policy import fault_recovery as recovery
 from vjax.policy.fourier import FourierPolicy
 from vjax.policy.recovery_fleet import choose_engine
 
-QUICK_TIME = "8 cells, about a minute on 2 CPU cores"
+QUICK_TIME = "8 cells, about 15 s on 2 CPU cores"
 
 
 def main(argv=None):

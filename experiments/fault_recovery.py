@@ -31,7 +31,6 @@ recomputes).
 
 from __future__ import annotations
 
-import functools
 import sys
 import time
 import warnings
@@ -55,7 +54,7 @@ BROKEN = np.array([1.0, 0.0, 1.0, 1.0, 1.0], np.float32)  # right (starboard) su
 POLICY_KINDS = ("constant", "time", "state")
 PAPER_OPTIMISERS = ("Price", "SA", "DE")
 OPTIMISERS = ("Price", "SA", "DE", "CMA-ES", "GD-BPTT")
-QUICK_TIME = "3 repeats, 160 episodes per search; about 2 minutes on 2 CPU cores, mostly compiling"
+QUICK_TIME = "3 repeats, 160 episodes per search; about 1.5 minutes on 2 CPU cores, mostly compiling 15 searches"
 
 
 def make_optimisers(num_parameters: int, evaluations: int) -> dict:
@@ -105,14 +104,21 @@ def search(params, kind: str, name: str, optimiser, iterations: int, repeats: in
     return result, wall, compile_s, engine
 
 
-@functools.partial(jax.jit, static_argnames=("kind", "task"))
-def best_episodes(params, kind: str, best_x, task):
-    """Recorded episodes (trajectories included) of the policies ``best_x (R, D)`` of one kind; one
-    compilation per kind, shared by all its optimisers."""
+def _best_episodes(params, kind: str, best_x, task):
     controlled = recovery.working_thrusters(BROKEN)
     policy = FourierPolicy(kind=kind, num_outputs=len(controlled))
     return jax.vmap(lambda th: recovery.policy_episode(params, BROKEN, policy, th, controlled, task,
                                                        record=True))(best_x)
+
+
+def episode_replay(options: dict | None = None):
+    """``replay(params, kind, best_x (N, D), task)``: recorded episodes (trajectories included) of the
+    policies ``best_x`` of one kind, jitted with XLA ``options``; one compilation per kind (and N),
+    shared by all its optimisers."""
+    return jax.jit(_best_episodes, static_argnames=("kind", "task"), compiler_options=options)
+
+
+best_episodes = episode_replay()
 
 
 CHECKPOINTS = 20  # points along each run's best-so-far path replayed to find its first success
@@ -129,14 +135,14 @@ def path_length(positions) -> np.ndarray:
     return np.linalg.norm(np.diff(np.asarray(positions), axis=-2), axis=-1).sum(-1)
 
 
-def describe(kind: str, part: dict, task, dim: int) -> tuple[dict, object]:
-    """Replay a stored run's checkpoints and final policies; returns the summary record and the final
-    episodes (with trajectories)."""
+def describe(kind: str, part: dict, task, dim: int, replay=best_episodes) -> tuple[dict, object]:
+    """Replay a stored run's checkpoints and final policies (with ``replay``, see :func:`episode_replay`);
+    returns the summary record and the final episodes (with trajectories)."""
     best_x = np.asarray(part["best_x"], float)  # (R, D)
     path_x = np.asarray(part["checkpoint_x"], float)  # (R, C, D)
     repeats = best_x.shape[0]
     thetas = np.concatenate([path_x, best_x[:, None]], axis=1).reshape(-1, dim)
-    replay = best_episodes(cola2_params(), kind, jnp.asarray(thetas, jnp.float32), task)  # fresh or resumed alike
+    replay = replay(cola2_params(), kind, jnp.asarray(thetas, jnp.float32), task)  # fresh or resumed alike
     replay = jax.tree.map(lambda a: np.asarray(a).reshape(repeats, CHECKPOINTS + 1, *np.shape(a)[1:]), replay)
     episodes = jax.tree.map(lambda a: a[:, -1], replay)
     finite = np.asarray(episodes.finite)
@@ -191,6 +197,7 @@ def main(argv=None):
     progress = Progress("fault_recovery")
     parts = Parts(args, __file__, progress)
     options = compiler_options(args.quick)
+    replay = episode_replay(options)
     repeats = args.repeats or (3 if args.quick else 50)
     evaluations = args.evaluations or (160 if args.quick else 3000)
     params = cola2_params()
@@ -235,7 +242,7 @@ def main(argv=None):
                              repeats=repeats, engine=choose_engine(args.engine, name == "GD-BPTT"),
                              device=jax.devices()[0].device_kind, task=repr(task), optimiser_settings=repr(optimiser),
                              xla=options)
-            record, episodes = describe(kind, part, task, dim)
+            record, episodes = describe(kind, part, task, dim, replay)
             summary["policies"].setdefault(kind, {})[name] = record
             traces[(kind, name)] = episodes
             if record.get("status"):

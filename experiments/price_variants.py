@@ -24,7 +24,7 @@ from vjax.io import write_csv, write_json
 from vjax.optim import ControlledRandomSearch, ModifiedPrice
 from vjax.optim.test_functions import TEST_FUNCTIONS
 
-QUICK_TIME = "about a minute on 2 CPU cores"
+QUICK_TIME = "about 45 s on 2 CPU cores"
 
 VARIANTS = {
     "default (biased, project)": {},

@@ -463,13 +463,12 @@ def test_restart_cmaes_matches_pycma_on_an_ellipsoid(x64):
     def ellipsoid(x):
         return jnp.sum(jnp.asarray(scales**2) * x**2, -1)
     target, x0 = 1e-10, np.ones(n)
-    ours = []
-    for seed in range(5):
-        result = CMAES(initial_std=0.5, population_size=lam, restarts="ipop").run(
-            jax.random.key(seed), ellipsoid, jnp.asarray(x0), 400)
-        path = np.asarray(result.history.best_value)
-        assert path.min() < target
-        ours.append(int(result.history.evaluations[np.argmax(path < target)]))
+    optimiser = CMAES(initial_std=0.5, population_size=lam, restarts="ipop")
+    result = jax.jit(jax.vmap(lambda k: optimiser.run(k, ellipsoid, jnp.asarray(x0), 400)))(
+        jax.random.split(jax.random.key(0), 5))
+    paths = np.asarray(result.history.best_value)
+    assert np.all(paths.min(axis=1) < target)
+    ours = np.asarray(result.history.evaluations)[np.arange(5), np.argmax(paths < target, axis=1)]
     theirs = []
     for seed in range(5):
         es = cma.CMAEvolutionStrategy(x0, 0.5, {"popsize": lam, "seed": seed + 1, "verbose": -9,

@@ -1,0 +1,277 @@
+"""The valve-tracking EKF (Carrera et al. 2012 §3.1) against filterpy and the exact linear Kalman filter;
+gaps filled by the IMU, the innovation gate, jit/vmap, bad inputs, the valve-frame transform (eq. 1)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from filterpy.common import Q_continuous_white_noise
+from filterpy.kalman import ExtendedKalmanFilter
+
+from vjax.auv.fossen import rotation_matrix
+from vjax.dmp.frames import TargetFrame, points_to_frame
+from vjax.estimation import ekf as ekf_mod
+from vjax.estimation.ekf import (
+    CHI2_3DOF_999,
+    EKFParams,
+    EKFState,
+    ekf_filter,
+    ekf_filter_batch,
+    from_valve_frame,
+    to_valve_frame,
+    transition_matrices,
+    valve_transform,
+)
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+DT, T, CAMERA_PERIOD = 0.01, 300, 10
+GAP = (100, 150)  # no camera sample in [100, 150): a 0.5 s gap
+OMEGA = 2 * np.pi * 0.5
+
+
+def truth(t):
+    """Position, velocity, acceleration (T, 3) of a smooth 3-D motion (about 0.1 m, 1 m/s^2)."""
+    phase = np.array([0.0, 1.0, 2.0])
+    amp = np.array([0.1, 0.08, 0.05])
+    s = np.sin(OMEGA * t[:, None] + phase)
+    c = np.cos(OMEGA * t[:, None] + phase)
+    return amp * s, amp * OMEGA * c, -amp * OMEGA ** 2 * s
+
+
+def rz(yaw):
+    c, s, z, o = np.cos(yaw), np.sin(yaw), np.zeros_like(yaw), np.ones_like(yaw)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def make_sequence(seed):
+    rng = np.random.default_rng(seed)
+    t = DT * np.arange(1, T + 1)
+    p, _, a = truth(t)
+    yaw = 0.3 * np.sin(0.7 * t)  # a time-varying AHRS orientation (the 2012 "control signal")
+    rot = np.einsum("tij,jk->tik", rz(yaw), np.asarray(rotation_matrix(0.05, -0.02, 0.0)))
+    camera_mask = (np.arange(T) % CAMERA_PERIOD == 0)
+    camera_mask[GAP[0]:GAP[1]] = False
+    camera = p + 0.005 * rng.standard_normal((T, 3))
+    camera[~camera_mask] = np.nan
+    imu_mask = np.ones(T, bool)
+    imu = np.einsum("tji,tj->ti", rot, a) + 0.5 * rng.standard_normal((T, 3))  # R^T a + noise
+    return dict(camera=camera, camera_mask=camera_mask, imu=imu, imu_mask=imu_mask, rotation=rot, p=p, a=a)
+
+
+@pytest.fixture(scope="module")
+def seq():
+    return make_sequence(0)
+
+
+@pytest.fixture(scope="module")
+def prior():
+    mean = np.zeros(9)
+    cov = np.diag([0.01] * 3 + [0.1] * 3 + [1.0] * 3)
+    return EKFState(mean=jnp.asarray(mean), cov=jnp.asarray(cov))
+
+
+PARAMS = EKFParams(camera_std=0.005, imu_std=0.5, jerk_psd=2.0, camera_gate=float("inf"), dt=DT)
+
+
+def run(params, seq, prior, **overrides):
+    s = {**seq, **overrides}
+    return ekf_filter(params, s["camera"], s["camera_mask"], s["imu"], s["imu_mask"], s["rotation"], prior)
+
+
+@pytest.fixture(scope="module")
+def result(seq, prior):
+    return run(PARAMS, seq, prior)
+
+
+def test_transition_matches_filterpy_q():
+    f, q = transition_matrices(DT, 2.0)
+    q1 = Q_continuous_white_noise(dim=3, dt=DT, spectral_density=2.0)
+    np.testing.assert_allclose(np.asarray(q), np.kron(q1, np.eye(3)), rtol=1e-12, atol=0)
+    x = np.arange(9.0)
+    np.testing.assert_allclose(np.asarray(f) @ x, np.concatenate(
+        [x[:3] + DT * x[3:6] + DT ** 2 / 2 * x[6:], x[3:6] + DT * x[6:], x[6:]]), rtol=1e-14)
+
+
+def test_equals_filterpy_on_a_sequence_with_gaps(seq, prior, result):
+    f, q = transition_matrices(DT, 2.0)
+    kf = ExtendedKalmanFilter(dim_x=9, dim_z=3)
+    kf.F, kf.Q = np.asarray(f), np.asarray(q)
+    kf.x, kf.P = np.asarray(prior.mean)[:, None].copy(), np.asarray(prior.cov).copy()
+    hc = np.hstack([np.eye(3), np.zeros((3, 6))])
+    means, covs = [], []
+    for k in range(T):
+        kf.predict()
+        if seq["camera_mask"][k]:
+            kf.update(seq["camera"][k][:, None], lambda x: hc, lambda x: hc @ x, R=0.005 ** 2 * np.eye(3))
+        if seq["imu_mask"][k]:
+            ha = np.hstack([np.zeros((3, 6)), seq["rotation"][k].T])
+            kf.update(seq["imu"][k][:, None], lambda x, ha=ha: ha, lambda x, ha=ha: ha @ x, R=0.25 * np.eye(3))
+        means.append(kf.x[:, 0].copy())
+        covs.append(kf.P.copy())
+    np.testing.assert_allclose(np.asarray(result.mean), np.array(means), rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(np.asarray(result.cov), np.array(covs), rtol=1e-8, atol=1e-13)
+    assert bool(np.all(np.asarray(result.camera_used) == seq["camera_mask"]))
+
+
+def test_equals_the_exact_linear_kalman_filter(seq, prior, result):
+    """Stacked (not sequential) update of the rows present, textbook covariance P = (I - K H) P."""
+    f, q = (np.asarray(m) for m in transition_matrices(DT, 2.0))
+    x, p = np.asarray(prior.mean).copy(), np.asarray(prior.cov).copy()
+    means = []
+    for k in range(T):
+        x, p = f @ x, f @ p @ f.T + q
+        rows, zs, rs = [], [], []
+        if seq["camera_mask"][k]:
+            rows.append(np.hstack([np.eye(3), np.zeros((3, 6))]))
+            zs.append(seq["camera"][k])
+            rs += [0.005 ** 2] * 3
+        if seq["imu_mask"][k]:
+            rows.append(np.hstack([np.zeros((3, 6)), seq["rotation"][k].T]))
+            zs.append(seq["imu"][k])
+            rs += [0.25] * 3
+        if rows:
+            h, z, r = np.vstack(rows), np.concatenate(zs), np.diag(rs)
+            gain = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
+            x = x + gain @ (z - h @ x)
+            p = (np.eye(9) - gain @ h) @ p
+        means.append(x)
+    np.testing.assert_allclose(np.asarray(result.mean), np.array(means), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(result.cov[-1]), p, rtol=1e-7, atol=1e-12)
+
+
+def test_gap_filled_by_the_imu(seq, prior, result):
+    gap = slice(GAP[0] + 1, GAP[1])
+    error = np.linalg.norm(np.asarray(result.mean[:, :3]) - seq["p"], axis=1)
+    no_imu = run(PARAMS, seq, prior, imu_mask=np.zeros(T, bool))
+    error_no_imu = np.linalg.norm(np.asarray(no_imu.mean[:, :3]) - seq["p"], axis=1)
+    last = seq["camera"][GAP[0] - CAMERA_PERIOD]  # the last sample before the gap, held
+    error_hold = np.linalg.norm(last - seq["p"][gap], axis=1)
+    # Away from the gap the filter is at the camera's precision (5 mm per axis); inside the 0.5 s gap the
+    # IMU (0.5 m/s^2 noise) keeps it within 3.5 cm, where the held last sample is off by up to 16 cm and
+    # the constant-acceleration prediction without the IMU by 13 cm (seed 0: 2.7 cm, 16 cm, 13 cm).
+    assert np.max(error[50:GAP[0]]) < 0.02
+    assert np.max(error[gap]) < 0.035
+    assert np.max(error_hold) > 0.12
+    assert np.max(error_no_imu[gap]) > 3 * np.max(error[gap])
+    # The filter is consistent: every position error within 4.5 of its own standard deviations.
+    sd = np.sqrt(np.asarray(result.cov[:, [0, 1, 2], [0, 1, 2]]))
+    assert np.max(np.abs(np.asarray(result.mean[:, :3]) - seq["p"]) / sd) < 4.5
+    # The covariance grows in the gap and collapses at the first camera sample after it.
+    var = np.asarray(result.cov[:, 0, 0])
+    assert var[GAP[1] - 1] > 10 * var[GAP[0] - 1]
+    assert var[GAP[1]] < var[GAP[1] - 1] / 10
+
+
+def test_outlier_rejected_by_the_gate(seq, prior):
+    k = 60  # a camera sample
+    assert seq["camera_mask"][k]
+    camera = seq["camera"].copy()
+    camera[k] += np.array([0.3, -0.2, 0.1])
+    gated = EKFParams(camera_std=0.005, imu_std=0.5, jerk_psd=2.0, camera_gate=CHI2_3DOF_999, dt=DT)
+    out = run(gated, seq, prior, camera=camera)
+    used = np.asarray(out.camera_used)
+    assert not used[k] and float(out.camera_nis[k]) > 1e3
+    assert bool(np.all(used[np.arange(T) != k] == seq["camera_mask"][np.arange(T) != k]))
+    mask = seq["camera_mask"].copy()
+    mask[k] = False
+    masked = run(gated, seq, prior, camera=camera, camera_mask=mask)
+    np.testing.assert_allclose(np.asarray(out.mean), np.asarray(masked.mean), rtol=0, atol=1e-14)
+    # Without the gate the outlier drags the estimate by more than 10 cm; with it the error stays at the
+    # camera's level (3-D norm of 5 mm per axis, under 2 cm).
+    ungated = run(PARAMS, seq, prior, camera=camera)
+    assert np.linalg.norm(np.asarray(ungated.mean[k, :3]) - seq["p"][k]) > 0.1
+    assert np.linalg.norm(np.asarray(out.mean[k, :3]) - seq["p"][k]) < 0.02
+
+
+def test_gate_matches_the_chi_square_quantile():
+    from scipy.stats import chi2
+    assert CHI2_3DOF_999 == pytest.approx(chi2.ppf(0.999, 3), rel=1e-10)
+
+
+def test_batch_and_jit_equal_plain_calls(prior):
+    seqs = [make_sequence(s) for s in (1, 2, 3)]
+    stack = {key: np.stack([s[key] for s in seqs]) for key in ("camera", "camera_mask", "imu", "imu_mask", "rotation")}
+    priors = EKFState(mean=jnp.broadcast_to(prior.mean, (3, 9)), cov=jnp.broadcast_to(prior.cov, (3, 9, 9)))
+    batch = ekf_filter_batch(PARAMS, stack["camera"], stack["camera_mask"], stack["imu"], stack["imu_mask"],
+                             stack["rotation"], priors)
+    for i, s in enumerate(seqs):
+        single = run(PARAMS, s, prior)
+        np.testing.assert_allclose(np.asarray(batch.mean[i]), np.asarray(single.mean), rtol=1e-12, atol=1e-14)
+    # The core called without jit (its scan traced on the spot) equals the jitted entry point.
+    s = seqs[0]
+    camera = np.where(s["camera_mask"][:, None], s["camera"], 0.0)
+    plain = ekf_mod._filter(PARAMS, jnp.asarray(camera), jnp.asarray(s["camera_mask"]), jnp.asarray(s["imu"]),
+                            jnp.asarray(s["imu_mask"]), jnp.asarray(s["rotation"]), prior)
+    np.testing.assert_allclose(np.asarray(plain.mean), np.asarray(run(PARAMS, s, prior).mean), rtol=1e-12,
+                               atol=1e-14)
+
+
+def test_vmap_over_noise_parameters(seq, prior):
+    stds = jnp.array([0.005, 0.02])
+    f = jax.vmap(lambda std: ekf_mod._filter(EKFParams(camera_std=std, camera_gate=jnp.inf, jerk_psd=2.0, dt=DT),
+                                             jnp.nan_to_num(jnp.asarray(seq["camera"])), jnp.asarray(seq["camera_mask"]),
+                                             jnp.asarray(seq["imu"]), jnp.asarray(seq["imu_mask"]),
+                                             jnp.asarray(seq["rotation"]), prior).mean)
+    out = f(stds)
+    np.testing.assert_allclose(np.asarray(out[0]), np.asarray(run(PARAMS, seq, prior).mean), rtol=1e-12, atol=1e-14)
+    other = EKFParams(camera_std=0.02, jerk_psd=2.0, camera_gate=float("inf"), dt=DT)
+    np.testing.assert_allclose(np.asarray(out[1]), np.asarray(run(other, seq, prior).mean), rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("change, name", [
+    (dict(params=EKFParams(camera_std=float("nan"))), "params.camera_std"),
+    (dict(params=EKFParams(imu_std=-0.5)), "params.imu_std"),
+    (dict(params=EKFParams(camera_gate=float("nan"))), "params.camera_gate"),
+    (dict(params=EKFParams(dt=0.0)), "params.dt"),
+    (dict(camera=np.zeros((20, 2))), "camera"),
+    (dict(camera_mask=np.ones(19, bool)), "camera_mask"),
+    (dict(imu=np.zeros((21, 3))), "imu"),
+    (dict(imu_mask=np.ones((20, 1), bool)), "imu_mask"),
+    (dict(rotation=np.zeros((20, 3))), "rotation"),
+    (dict(camera=np.full((20, 3), np.nan)), "camera"),
+    (dict(prior=EKFState(mean=np.zeros(6), cov=np.eye(9))), "prior.mean"),
+])
+def test_bad_inputs_raise_naming_the_argument(change, name):
+    args = dict(params=EKFParams(), camera=np.zeros((20, 3)), camera_mask=np.ones(20, bool), imu=np.zeros((20, 3)),
+                imu_mask=np.ones(20, bool), rotation=None, prior=None)
+    args.update(change)
+    with pytest.raises(ValueError, match=name.replace(".", r"\.")):
+        ekf_filter(**args)
+
+
+def test_masked_out_nan_samples_are_ignored(seq, prior):
+    camera = np.full((T, 3), np.nan)
+    out = run(PARAMS, seq, prior, camera=camera, camera_mask=np.zeros(T, bool))
+    reference = run(PARAMS, seq, prior, camera=np.zeros((T, 3)), camera_mask=np.zeros(T, bool))
+    assert np.all(np.isfinite(np.asarray(out.mean)))
+    np.testing.assert_array_equal(np.asarray(out.mean), np.asarray(reference.mean))
+
+
+def test_batch_rejects_a_mask_of_the_wrong_length():
+    with pytest.raises(ValueError, match="camera_mask"):
+        ekf_filter_batch(EKFParams(), np.zeros((2, 20, 3)), np.ones((2, 19), bool), np.zeros((2, 20, 3)),
+                         np.ones((2, 20), bool))
+
+
+def test_valve_transform_eq1():
+    rpy, pos = np.array([0.1, -0.2, 0.7]), np.array([1.0, -2.0, 0.5])
+    k = np.asarray(valve_transform(rpy, pos))
+    r = k[:3, :3]
+    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-14)
+    np.testing.assert_allclose(k[3], [0, 0, 0, 1])
+    np.testing.assert_allclose(r, np.asarray(rotation_matrix(*rpy)), atol=1e-15)
+    points = np.array([[0.3, 0.2, -0.1], [1.0, 1.0, 1.0]])
+    inside = np.asarray(to_valve_frame(k, points))
+    homogeneous = (np.linalg.inv(k) @ np.hstack([points, np.ones((2, 1))]).T).T[:, :3]
+    np.testing.assert_allclose(inside, homogeneous, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(from_valve_frame(k, inside)), points, atol=1e-14)
+    # With roll = pitch = 0 it is vjax.dmp.frames' yaw-only valve frame.
+    flat = valve_transform(np.array([0.0, 0.0, 0.7]), pos)
+    np.testing.assert_allclose(np.asarray(to_valve_frame(flat, points)),
+                               np.asarray(points_to_frame(points, TargetFrame(position=jnp.asarray(pos),
+                                                                              yaw=jnp.asarray(0.7)))), atol=1e-14)
+    with pytest.raises(ValueError, match="rpy"):
+        valve_transform(np.zeros(2), pos)
+    with pytest.raises(ValueError, match="transform"):
+        to_valve_frame(np.eye(3), points)

@@ -28,6 +28,7 @@ measurements and ``(T,)`` boolean masks (False: no sample this step; the value t
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -118,7 +119,11 @@ def in_field_of_view(points, fov_deg: float = 60.0, max_range: float = 3.0):
     """``(...,)`` bool: the camera-frame points ``(..., 3)`` lie in the cone of full angle ``fov_deg``
     around +z and closer than ``max_range`` [m] (and in front: z > 0)."""
     check_array("points", points, (..., 3), what="target positions in the camera frame [m]")
-    points = jnp.asarray(points)
+    return _in_view(jnp.asarray(points), float(fov_deg), float(max_range))
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _in_view(points, fov_deg: float, max_range: float):
     dist = jnp.linalg.norm(points, axis=-1)
     z = points[..., 2]
     return (z > 0) & (z >= dist * np.cos(np.deg2rad(fov_deg) / 2)) & (dist <= max_range)
@@ -132,12 +137,17 @@ def camera_measurements(key, config: CameraConfig, points):
     key = _key(key)
     if not isinstance(config, CameraConfig):
         raise TypeError(f"config: expected a CameraConfig, got {type(config).__name__}")
-    t = check_array("points", points, (None, 3), what="true target positions in the camera frame [m]")[0]
-    points = jnp.asarray(points)
+    check_array("points", points, (None, 3), what="true target positions in the camera frame [m]")
+    return _camera(key, config, jnp.asarray(points))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _camera(key, config: CameraConfig, points):
+    t = points.shape[0]
     lag = config.latency_steps
     seen_points = jnp.concatenate([jnp.broadcast_to(points[:1], (min(lag, t), 3)), points[:t - lag]]) if lag else points
     k_noise, k_drop, k_out, k_val = jax.random.split(key, 4)
-    visible = in_field_of_view(seen_points, config.fov_deg, config.max_range) & (jnp.arange(t) >= lag)
+    visible = _in_view(seen_points, config.fov_deg, config.max_range) & (jnp.arange(t) >= lag)
     kept = jax.random.uniform(k_drop, (t,)) >= config.dropout_prob
     mask = _ticks(t, config.period) & visible & kept
     outlier = mask & (jax.random.uniform(k_out, (t,)) < config.outlier_prob)
@@ -154,8 +164,13 @@ def imu_measurements(key, config: IMUConfig, accelerations):
     key = _key(key)
     if not isinstance(config, IMUConfig):
         raise TypeError(f"config: expected an IMUConfig, got {type(config).__name__}")
-    t = check_array("accelerations", accelerations, (None, 3), what="true accelerations [m/s^2]")[0]
-    accelerations = jnp.asarray(accelerations)
+    check_array("accelerations", accelerations, (None, 3), what="true accelerations [m/s^2]")
+    return _imu(key, config, jnp.asarray(accelerations))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _imu(key, config: IMUConfig, accelerations):
+    t = accelerations.shape[0]
     mask = _ticks(t, config.period)
     noisy = accelerations + config.noise_std * jax.random.normal(key, (t, 3), accelerations.dtype)
     return jnp.where(mask[:, None], noisy, jnp.nan), mask
@@ -167,8 +182,13 @@ def ft_measurements(key, config: FTConfig, wrench):
     key = _key(key)
     if not isinstance(config, FTConfig):
         raise TypeError(f"config: expected an FTConfig, got {type(config).__name__}")
-    t = check_array("wrench", wrench, (None, 6), what="true (force [N], torque [N m])")[0]
-    wrench = jnp.asarray(wrench)
+    check_array("wrench", wrench, (None, 6), what="true (force [N], torque [N m])")
+    return _ft(key, config, jnp.asarray(wrench))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _ft(key, config: FTConfig, wrench):
+    t = wrench.shape[0]
     mask = _ticks(t, config.period)
     std = jnp.array([config.force_std] * 3 + [config.torque_std] * 3, wrench.dtype)
     noisy = wrench + std * jax.random.normal(key, (t, 6), wrench.dtype)

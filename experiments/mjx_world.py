@@ -21,7 +21,7 @@ Writes OUT/summary.json. ``--quick`` (under 3 minutes on a 2-core CPU): the vehi
 1e-3 s. The full run: the locked arm, 20 s, 10 sequences, dt 2e-3, 1e-3 and 5e-4 s.
 
     python -m experiments.mjx_world --quick
-    python -m vjax.sim.mjcf --out /tmp/iauv.xml && python -m mujoco.viewer --mjcf=/tmp/iauv.xml
+    python -m vjax.sim --out /tmp/iauv.xml && python -m mujoco.viewer --mjcf=/tmp/iauv.xml
 """
 
 from __future__ import annotations

@@ -171,6 +171,28 @@ def test_grad_of_rollout_wrt_added_mass_matches_finite_differences(alone):
     np.testing.assert_allclose(grad, fd, rtol=1e-6)
 
 
+def _dot_precisions(jaxpr) -> list:
+    found = []
+    for equation in jaxpr.eqns:
+        if equation.primitive.name == "dot_general":
+            found.append(equation.params["precision"])
+        for value in equation.params.values():
+            for inner in value if isinstance(value, (tuple, list)) else (value,):
+                inner = getattr(inner, "jaxpr", inner)
+                if hasattr(inner, "eqns"):
+                    found.extend(_dot_precisions(inner))
+    return found
+
+
+def test_every_matrix_product_of_a_step_is_at_full_precision(alone):
+    """MJX's own products included (traced under jax.default_matmul_precision): TF32 on a GPU otherwise."""
+    state = start(alone, alone.default_params())
+    precisions = _dot_precisions(jax.make_jaxpr(alone._step)(state, jnp.zeros(5)).jaxpr)
+    assert len(precisions) > 10
+    low = [p for p in precisions if p is None or any(q != jax.lax.Precision.HIGHEST for q in p)]
+    assert not low, f"{len(low)} of {len(precisions)} products below full precision"
+
+
 def test_bad_inputs_raise_value_errors(alone):
     with pytest.raises(ValueError, match="unknown parameter"):
         alone.default_params(added_mas=jnp.zeros((6, 6)))
@@ -381,7 +403,8 @@ def test_ft_sensor_reads_the_contact_force_as_mujoco_c_does(full):
         c.xfrc_applied[model.body(m.body(b).name).id] = after.xfrc_applied[b]  # buoyancy, arm drag
     mujoco.mj_forward(model, c)
     ft_c = np.concatenate([c.sensor("ft_force").data, c.sensor("ft_torque").data])
-    assert c.ncon == 1 and {model.geom(c.contact[0].geom1).name, model.geom(c.contact[0].geom2).name} == {"ee", "handle1"}
+    touching = {model.geom(c.contact[0].geom1).name, model.geom(c.contact[0].geom2).name}
+    assert c.ncon == 1 and touching == {"ee", "handle1"}
     np.testing.assert_allclose(ft_mjx[:3], ft_c[:3], atol=2e-3)  # MJX vs C solver and collision: ~1e-4 relative
     np.testing.assert_allclose(ft_mjx[3:], ft_c[3:], atol=2e-4)
     assert np.linalg.norm(ft_c[:3]) > 3.0  # a real push

@@ -64,7 +64,8 @@ class State:
 
 def _param_shapes(n_valves: int, n_arm_bodies: int) -> dict:
     return dict(added_mass=(6, 6), linear_damping=(6,), quadratic_damping=(6,), buoyancy_n=(), cob_m=(3,),
-                current_ned=(3,), health=(5,), valve_friction_nm=(n_valves,), valve_damping_nms=(n_valves,), valve_locked=(n_valves,),
+                current_ned=(3,), health=(5,), valve_friction_nm=(n_valves,), valve_damping_nms=(n_valves,),
+                valve_locked=(n_valves,),
                 arm_drag=(n_arm_bodies,), arm_buoyancy_ratio=())
 
 
@@ -148,7 +149,8 @@ class World:
         values = dict(added_mass=self.vehicle.added_mass, linear_damping=self.vehicle.linear_damping,
                       quadratic_damping=self.vehicle.quadratic_damping, buoyancy_n=self.vehicle.buoyancy_n,
                       cob_m=self.vehicle.cob_m, current_ned=jnp.zeros(3, dtype), health=jnp.ones(5, dtype),
-                      valve_friction_nm=jnp.ones(self.n_valves, dtype), valve_damping_nms=jnp.ones(self.n_valves, dtype),
+                      valve_friction_nm=jnp.ones(self.n_valves, dtype),
+                      valve_damping_nms=jnp.ones(self.n_valves, dtype),
                       valve_locked=jnp.zeros(self.n_valves, dtype),
                       arm_drag=jnp.asarray(mjcf.arm_drag_defaults(self.config)[:self.layout.arm_bodies.size], dtype),
                       arm_buoyancy_ratio=jnp.asarray(1.0, dtype))

@@ -44,7 +44,7 @@ an ECA 5E Micro arm turning T-handle valves on a panel):
   valves' solref (t_c = 2 time steps) and solimp (d = 0.99) and 0.01 kg m^2 armature.
 * MuJoCo's fluid model is off (density = viscosity = 0); the hydrodynamics are :mod:`vjax.sim.hydro`.
 
-Open the model in MuJoCo's viewer: ``python -m vjax.sim.mjcf --out world.xml && python -m
+Open the model in MuJoCo's viewer: ``python -m vjax.sim --out world.xml && python -m
 mujoco.viewer --mjcf=world.xml`` (docs/reference/mjx_hydrodynamics.md).
 """
 

@@ -135,3 +135,10 @@ def test_bad_inputs_raise_naming_the_argument(kwargs, name):
     q, ee, veh = args.pop("q"), args.pop("end_effector_velocity"), args.pop("vehicle_velocity")
     with pytest.raises(ValueError, match=name):
         arm.joint_velocity(q, ee, veh, **args)
+
+
+def test_all_products_at_full_precision():
+    from test_numerics import assert_all_products_full_precision
+    assert_all_products_full_precision(lambda q: arm._solve(q, jnp.array([0.01, 0.0, 0.02]), 0.0, DT,
+                                                            mjcf.GRIPPER_LENGTH, jnp.asarray(arm.LOWER),
+                                                            jnp.asarray(arm.UPPER)), jnp.asarray(Q_TEST[0]))

@@ -275,3 +275,11 @@ def test_valve_transform_eq1():
         valve_transform(np.zeros(2), pos)
     with pytest.raises(ValueError, match="transform"):
         to_valve_frame(np.eye(3), points)
+
+
+def test_all_products_at_full_precision(seq, prior):
+    from test_numerics import assert_all_products_full_precision
+    assert_all_products_full_precision(lambda c: ekf_mod._filter(PARAMS, c, jnp.asarray(seq["camera_mask"]),
+                                                                 jnp.asarray(seq["imu"]), jnp.asarray(seq["imu_mask"]),
+                                                                 jnp.asarray(seq["rotation"]), prior).mean,
+                                       jnp.nan_to_num(jnp.asarray(seq["camera"])))

@@ -3,8 +3,12 @@
 
 * Fig. 2 (ICRA 2013): 6 synthetic demonstrations from different starts, the learned attractors drawn
   as ellipses of their stiffness (x-y block of K_i^P), one reproduction from a new start.
-* Fig. 5 (chapter §3.5): a reproduction told to retract mid-way (decision 1, then -1 from 40 % of the
-  way): it returns along the learned path to the first attractor.
+* Fig. 5 (chapter §3.5): a reproduction told to retract mid-way (a scripted decision: 1, then -1 from
+  40 % of the way): it returns along the learned path to the first attractor. And the same figure in
+  closed loop (:mod:`vjax.closed_loop`): the RFDM-2 of Table I, on the robot's perceived inputs, drives
+  the phase while the valve oscillates mid-way; it reverses, and resumes once the valve calms down
+  (``fig5_closed_loop.png``; the RFDM tuned on a tutor's session does the same in
+  ``experiments/fuzzy_tuning.py``).
 * 8 DoF (2014 paper): 3 demonstrations in the valve frame (AUV x, y, z, yaw and end-effector x, y, z,
   roll); reproduced for four valves at different positions of a panel (the model is learned once in
   the valve frame and each reproduction is mapped to the world through that valve's frame).
@@ -12,7 +16,8 @@
   3-D reproduction passes a via point, which no DMP library offers.
 
 Writes ``summary.json`` (final position errors, path errors to the demonstrations' mean, via-point
-miss before and after refinement) and ``fig2_reaching.png``, ``fig5_retract.png``, ``auv8dof.png``.
+miss before and after refinement, the closed-loop reversal) and ``fig2_reaching.png``,
+``fig5_retract.png``, ``fig5_closed_loop.png``, ``auv8dof.png``.
 
     python -m experiments.dmp_reaching --quick
 """
@@ -26,15 +31,22 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.common import Progress, base_parser, cli, float64, format_table, parse_args
+from vjax import closed_loop
 from vjax.data.demonstrations import mean_demonstration, valve_reaching_demonstrations
 from vjax.dmp import DMPConfig, RolloutConfig, TargetFrame, fit_dmp, pose8_from_frame, pose8_to_frame, reproduce
 from vjax.dmp.frames import POSE8_ANGLE_DIMS, POSE8_NAMES
 from vjax.dmp.metrics import time_aligned_rmse
 from vjax.dmp.model import equilibrium
 from vjax.dmp.refine import refine_attractors, via_point_error
+from vjax.fuzzy import rfdm2_untuned
 from vjax.io import save_figure, write_json
 
 QUICK_TIME = "about 30 s on 2 CPU cores"
+# chapter Fig. 5 in closed loop: one big oscillation (start [s], duration [s], amplitude [m], frequency [Hz],
+# axis y) while the arm is 40 % of the way to the valve; a decision below -REVERSAL counts as reversing
+FIG5_EPISODE = (4.0, 6.0, 0.12, 1.0, 1)
+FIG5_DURATION_S = 30.0
+REVERSAL = 0.2
 VALVES = [  # four valves on a vertical panel (world NED): position [m], yaw of the panel normal [rad]
     TargetFrame(position=jnp.array([3.0, 0.0, 2.0]), yaw=jnp.array(0.0)),
     TargetFrame(position=jnp.array([3.0, 0.5, 2.0]), yaw=jnp.array(0.0)),
@@ -81,6 +93,13 @@ def main(argv=None):
         "final_distance_to_first_attractor_m": float(np.linalg.norm(np.asarray(retract.position[-1]) - first_attractor)),
         "final_phase": float(retract.phase[-1]),
     }
+    # --- Fig. 5 in closed loop: the RFDM reverses mid-way, then resumes ------------------------
+    loop_config = closed_loop.WorldConfig(duration_s=FIG5_DURATION_S)
+    loop = closed_loop.run_in_world(closed_loop.scripted_world(loop_config, [FIG5_EPISODE], new_start), model,
+                                    rfdm2_untuned(), loop_config)
+    summary["closed_loop_fig5"] = closed_loop_reversal(loop, loop_config)
+    progress(f"closed-loop Fig. 5: reversed at t = {summary['closed_loop_fig5']['reversal_time_s']} s, reached at "
+             f"t = {summary['closed_loop_fig5']['time_to_reach_s']} s")
     # --- gradient-based refinement through the rollout: pass a via point --------------------
     via_step = aligned // 2
     via_point = jnp.asarray(reproduction.position[via_step]) + jnp.array([0.0, 0.0, 0.05])
@@ -121,9 +140,12 @@ def main(argv=None):
     summary["auv_8dof"] = {"dofs": list(POSE8_NAMES), "valves": cases}
     write_json(args.out / "summary.json", summary)
     plot(args, positions, model, reproduction, retract, switch, refined_path, via_point, local8, world_paths)
+    plot_closed_loop_fig5(args, positions, loop, loop_config)
     rows = [["3-D final error (m)", summary["reaching_3d"]["final_position_error_m"]],
             ["3-D path error to demo mean (m)", summary["reaching_3d"]["path_error_to_mean_m"]],
             ["retract: final distance to 1st attractor (m)", summary["retract"]["final_distance_to_first_attractor_m"]],
+            ["closed loop (RFDM-2): reversed at / reached at (s)",
+             f"{summary['closed_loop_fig5']['reversal_time_s']} / {summary['closed_loop_fig5']['time_to_reach_s']}"],
             ["via point miss before -> after (m)",
              f"{summary['via_point_refinement']['via_point_miss_before_m']:.4f} -> "
              f"{summary['via_point_refinement']['via_point_miss_after_m']:.4f}"]]
@@ -132,6 +154,65 @@ def main(argv=None):
     print("DMP reaching (the papers report qualitative figures; 2014 paper: 80 % grasp success in the tank)\n"
           + format_table(["quantity", "vjax"], rows))
     return summary
+
+
+def closed_loop_reversal(loop, config) -> dict:
+    """When the RFDM reversed the reproduction (decision below -REVERSAL), how far back the phase went,
+    and whether (and when) the arm resumed and reached the valve."""
+    decision, phase = np.asarray(loop.decision), np.asarray(loop.trajectory.phase)
+    metrics = jax.tree.map(np.asarray, closed_loop.loop_metrics(loop, config))
+    back = decision < -REVERSAL
+    first = int(np.argmax(back)) if back.any() else None
+    return {
+        "rfdm": "RFDM-2 of Table I (untuned), on the perceived inputs",
+        "episode": dict(zip(("start_s", "duration_s", "amplitude_m", "frequency_hz", "axis"), FIG5_EPISODE)),
+        "reversed": bool(back.any()),
+        "reversal_time_s": None if first is None else round(float(loop.time_s[first]), 3),
+        "phase_at_reversal": None if first is None else float(phase[first]),
+        "largest_phase_after_reversal": None if first is None else float(phase[first:].max()),
+        "reached": bool(metrics.reached),
+        "time_to_reach_s": round(float(metrics.time_to_reach_s), 3) if bool(metrics.reached) else None,
+        "collision_time_s": float(metrics.collision_time_s),
+    }
+
+
+def plot_closed_loop_fig5(args, positions, loop, config):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(12, 5))
+    ax = fig.add_subplot(1, 2, 1)
+    for i, p in enumerate(positions):
+        ax.plot(p[:, 0], p[:, 2], color="0.6", lw=1, label="demonstrations" if i == 0 else None)
+    position, decision = np.asarray(loop.end_effector_m), np.asarray(loop.decision)
+    for sign, color, label in ((1, "tab:red", "forward (r > 0)"), (-1, "tab:orange", "backward (r < 0)")):
+        ax.plot(*np.where((decision * sign > 0)[:, None], position, np.nan)[:, [0, 2]].T, color=color, lw=2,
+                label=label)
+    ax.plot(0.0, 0.0, "y*", ms=14, label="valve (nominal)")
+    ax.set_xlabel("x (valve frame, approach axis) [m]")
+    ax.set_ylabel("z [m]")
+    ax.legend(fontsize=8)
+    t = np.asarray(loop.time_s)
+    top, bottom = fig.add_subplot(2, 2, 2), fig.add_subplot(2, 2, 4)
+    top.plot(t, decision, lw=1.5, label="decision r (RFDM output)")
+    top.plot(t, np.asarray(loop.trajectory.phase), "--", lw=1, label="phase s")
+    top.set_ylabel("r [-1, 1], s [0, 1]")
+    top.legend(fontsize=8)
+    bottom.plot(t, np.asarray(loop.distance_m), lw=1.5, label="end-effector to valve [m]")
+    bottom.plot(t, np.asarray(loop.inputs)[:, 0], lw=1, label="perceived movement (input) [-]")
+    bottom.plot(t, np.asarray(loop.valve_position_m)[:, FIG5_EPISODE[4]], lw=0.6, color="0.5",
+                label="valve displacement [m]")
+    bottom.set_xlabel("time [s]")
+    bottom.set_ylabel("distance [m] / input [-]")
+    bottom.legend(fontsize=7)
+    fig.suptitle(f"Chapter Fig. 5 in closed loop: the untuned RFDM-2 (Table I; no tutor) reverses the reproduction "
+                 f"when the valve oscillates ({FIG5_EPISODE[2]} m, {FIG5_EPISODE[3]} Hz from t = {FIG5_EPISODE[0]} s), "
+                 "then resumes", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, args.out / "fig5_closed_loop.png", dpi=100)
+    plt.close(fig)
 
 
 def plot(args, positions, model, reproduction, retract, switch, refined_path, via_point, local8, world_paths):
@@ -169,7 +250,7 @@ def plot(args, positions, model, reproduction, retract, switch, refined_path, vi
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
     ax.legend(fontsize=8)
-    ax.set_title("Fig. 5: retracting mid-way on the RFDM's command", fontsize=9)
+    ax.set_title("Fig. 5: retracting mid-way on a scripted decision (1, then -1 from 40 % of the way)", fontsize=9)
     save_figure(fig, args.out / "fig5_retract.png", dpi=100)
     plt.close(fig)
 

@@ -6,14 +6,23 @@ then do the same for the 3-input RFDM-3 of the book chapter (§3.7). Writes, und
 
 * ``convergence.csv``: optimiser, restart, iteration, evaluations, objective (RFDM-2; RFDM-3 in ``rfdm3/``);
 * ``table2.csv``: pairwise RMSE between the tuned systems laid out like Table II; Ref is the hidden
-  TSK's surface (``--tutor tsk``) or, for ``--tutor human``, the recorded commands on the recorded inputs;
+  TSK's surface (``--tutor tsk``) or, for ``--tutor human``, the tutor's recorded commands, each paired
+  with the perceived inputs the tutor reacted to (its reaction delay is estimated from the data);
 * ``summary.json``: per optimiser ``rmse_vs_ref``, ``iterations``, ``evaluations``, ``wall_s``
-  (plus the spread over restarts, compile time, objective);
+  (plus the spread over restarts, compile time, objective, the RMSE to the commands and to the tutor's
+  own policy), the tutor's noise floors, and ``closed_loop``: the tutor, every tuned RFDM, the untuned
+  RFDM and no RFDM (r = 1) driving the same DMP in the same oscillating-valve worlds (collisions, time
+  to reach; :mod:`vjax.closed_loop`);
 * ``fig3-6_parameter_convergence.png``, ``objective_convergence.png``, ``fig7_surfaces.png``;
+* ``fig5_closed_loop.png``: chapter Fig. 5 in closed loop: the tuned RFDM (CMA-ES) reverses the
+  reproduction when the valve starts to oscillate mid-way and resumes when it calms down;
 * ``session.npz``: the recorded tutor session.
 
-With ``--restarts N`` every optimiser runs from N random initial guesses in one vmapped call and the
-tables report the median and the interquartile range; Table II then uses each optimiser's best run.
+The session is the closed loop itself: the arm follows a DMP fitted to reaching demonstrations, with
+the tutor's slider as its phase rate, while the valve oscillates; the tutor sees what the robot
+perceives (:mod:`vjax.tutor`). With ``--restarts N`` every optimiser runs from N random initial
+guesses in one vmapped call and the tables report the median over starts and the interquartile
+range; Table II and the closed loop use each optimiser's median run.
 
     python -m experiments.fuzzy_tuning --quick --tutor tsk --out results/fuzzy_tuning
 """
@@ -31,7 +40,7 @@ import numpy as np
 
 from experiments.common import (Progress, base_parser, cli, ensure_dir, format_table, parse_args, positive_int,
                                 status_note)
-from vjax import apprenticeship, tutor
+from vjax import apprenticeship, closed_loop, tutor
 from vjax.fuzzy import (
     RFDM2_RULES,
     RFDM3_RULES,
@@ -44,6 +53,7 @@ from vjax.fuzzy import (
     to_vector,
     tsk_output,
 )
+from vjax.data.demonstrations import valve_reaching_demonstrations
 from vjax.io import save_figure, write_csv, write_json
 from vjax.optim import CMAES, CrossEntropyMethod, GradientDescent, ModifiedPrice
 
@@ -54,6 +64,12 @@ PAPER_TABLE2 = {
     ("GD", "CEM"): 0.1067, ("GD", "CMA-ES"): 0.0285, ("GD", "Price"): 0.1558,
     ("CEM", "CMA-ES"): 0.0994, ("CEM", "Price"): 0.1955, ("CMA-ES", "Price"): 0.1699,
 }
+PAPER_GOAL = 2 * PAPER_TABLE2[("Ref", "GD")]  # issue 16: GD and CMA-ES within 2x of the paper's GD
+MAX_REACTION_S = 1.0  # the tutor's reaction delay is searched in [0, 1] s
+# chapter Fig. 5 in closed loop: the valve oscillates "in specific times" (2013 §VI): one big oscillation
+# (start [s], duration [s], amplitude [m], frequency [Hz], axis y) while the arm is 40 % of the way there
+FIG5_EPISODE = (4.0, 6.0, 0.12, 1.0, 1)
+REVERSAL = 0.2  # a decision below -0.2 counts as reversing (Fig. 5 summary)
 PAPER_ITERATIONS = {"GD": "200-300 (good guess) to 10000-15000", "CEM": "50-500", "CMA-ES": "~10000 (pop 8)",
                     "Price": "~15000 (pop 300)", "GD-Adam": "-"}
 
@@ -72,12 +88,14 @@ class Budget:
     adam_learning_rate: float = 0.01
     cma_population: int = 8
     price_population: int = 300
+    loop_trials: int = 16  # closed-loop comparison: worlds per policy
+    loop_duration_s: float = 60.0  # [s] per trial (a full-speed approach takes ~10.6 s)
 
 
 QUICK = Budget(session_s=60.0, gd_iterations=4000, cem_iterations=150, cem_samples=200, cma_iterations=1500,
                price_iterations=6000)
 FULL = Budget(session_s=240.0, gd_iterations=15000, cem_iterations=500, cem_samples=400, cma_iterations=10000,
-              price_iterations=15000)
+              price_iterations=15000, loop_trials=64)
 
 
 def make_optimisers(budget: Budget, num_samples: int) -> dict:
@@ -108,9 +126,16 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
     untuned = rfdm2_untuned() if num_inputs == 2 else rfdm3_untuned()
     reference = rfdm2_hidden_reference() if num_inputs == 2 else rfdm3_hidden_reference()
     key_session, key_guess, key_opt = jax.random.split(jax.random.key(seed), 3)
-    session = tutor.simulate_session(key_session, tutor.SessionConfig(duration_s=budget.session_s), tutor_kind,
-                                     num_inputs=num_inputs)
-    objective = apprenticeship.tuning_objective(rules, session.inputs, session.command)
+    model = closed_loop.reaching_skill()
+    config = tutor.SessionConfig(duration_s=budget.session_s, num_inputs=num_inputs)
+    session = tutor.simulate_session(key_session, config, tutor_kind, num_inputs=num_inputs, model=model)
+    # pair each command with the inputs the tutor reacted to (its delay, estimated from the data)
+    max_shift = min(int(round(MAX_REACTION_S / config.dt_s)), session.inputs.shape[0] // 2 - 1)
+    shift = apprenticeship.estimate_reaction_shift(session.inputs, session.command, rules, untuned, max_shift)
+    inputs, commands = apprenticeship.align_for_reaction(session.inputs, session.command, shift)
+    floors = apprenticeship.tutor_floors(session.command, session.command_noise_free, session.intent, shift)
+    floors["reaction_delay_s"] = shift * config.dt_s
+    objective = apprenticeship.tuning_objective(rules, inputs, commands)
     bounds = apprenticeship.parameter_bounds(rules)
     grid = apprenticeship.comparison_grid(rules)
     if restarts == 1:
@@ -119,12 +144,13 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
         initial = apprenticeship.random_initial_guesses(key_guess, untuned, restarts)
     keys = jax.random.split(key_opt, restarts)
     progress(f"RFDM-{num_inputs}, tutor {tutor_kind}: {session.inputs.shape[0]} samples, "
-             f"{rules.num_parameters} parameters, {restarts} restart(s)")
+             f"{rules.num_parameters} parameters, {restarts} restart(s); estimated reaction delay "
+             f"{floors['reaction_delay_s']:.2f} s; floor (tutor's own policy) {floors['total']:.4f}")
 
     def rmse_vs_ref(params):
         if tutor_kind == "tsk":
             return float(apprenticeship.surface_rmse(params, reference, rules, grid))
-        return float(apprenticeship.data_rmse(params, rules, session.inputs, session.command))
+        return float(apprenticeship.data_rmse(params, rules, inputs, commands))
 
     runs = {}
     for name, (optimiser, iterations) in make_optimisers(budget, session.inputs.shape[0]).items():
@@ -134,30 +160,46 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
         rmses = np.array([rmse_vs_ref(from_vector(result.best_x[i], rules)) if finite[i] else np.nan
                           for i in range(restarts)])
         best = int(np.nanargmin(np.where(finite, values, np.nan))) if finite.any() else 0
-        runs[name] = dict(result=result, rmses=rmses, best=best, compile_s=compile_s, wall_s=wall_s,
+        runs[name] = dict(result=result, rmses=rmses, best=best, median=median_run(rmses), compile_s=compile_s,
+                          wall_s=wall_s,
                           iterations=iterations, finite=finite,
                           status=status_note(result, f"RFDM-{num_inputs} {name}"))
         progress(f"  {name:8s} {iterations:6d} iterations  J = {values[best]:.3e}  RMSE vs Ref (median) "
                  f"{np.nanmedian(rmses) if finite.any() else float('nan'):.4f}  run {wall_s:.2f} s, compile {compile_s:.1f} s")
     return dict(rules=rules, untuned=untuned, reference=reference, session=session, grid=grid, runs=runs,
-                objective_untuned=float(objective(to_vector(untuned)[None])[0]))
+                objective_untuned=float(objective(to_vector(untuned)[None])[0]), model=model, config=config,
+                shift=shift, inputs=inputs, commands=commands, floors=floors)
+
+
+def median_run(rmses) -> int:
+    """The restart whose RMSE vs Ref is the median of the finite ones (the lower middle for an even count)."""
+    rmses = np.asarray(rmses, dtype=float)
+    finite = np.flatnonzero(np.isfinite(rmses))
+    if finite.size == 0:
+        return 0
+    return int(finite[np.argsort(rmses[finite], kind="stable")[(finite.size - 1) // 2]])
 
 
 def best_params(run, rules):
     return from_vector(run["result"].best_x[run["best"]], rules)
 
 
+def median_params(run, rules):
+    return from_vector(run["result"].best_x[run["median"]], rules)
+
+
 def pairwise_table(outcome, tutor_kind: str, names) -> dict:
-    """Table II: RMSE between every pair of systems (Ref first)."""
-    rules, grid, session, runs = outcome["rules"], outcome["grid"], outcome["session"], outcome["runs"]
-    params = {n: best_params(runs[n], rules) for n in names if n != "Ref"}
+    """Table II: RMSE between every pair of systems (Ref first; each optimiser's median run)."""
+    rules, grid, runs = outcome["rules"], outcome["grid"], outcome["runs"]
+    params = {n: median_params(runs[n], rules) for n in names if n != "Ref"}
     table = {}
     for i, a in enumerate(names):
         for b in names[i + 1:]:
             if a == "Ref":
                 table[(a, b)] = (float(apprenticeship.surface_rmse(outcome["reference"], params[b], rules, grid))
                                  if tutor_kind == "tsk" else
-                                 float(apprenticeship.data_rmse(params[b], rules, session.inputs, session.command)))
+                                 float(apprenticeship.data_rmse(params[b], rules, outcome["inputs"],
+                                                                outcome["commands"])))
             else:
                 table[(a, b)] = float(apprenticeship.surface_rmse(params[a], params[b], rules, grid))
     return table
@@ -184,16 +226,26 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
                  for a in names[:-1]]
     write_csv(out / "table2.csv", ["", *names[1:]], grid_rows)
 
+    session, inputs, commands = outcome["session"], outcome["inputs"], outcome["commands"]
     summary = {
         "rfdm_inputs": rules.num_inputs, "tutor": tutor_kind, "restarts": restarts,
-        "ref": "hidden TSK surface on the grid" if tutor_kind == "tsk" else "tutor commands on the recorded inputs",
-        "samples": int(outcome["session"].inputs.shape[0]), "objective_untuned": outcome["objective_untuned"],
+        "ref": ref_description(tutor_kind, outcome),
+        "samples": int(session.inputs.shape[0]), "tuning_pairs": int(inputs.shape[0]),
+        "objective_untuned": outcome["objective_untuned"],
+        "tutor_floors": outcome["floors"],
+        "goal_rmse_vs_commands": PAPER_GOAL if tutor_kind == "human" else None,
         "optimisers": {},
     }
     for name, run in runs.items():
         rmses = run["rmses"]
         result = run["result"]
+        params = median_params(run, rules)
         summary["optimisers"][name] = {
+            "rmse_vs_commands": float(apprenticeship.data_rmse(params, rules, inputs, commands)),
+            "rmse_vs_commands_unaligned": float(apprenticeship.data_rmse(params, rules, session.inputs,
+                                                                         session.command)),
+            "rmse_vs_tutor_policy": float(apprenticeship.data_rmse(params, rules, session.inputs, session.intent)),
+            "median_run": run["median"],
             "rmse_vs_ref": float(rmses[run["best"]]),
             "rmse_vs_ref_median": float(np.nanmedian(rmses)) if np.isfinite(rmses).any() else None,
             "rmse_vs_ref_q25": float(np.nanpercentile(rmses, 25)) if np.isfinite(rmses).any() else None,
@@ -209,26 +261,192 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
         }
     summary["parameter_names"] = rules.parameter_names()
     summary["table2"] = {f"{a} vs {b}": v for (a, b), v in table.items()}
+    summary["table2_runs"] = "each optimiser's median run over restarts"
+    summary["closed_loop"] = outcome["closed_loop"]
+    summary["fig5_closed_loop"] = outcome["fig5"]["summary"]
     write_json(out / "summary.json", summary)
     plot_figures(out, outcome, tutor_kind)
+    plot_fig5_closed_loop(out, outcome, tutor_kind)
 
-    header = ["optimiser", "RMSE vs Ref", "median [IQR] over restarts", "iterations", "evaluations", "run s",
-              "paper iterations"]
+    header = ["optimiser", "RMSE vs Ref: median [IQR] over starts", "best run", "vs commands", "vs tutor policy",
+              "iterations", "evaluations", "run s", "paper iterations"]
     body = []
     for name, s in summary["optimisers"].items():
         spread = (f"{s['rmse_vs_ref_median']:.4f} [{s['rmse_vs_ref_q25']:.4f}, {s['rmse_vs_ref_q75']:.4f}]"
                   if s["rmse_vs_ref_median"] is not None else "diverged")
-        body.append([name, s["rmse_vs_ref"], spread, s["iterations"], s["evaluations"], f"{s['wall_s']:.2f}",
-                     PAPER_ITERATIONS[name]])
-    lines = [f"RFDM-{rules.num_inputs}, tutor = {tutor_kind}, Ref = {summary['ref']}", format_table(header, body)]
+        body.append([name, spread, s["rmse_vs_ref"], s["rmse_vs_commands"], s["rmse_vs_tutor_policy"],
+                     s["iterations"], s["evaluations"], f"{s['wall_s']:.2f}", PAPER_ITERATIONS[name]])
+    floors = outcome["floors"]
+    lines = [f"RFDM-{rules.num_inputs}, tutor = {tutor_kind}; Ref = {summary['ref']}", format_table(header, body),
+             f"tutor floors (RMSE to the commands that no static map of the inputs removes): motor noise "
+             f"{floors['motor_noise']:.4f}, delay + smoothing {floors['dynamics']:.4f}, total "
+             f"{floors['total']:.4f} (the tutor's own policy as an RFDM; {floors['total_unaligned']:.4f} without "
+             f"the {floors['reaction_delay_s']:.2f} s alignment)"]
+    if tutor_kind == "human":
+        lines.append(f"goal (issue 16): GD and CMA-ES <= {PAPER_GOAL:.4f} vs the commands (2 x the paper's GD "
+                     f"{PAPER_TABLE2[('Ref', 'GD')]}); here GD {summary['optimisers']['GD']['rmse_vs_commands']:.4f}, "
+                     f"CMA-ES {summary['optimisers']['CMA-ES']['rmse_vs_commands']:.4f}, floor {floors['total']:.4f}")
     if paper:
         pair_rows = [[f"{a} vs {b}", table[(a, b)], PAPER_TABLE2[(a, b)]] for (a, b) in PAPER_TABLE2]
-        lines += ["", "Table II (RMSE between solutions): vjax vs the paper",
+        lines += ["", f"Table II (RMSE between solutions, median runs): vjax vs the paper (ICRA 2013 Table II). "
+                      f"Ref: {summary['ref']}; the paper's Ref is its tutor's recorded knowledge",
                   format_table(["pair", "vjax", "paper"], pair_rows)]
+    lines += ["", closed_loop_text(outcome["closed_loop"], outcome["loop_config"])]
     lines += [f"note: {run['status']}" for run in runs.values() if run.get("status")]
     text = "\n".join(lines)
     progress(f"wrote {out}")
     return summary, text
+
+
+def ref_description(tutor_kind: str, outcome) -> str:
+    if tutor_kind == "tsk":
+        return "the hidden TSK tutor's output surface on the comparison grid"
+    return (f"the human tutor's recorded commands, each paired with the perceived inputs "
+            f"{outcome['floors']['reaction_delay_s']:.2f} s earlier (its reaction delay, estimated from the data)")
+
+
+def loop_summary(metrics: closed_loop.LoopMetrics) -> dict:
+    """Statistics over the trials of one policy (times in s, distances in m)."""
+    m = jax.tree.map(np.asarray, metrics)
+    reached = m.reached.astype(bool)
+    clearance = m.min_moving_clearance_m[np.isfinite(m.min_moving_clearance_m)]
+    return {
+        "trials": int(m.reached.shape[0]),
+        "collision_rate": float(np.mean(m.collided)),
+        "collision_time_s_mean": float(np.mean(m.collision_time_s)),
+        "reach_rate": float(np.mean(reached)),
+        "time_to_reach_s_median": float(np.median(m.time_to_reach_s[reached])) if reached.any() else None,
+        "time_to_reach_s_mean": float(np.mean(m.time_to_reach_s[reached])) if reached.any() else None,
+        "min_moving_clearance_m_median": float(np.median(clearance)) if clearance.size else None,
+    }
+
+
+def compare_in_closed_loop(outcome, tutor_kind: str, budget: Budget, seed: int, progress: Progress):
+    """The tutor, every tuned RFDM (median run), the untuned RFDM and no RFDM driving the same DMP in the
+    same worlds: ``budget.loop_trials`` sampled ones (metrics) plus the scripted world of chapter Fig. 5
+    (last in the batch). All decision makers run as one compiled program (a
+    :class:`vjax.closed_loop.SwitchPolicy` vmapped over which member decides and the RFDM's parameters)."""
+    rules, model = outcome["rules"], outcome["model"]
+    config = dataclasses.replace(outcome["config"], duration_s=budget.loop_duration_s, repeat=False)
+    world_keys, policy_keys = jax.random.split(jax.random.key(seed + 1))  # fresh worlds, not the session's
+    worlds = closed_loop.stack_worlds(closed_loop.sample_worlds(jax.random.split(world_keys, budget.loop_trials),
+                                                                config),
+                                      closed_loop.scripted_world(config, [FIG5_EPISODE]))
+    keys = jax.random.split(policy_keys, budget.loop_trials + 1)
+    tutor_policy = tutor.make_tutor(tutor_kind, config, rules.num_inputs, outcome["reference"], rules)
+    untuned = to_vector(outcome["untuned"])
+    # name -> (member that decides: 0 tutor, 1 RFDM, 2 r = 1; the RFDM's parameters)
+    entries = {"tutor": (0, untuned), "no RFDM (r = 1)": (2, untuned), "untuned RFDM": (1, untuned)}
+    entries.update({f"RFDM tuned by {name}": (1, run["result"].best_x[run["median"]])
+                    for name, run in outcome["runs"].items()})
+    indices = jnp.asarray([i for i, _ in entries.values()])
+    thetas = jnp.stack([jnp.asarray(theta, untuned.dtype) for _, theta in entries.values()])
+
+    def one(index, theta):
+        policy = closed_loop.SwitchPolicy((tutor_policy, closed_loop.RFDMPolicy(from_vector(theta, rules), rules),
+                                           closed_loop.ConstantPolicy(1.0)), index)
+        runs = jax.vmap(lambda w, k: closed_loop.closed_loop_in_world(w, model, policy, config, k))(worlds, keys)
+        return runs, jax.vmap(lambda r: closed_loop.loop_metrics(r, config))(runs)
+
+    runs, metrics = jax.jit(jax.vmap(one))(indices, thetas)
+    results, fig5_runs = {}, {}
+    for i, name in enumerate(entries):
+        results[name] = loop_summary(jax.tree.map(lambda a: a[i, :-1], metrics))
+        if name in ("tutor", "no RFDM (r = 1)", "RFDM tuned by CMA-ES"):
+            fig5_runs[name] = jax.tree.map(lambda a: a[i, -1], runs)
+    progress(f"closed loop: {budget.loop_trials} worlds of {budget.loop_duration_s:g} s per decision maker")
+    outcome["loop_config"] = config
+    outcome["fig5"] = fig5_closed_loop(fig5_runs, config)
+    return results
+
+
+def closed_loop_text(results: dict, config) -> str:
+    header = ["decision", "collision rate", "collision s (mean)", "reach rate", "time to reach s (median)",
+              "clearance m (median)"]
+    rows = [[name, r["collision_rate"], r["collision_time_s_mean"], r["reach_rate"],
+             "-" if r["time_to_reach_s_median"] is None else f"{r['time_to_reach_s_median']:.2f}",
+             "-" if r["min_moving_clearance_m_median"] is None else f"{r['min_moving_clearance_m_median']:.3f}"]
+            for name, r in results.items()]
+    trials = next(iter(results.values()))["trials"]
+    return (f"Closed loop ({trials} oscillating-valve worlds of {config.duration_s:g} s, the same for every decision; "
+            f"collision: end-effector within {config.contact_radius_m} m of the valve while it moves faster than "
+            f"{config.moving_speed_mps} m/s; reached: within {config.reach_tolerance_m} m of a calm valve at the "
+            f"end of the phase)\n" + format_table(header, rows))
+
+
+def fig5_closed_loop(runs: dict, config) -> dict:
+    """Chapter Fig. 5 in closed loop: in the scripted world (one big oscillation mid-way) the
+    CMA-ES-tuned RFDM (median run), the tutor and no RFDM drive the reproduction; when and how far each
+    reversed, and whether it resumed and reached."""
+    summary = {}
+    for name, run in runs.items():
+        metrics = jax.tree.map(np.asarray, closed_loop.loop_metrics(run, config))
+        decision, phase = np.asarray(run.decision), np.asarray(run.trajectory.phase)
+        reversed_ = decision < -REVERSAL  # a deliberate backward command (not the slider's noise around 0)
+        first = int(np.argmax(reversed_)) if reversed_.any() else None
+        summary[name] = {
+            "reversed": bool(reversed_.any()),
+            "reversal_time_s": None if first is None else float(run.time_s[first]),
+            "phase_at_reversal": None if first is None else float(phase[first]),
+            "largest_phase_after_reversal": None if first is None else float(phase[first:].max()),
+            "reached": bool(metrics.reached),
+            "time_to_reach_s": float(metrics.time_to_reach_s) if bool(metrics.reached) else None,
+            "collision_time_s": float(metrics.collision_time_s),
+        }
+    summary["episode"] = dict(zip(("start_s", "duration_s", "amplitude_m", "frequency_hz", "axis"), FIG5_EPISODE))
+    return {"summary": summary, "runs": runs, "config": config}
+
+
+def plot_fig5_closed_loop(out: Path, outcome, tutor_kind: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig5, rules = outcome["fig5"], outcome["rules"]
+    runs, config = fig5["runs"], fig5["config"]
+    rfdm = runs["RFDM tuned by CMA-ES"]
+    tutor_name = "hidden TSK tutor" if tutor_kind == "tsk" else "human tutor"
+    fig = plt.figure(figsize=(13, 5.2))
+    ax = fig.add_subplot(1, 2, 1)
+    _, demos = valve_reaching_demonstrations(jax.random.key(0), num_demos=6, num_dofs=3)
+    for i, p in enumerate(demos):
+        ax.plot(p[:, 0], p[:, 2], color="0.7", lw=1, label="demonstrations" if i == 0 else None)
+    position, decision = np.asarray(rfdm.end_effector_m), np.asarray(rfdm.decision)
+    for sign, color, label in ((1, "tab:red", "RFDM: forward (r > 0)"), (-1, "tab:orange", "RFDM: backward (r < 0)")):
+        segment = np.where((decision * sign > 0)[:, None], position, np.nan)
+        ax.plot(segment[:, 0], segment[:, 2], color=color, lw=2.2, label=label)
+    ax.plot(*np.asarray(runs["no RFDM (r = 1)"].end_effector_m)[:, [0, 2]].T, ":", color="k", lw=1,
+            label="no RFDM (r = 1)")
+    ax.plot(0.0, 0.0, "y*", ms=14, label="valve (nominal)")
+    ax.set_xlabel("x (valve frame, approach axis) [m]")
+    ax.set_ylabel("z [m]")
+    ax.legend(fontsize=7)
+    ax.set_title("path", fontsize=9)
+    t = np.asarray(rfdm.time_s)
+    right = [fig.add_subplot(3, 2, 2), fig.add_subplot(3, 2, 4), fig.add_subplot(3, 2, 6)]
+    for name, style in (("RFDM tuned by CMA-ES", "-"), ("tutor", "--"), ("no RFDM (r = 1)", ":")):
+        run = runs[name]
+        right[0].plot(t, np.asarray(run.decision), style, lw=1.3, label=name if name != "tutor" else tutor_name)
+        right[1].plot(t, np.asarray(run.distance_m), style, lw=1.3)
+    movement_index = 0 if rules.num_inputs == 2 else 1
+    right[2].plot(t, np.asarray(rfdm.inputs)[:, movement_index], lw=1.3, label="perceived movement (input)")
+    right[2].plot(t, np.asarray(rfdm.true_inputs)[:, movement_index], "--", lw=1, label="true amplitude / max")
+    right[2].plot(t, np.asarray(rfdm.valve_position_m)[:, FIG5_EPISODE[4]] / config.max_amplitude_m, lw=0.6,
+                  color="0.5", label="valve displacement / max")
+    right[0].set_ylabel("decision r [-1, 1]")
+    right[0].legend(fontsize=7)
+    right[1].set_ylabel("end-effector to\nvalve distance [m]")
+    right[1].axhline(config.contact_radius_m, color="tab:red", lw=0.7)
+    right[2].set_ylabel("normalised [-]")
+    right[2].set_xlabel("time [s]")
+    right[2].legend(fontsize=7)
+    fig.suptitle(f"Chapter Fig. 5 in closed loop: RFDM-{rules.num_inputs} tuned by CMA-ES on the {tutor_name}'s "
+                 f"session reverses mid-way when the valve oscillates ({FIG5_EPISODE[2]} m, {FIG5_EPISODE[3]} Hz from "
+                 f"t = {FIG5_EPISODE[0]} s), then resumes", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, out / "fig5_closed_loop.png", dpi=100)
+    plt.close(fig)
 
 
 def plot_figures(out: Path, outcome, tutor_kind: str) -> None:
@@ -329,6 +547,7 @@ def main(argv=None) -> dict:
     summaries, texts = {}, []
     for inputs in ((2, 3) if args.rfdm == "both" else (int(args.rfdm),)):
         outcome = tune_rfdm(inputs, args.tutor, args.seed, budget, args.restarts, progress)
+        outcome["closed_loop"] = compare_in_closed_loop(outcome, args.tutor, budget, args.seed, progress)
         out = args.out if inputs == 2 else args.out / "rfdm3"
         summary, text = write_outputs(out, outcome, args.tutor, args.restarts, progress, paper=inputs == 2)
         summaries[f"rfdm{inputs}"] = summary

@@ -7,6 +7,18 @@ Ahmadzadeh, Kormushev & Caldwell (ICRA 2013) §VI: the 15 parameters of RFDM-2 (
 
 and tuned systems are compared by the RMSE between their output surfaces (Table II). ``theta`` is the
 flat vector of :func:`vjax.fuzzy.tsk.to_vector` (log-widths, so widths stay positive).
+
+The layers: the recorded data come from :mod:`vjax.tutor` (layer 3, apprenticeship sessions: the closed
+loop of :mod:`vjax.closed_loop` with a tutor's slider as the decision); this module turns them into the
+objective that :mod:`vjax.optim` minimises; the tuned RFDM (layer 2, :mod:`vjax.fuzzy`) then runs on the
+robot's perception (:mod:`vjax.perception`) in the same closed loop.
+
+A human tutor reacts after a delay, so the command recorded at period k answers the inputs of period
+k - L. :func:`estimate_reaction_shift` finds L from the data (the shift that best correlates the
+commands with the untuned RFDM, i.e. with the rule base alone) and :func:`align_for_reaction` pairs each
+command with the inputs the tutor reacted to. :func:`tutor_floors` measures what no static map of the
+inputs can reproduce: the tutor's motor noise and the part of its delayed, smoothed slider that is not
+a function of the current inputs.
 """
 
 from __future__ import annotations
@@ -81,3 +93,60 @@ def random_initial_guesses(key, base: TSKParams, num: int, centre_std: float = 0
         jnp.full(n_sets, centre_std), jnp.full(n_sets, log_width_std), jnp.full(base.outputs.shape[0], output_std)
     ]).astype(theta.dtype)
     return theta + scale * jax.random.normal(key, (num, theta.shape[0]), theta.dtype)
+
+
+def align_for_reaction(inputs, commands, shift: int):
+    """Pair each command with the inputs ``shift`` periods earlier: ``(inputs[:T - shift], commands[shift:])``."""
+    inputs, commands = jnp.asarray(inputs), jnp.asarray(commands)
+    shift = int(shift)
+    if not 0 <= shift < commands.shape[0]:
+        raise ValueError(f"shift must be in [0, {commands.shape[0]}) periods, got {shift}")
+    if inputs.shape[0] != commands.shape[0]:
+        raise ValueError(f"inputs ({inputs.shape[0]} rows) and commands ({commands.shape[0]}) must have the same length")
+    return inputs[: inputs.shape[0] - shift], commands[shift:]
+
+
+def estimate_reaction_shift(inputs, commands, rules: RuleBase, prior: TSKParams, max_shift: int) -> int:
+    """The tutor's reaction delay in periods, from the data: the shift L in [0, ``max_shift``] that
+    maximises the correlation between ``commands[L:]`` and the ``prior`` system (e.g. the untuned RFDM,
+    which encodes only the rule base) on ``inputs[:T - L]``. 0 for a tutor without delay."""
+    x = validate_inputs(inputs, rules.num_inputs, "inputs")
+    y = np.asarray(commands, dtype=float)
+    if y.shape != (x.shape[0],):
+        raise ValueError(f"commands must have shape ({x.shape[0]},) to match the inputs, got {y.shape}")
+    if not 0 <= int(max_shift) < x.shape[0] // 2:
+        raise ValueError(f"max_shift must be in [0, {x.shape[0] // 2}), got {max_shift}")
+    f = np.asarray(tsk_output(prior, rules, jnp.asarray(x)), dtype=float)
+    scores = []
+    for shift in range(int(max_shift) + 1):
+        a, b = y[shift:], f[: f.shape[0] - shift]
+        scores.append(np.corrcoef(a, b)[0, 1] if np.std(a) > 0 and np.std(b) > 0 else -np.inf)
+    return int(np.argmax(scores))
+
+
+def _rmse(a, b) -> float:
+    return float(np.sqrt(np.mean(np.square(np.asarray(a, dtype=float) - np.asarray(b, dtype=float)))))
+
+
+def tutor_floors(command, command_noise_free, intent, shift: int) -> dict:
+    """What a tutor's commands ``(T,)`` contain beyond a static function of the current inputs.
+
+    Args:
+      command: the recorded slider; command_noise_free: the same without motor noise; intent: the tutor's
+        policy on the current inputs (before delay and smoothing); shift: the alignment of
+        :func:`align_for_reaction`.
+    Returns:
+      ``motor_noise``: RMSE(command, noise-free command); ``dynamics``: RMSE between the noise-free
+      command and the intent of the inputs it is paired with (delay and smoothing); ``total``: RMSE between
+      the commands and that intent, the error of an RFDM that reproduced the tutor's policy exactly;
+      ``total_unaligned``: the same without the alignment.
+    """
+    n = np.asarray(command).shape[0] - int(shift)
+    later = slice(int(shift), None)
+    return {
+        "motor_noise": _rmse(command, command_noise_free),
+        "dynamics": _rmse(np.asarray(command_noise_free)[later], np.asarray(intent)[:n]),
+        "total": _rmse(np.asarray(command)[later], np.asarray(intent)[:n]),
+        "total_unaligned": _rmse(command, intent),
+        "shift_periods": int(shift),
+    }

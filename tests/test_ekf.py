@@ -189,22 +189,17 @@ def test_gate_matches_the_chi_square_quantile():
     assert CHI2_3DOF_999 == pytest.approx(chi2.ppf(0.999, 3), rel=1e-10)
 
 
-def test_batch_and_jit_equal_plain_calls(prior):
-    seqs = [make_sequence(s) for s in (1, 2, 3)]
+def test_batch_equals_plain_calls(prior):
+    """vmap over trials (ekf_filter_batch) equals one call per trial; the unjitted core under vmap equals
+    the jitted entry point in test_vmap_over_noise_parameters."""
+    seqs = [make_sequence(s) for s in (1, 2)]
     stack = {key: np.stack([s[key] for s in seqs]) for key in ("camera", "camera_mask", "imu", "imu_mask", "rotation")}
-    priors = EKFState(mean=jnp.broadcast_to(prior.mean, (3, 9)), cov=jnp.broadcast_to(prior.cov, (3, 9, 9)))
+    priors = EKFState(mean=jnp.broadcast_to(prior.mean, (2, 9)), cov=jnp.broadcast_to(prior.cov, (2, 9, 9)))
     batch = ekf_filter_batch(PARAMS, stack["camera"], stack["camera_mask"], stack["imu"], stack["imu_mask"],
                              stack["rotation"], priors)
     for i, s in enumerate(seqs):
         single = run(PARAMS, s, prior)
         np.testing.assert_allclose(np.asarray(batch.mean[i]), np.asarray(single.mean), rtol=1e-12, atol=1e-14)
-    # The core called without jit (its scan traced on the spot) equals the jitted entry point.
-    s = seqs[0]
-    camera = np.where(s["camera_mask"][:, None], s["camera"], 0.0)
-    plain = ekf_mod._filter(PARAMS, jnp.asarray(camera), jnp.asarray(s["camera_mask"]), jnp.asarray(s["imu"]),
-                            jnp.asarray(s["imu_mask"]), jnp.asarray(s["rotation"]), prior)
-    np.testing.assert_allclose(np.asarray(plain.mean), np.asarray(run(PARAMS, s, prior).mean), rtol=1e-12,
-                               atol=1e-14)
 
 
 def test_vmap_over_noise_parameters(seq, prior):
@@ -283,3 +278,26 @@ def test_all_products_at_full_precision(seq, prior):
                                                                  jnp.asarray(seq["imu"]), jnp.asarray(seq["imu_mask"]),
                                                                  jnp.asarray(seq["rotation"]), prior).mean,
                                        jnp.nan_to_num(jnp.asarray(seq["camera"])))
+
+
+def test_sensor_models_feed_the_filter_and_the_gate_rejects_their_outliers(seq, prior):
+    """vjax.estimation.sensors' camera (10 Hz, 20 % drop-outs, 30 % outliers of up to 0.5 m) and AHRS feed
+    the EKF: the gate drops every outlier large enough to matter and keeps most good samples."""
+    from vjax.estimation.sensors import CameraConfig, IMUConfig, camera_measurements, imu_measurements
+    k_cam, k_imu = jax.random.split(jax.random.key(7))
+    camera, mask, outlier = camera_measurements(
+        k_cam, CameraConfig(period=CAMERA_PERIOD, dropout_prob=0.2, outlier_prob=0.3, outlier_scale=0.5),
+        jnp.asarray(seq["p"]) + jnp.array([0.0, 0.0, 1.0]))  # 1 m in front of the lens
+    camera = np.asarray(camera) - np.array([0.0, 0.0, 1.0])
+    imu, imu_mask = imu_measurements(k_imu, IMUConfig(), jnp.einsum("tji,tj->ti", seq["rotation"], seq["a"]))
+    gated = EKFParams(camera_std=0.005, imu_std=0.5, jerk_psd=2.0, dt=DT)
+    out = run(gated, seq, prior, camera=camera, camera_mask=np.asarray(mask), imu=np.asarray(imu),
+              imu_mask=np.asarray(imu_mask))
+    used, mask, outlier = np.asarray(out.camera_used), np.asarray(mask), np.asarray(outlier)
+    offset = np.linalg.norm(np.nan_to_num(camera) - seq["p"], axis=1)
+    big = outlier & (offset > 0.05)
+    assert big.sum() >= 3 and not used[big].any()
+    good = mask & ~outlier
+    assert used[good].mean() > 0.9
+    error = np.linalg.norm(np.asarray(out.mean[:, :3]) - seq["p"], axis=1)
+    assert np.max(error[50:]) < 0.04

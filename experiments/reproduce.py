@@ -1,16 +1,17 @@
 """Run every experiment (quick or full mode), printing each one's table as it finishes.
 
     python -m experiments.reproduce --quick            # a quick reproduction of the papers' results
-    python -m experiments.reproduce --out results      # the full budgets (hours on a CPU; GPU recommended)
+    python -m experiments.reproduce --out results      # the full budgets (far longer; a GPU helps)
 
 Each experiment writes under ``OUT/<experiment>/``; a failing experiment is reported and the others
 still run; the exit status is non-zero if any failed (130 after Ctrl-C). On a CPU the experiments run
 in ``--jobs`` processes at once (the compiler uses one core per process, and quick mode is mostly
-compiling): quick mode takes about 4 minutes on 2 CPU cores from a fresh clone. Compiled programs
-are kept in JAX's persistent compilation cache (``~/.cache/vjax/jax``), so a second run compiles
-little. The resumable experiments (sweep_fuzzy, price_variants, fault_recovery, dmp_lasa) keep their
-finished parts under ``OUT/<experiment>/parts/``: rerunning the same command resumes an interrupted
-run, ``--fresh`` recomputes everything.
+compiling): from a fresh clone quick mode takes about 4 minutes on an idle 2-core CPU (estimated
+from its 382 CPU-seconds; 7.8 minutes measured on 2 cores loaded by other jobs, docs/benchmarks.md).
+Compiled programs are kept in JAX's persistent compilation cache (``~/.cache/vjax/jax``), so a
+second run compiles little. The resumable experiments (sweep_fuzzy, price_variants, fault_recovery,
+dmp_lasa) keep their finished parts under ``OUT/<experiment>/parts/``: rerunning the same command
+resumes an interrupted run, ``--fresh`` recomputes everything.
 """
 
 from __future__ import annotations
@@ -134,7 +135,7 @@ def run_processes(names, args, jobs: int, report) -> None:
 
 
 def main(argv=None) -> int:
-    parser = base_parser(__doc__, "results", quick="about 4 minutes on 2 CPU cores from a fresh clone",
+    parser = base_parser(__doc__, "results", quick="about 4 minutes on an idle 2-core CPU from a fresh clone",
                          resumable=True, parts="OUT/<experiment>/parts/")
     parser.add_argument("--only", nargs="*", choices=sorted(EXPERIMENTS), help="run only these experiments")
     parser.add_argument("--jobs", type=bounded(int, 1), default=None,

@@ -52,8 +52,9 @@ def test_jacobian_matches_central_differences():
     h = 1e-6
     for q in Q_TEST:
         jac = np.asarray(arm.position_jacobian(q))
-        fd = np.stack([(np.asarray(arm.forward_kinematics(q + h * e)[0]) - np.asarray(arm.forward_kinematics(q - h * e)[0]))
-                       / (2 * h) for e in np.eye(4)], axis=1)
+        def fk(x):
+            return np.asarray(arm.forward_kinematics(x)[0])
+        fd = np.stack([(fk(q + h * e) - fk(q - h * e)) / (2 * h) for e in np.eye(4)], axis=1)
         np.testing.assert_allclose(jac, fd, rtol=1e-7, atol=1e-9)
         np.testing.assert_allclose(jac[:, 3], 0.0, atol=1e-14)  # the tool lies on the roll axis
 

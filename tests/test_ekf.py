@@ -205,7 +205,8 @@ def test_batch_equals_plain_calls(prior):
 def test_vmap_over_noise_parameters(seq, prior):
     stds = jnp.array([0.005, 0.02])
     f = jax.vmap(lambda std: ekf_mod._filter(EKFParams(camera_std=std, camera_gate=jnp.inf, jerk_psd=2.0, dt=DT),
-                                             jnp.nan_to_num(jnp.asarray(seq["camera"])), jnp.asarray(seq["camera_mask"]),
+                                             jnp.nan_to_num(jnp.asarray(seq["camera"])),
+                                             jnp.asarray(seq["camera_mask"]),
                                              jnp.asarray(seq["imu"]), jnp.asarray(seq["imu_mask"]),
                                              jnp.asarray(seq["rotation"]), prior).mean)
     out = f(stds)

@@ -41,7 +41,8 @@ def simulate(force_gain, feedforward_drag: bool):
         x = x + DT * v
         return (x, v), (x, contact)
 
-    _, (xs, contacts) = jax.lax.scan(step, (jnp.array([0.0, 0.0, START_Z]), jnp.zeros(3)), jnp.arange(STEPS, dtype=jnp.float64))
+    start = (jnp.array([0.0, 0.0, START_Z]), jnp.zeros(3))
+    _, (xs, contacts) = jax.lax.scan(step, start, jnp.arange(STEPS, dtype=jnp.float64))
     return xs, contacts
 
 

@@ -39,7 +39,8 @@ from vjax.validation import check_array
 
 def _positive(name, value, allow_zero=False):
     if not (isinstance(value, (int, float)) and np.isfinite(value) and (value >= 0 if allow_zero else value > 0)):
-        raise ValueError(f"{name}: expected a {'non-negative' if allow_zero else 'positive'} finite number, got {value!r}")
+        kind = "non-negative" if allow_zero else "positive"
+        raise ValueError(f"{name}: expected a {kind} finite number, got {value!r}")
 
 
 def _period(name, value):

@@ -13,8 +13,8 @@ tracked point (the end-effector) in the valve frame. Per filter step of ``dt`` [
 * predict: ``x <- F x``, ``P <- F P F^T + Q`` with the constant-acceleration transition
   ``F = [[I, dt I, dt^2/2 I], [0, I, dt I], [0, 0, I]]`` and the continuous white-jerk process noise of
   spectral density ``q`` [m^2/s^5] per axis, ``Q = q [[dt^5/20, dt^4/8, dt^3/6], [dt^4/8, dt^3/3, dt^2/2],
-  [dt^3/6, dt^2/2, dt]] (x) I`` (Bar-Shalom, Li & Kirubarajan 2001, ch. 6, the continuous Wiener-process-acceleration model; filterpy's
-  ``Q_continuous_white_noise(3, dt, q)`` per axis);
+  [dt^3/6, dt^2/2, dt]] (x) I`` (the continuous Wiener-process-acceleration model of Bar-Shalom, Li &
+  Kirubarajan 2001, ch. 6; filterpy's ``Q_continuous_white_noise(3, dt, q)`` per axis);
 * camera update (where ``camera_mask`` is set and the sample passes the gate): ``z = p + w``,
   ``w ~ N(0, camera_std^2 I)``;
 * AHRS/IMU update (where ``imu_mask`` is set): ``z = R^T a + w``, ``w ~ N(0, imu_std^2 I)``, with ``R``

@@ -31,7 +31,8 @@ def cells(text: str) -> list[dict]:
 
 
 def notebook(script: Path) -> str:
-    data = {"cells": cells(script.read_text()),
+    numbered = [dict(cell, id=f"{script.stem[:2]}-{i:02d}") for i, cell in enumerate(cells(script.read_text()))]
+    data = {"cells": numbered,
             "metadata": {"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
                          "language_info": {"name": "python"},
                          "jupytext": {"formats": "ipynb,py:percent"}},

@@ -84,3 +84,17 @@ def test_extending_snippets_run(tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize("name", ["equations.md", "extending.md"])
 def test_linked_from_the_readme(name):
     assert f"docs/{name}" in (ROOT / "README.md").read_text()
+
+
+def test_notebooks_match_their_scripts():
+    """notebooks/NN_*.ipynb are generated from the paired NN_*.py (outputs stripped): none is stale."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("notebook_sync", ROOT / "notebooks" / "sync.py")
+    sync = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sync)
+    scripts = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
+    assert len(scripts) >= 4
+    assert sync.main(["--check"]) == 0
+    for script in scripts:
+        assert '"outputs": []' in script.with_suffix(".ipynb").read_text()

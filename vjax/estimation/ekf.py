@@ -19,7 +19,10 @@ tracked point (the end-effector) in the valve frame. Per filter step of ``dt`` [
   ``w ~ N(0, camera_std^2 I)``;
 * AHRS/IMU update (where ``imu_mask`` is set): ``z = R^T a + w``, ``w ~ N(0, imu_std^2 I)``, with ``R``
   (3, 3) the orientation input (the AHRS frame -> valve frame rotation; identity when not given). The
-  acceleration is taken as gravity-compensated (the AHRS's linear acceleration output).
+  acceleration is taken as gravity-compensated (the AHRS's linear acceleration output). The AHRS sits
+  on the vehicle while the state is the tracked point's: the caller adds the arm's own (known,
+  commanded) acceleration to the AHRS reading, or tracks the vehicle's point. The valve frame is
+  taken as inertial: a moving (oscillating) panel enters only through the process noise.
 
 Each update is the EKF update with the measurement Jacobian ``H = dh/dx`` evaluated by ``jax.jacfwd``
 at the predicted mean, and the Joseph-form covariance ``P <- (I - K H) P (I - K H)^T + K R K^T`` (as

@@ -258,7 +258,8 @@ def test_reproduce_runs_experiments_in_parallel_processes(tmp_path, monkeypatch,
     for name in ("one", "two", "three"):
         assert f"table of {name}" in out
         assert int((tmp_path / "all" / name / "done").read_text()) != os.getpid()  # its own process
-    assert out.rstrip().splitlines()[-1].split()[-1] == "ok"  # the summary table's total row
+    total = [line.split() for line in out.splitlines() if line.strip().startswith("total (wall)")]
+    assert len(total) == 1 and total[0][-1] == "ok"  # the summary table's total row
 
 
 def test_ctrl_c_stops_the_parallel_experiments(tmp_path):

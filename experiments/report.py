@@ -135,6 +135,8 @@ def icra2013(s: dict, out: Path) -> Section:
     for cell, paper in P.TABLE2_ICRA2013.items():
         value = get(tuned, "table2", cell) if tuned else None
         verdict, why = within(value, paper, TOL["table2_abs"]) if tuned else (NOT_RUN, "fuzzy_tuning has no summary")
+        if verdict == "differs":
+            why += "; the tutor is a synthetic TSK (the paper's was a human), other budgets and sessions"
         sec.rows.append(Row(f"Table II {cell} (tutor tsk)", f"{paper:.4f}", fmt(number(value)), verdict, why))
     # the paper's qualitative reading of Table II
     refs = {m: number(get(tuned, "table2", f"Ref vs {m}")) for m in ("GD", "CEM", "CMA-ES", "Price")} if tuned else {}
@@ -152,6 +154,8 @@ def icra2013(s: dict, out: Path) -> Section:
         value = number(get(human, "table2", f"Ref vs {m}"))
         paper = P.TABLE2_ICRA2013[f"Ref vs {m}"]
         verdict, why = within(value, paper, TOL["table2_abs"]) if human else (NOT_RUN, "fuzzy_tuning_human has no summary")
+        if verdict == "differs":
+            why += "; a simulated human tutor (noise, delay) is not the paper's tutor"
         sec.rows.append(Row(f"Table II Ref vs {m} (simulated human tutor)", f"{paper:.4f}", fmt(value), verdict, why))
     for m, claim in P.CONVERGENCE_ICRA2013.items():
         its, evals = get(tuned, "optimisers", m, "iterations"), get(tuned, "optimisers", m, "evaluations")
@@ -415,6 +419,12 @@ def write_report(out_dir, *, setting: str | None = None, device: str | None = No
     if setting not in (None, "quick", "full"):
         raise ValueError(f"setting: expected 'quick', 'full' or None, got {setting!r}")
     sections = build_sections(out_dir)
+    linked = {rel for sec in sections for _, rel in sec.figures if rel}
+    others = sorted(p.relative_to(out_dir).as_posix() for p in out_dir.glob("*/**/*.png"))
+    others = [rel for rel in others if rel not in linked and not rel.split("/")[-2:-1] == ["parts"]]
+    if others:
+        sections.append(Section("Every other figure of the run", "the experiments' output folders",
+                                figures=[(rel, rel) for rel in others]))
     header = {"setting": setting or "not stated (see each section's budgets)",
               "device": device or device_description(),
               "results folder": str(out_dir),

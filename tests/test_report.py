@@ -38,6 +38,8 @@ def results(tmp_path):
            "original_controller": {"final_error_healthy_m": 0.05, "final_error_broken_m": 1.5},
            "policies": policies})
     (tmp_path / "fault_recovery" / "fig13_policies.png").write_bytes(PNG)
+    (tmp_path / "fault_recovery" / "extra").mkdir()
+    (tmp_path / "fault_recovery" / "extra" / "other.png").write_bytes(PNG)  # a figure no row names
     return tmp_path
 
 
@@ -91,7 +93,8 @@ def test_markdown_and_html_files(results):
     assert "fault_recovery/fig14_trajectories.png" not in links  # not produced: named, not linked
     assert "Fig. 14 trajectories: not produced" in text
     html = (results / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 2
+    assert html.count("data:image/png;base64,") == 3  # the two mapped figures and the extra one below
+    assert "[fault_recovery/extra/other.png](fault_recovery/extra/other.png)" in text  # every figure is linked
 
 
 def test_bad_arguments(tmp_path):

@@ -358,10 +358,11 @@ def to_markdown(sections, header: dict) -> str:
         lines += [f"## {sec.title}", "", f"Source: {sec.source}.", ""]
         if sec.setting:
             lines += [f"Setting: {sec.setting}.", ""]
-        lines += ["| item | paper | vjax | verdict | why |", "|---|---|---|---|---|"]
-        lines += [f"| {_cell(r.item)} | {_cell(r.paper)} | {_cell(r.vjax)} | **{r.verdict}** | {_cell(r.why)} |"
-                  for r in sec.rows]
-        lines += [""]
+        if sec.rows:
+            lines += ["| item | paper | vjax | verdict | why |", "|---|---|---|---|---|"]
+            lines += [f"| {_cell(r.item)} | {_cell(r.paper)} | {_cell(r.vjax)} | **{r.verdict}** | {_cell(r.why)} |"
+                      for r in sec.rows]
+            lines += [""]
         if sec.figures:
             lines += ["Figures:", ""]
             lines += [f"* [{label}]({rel})" if rel else f"* {label}: not produced" for label, rel in sec.figures]
@@ -381,10 +382,12 @@ def to_html(sections, header: dict, out_dir: Path) -> str:
         parts.append(f"<h2>{e(sec.title)}</h2><p>Source: {e(sec.source)}.</p>")
         if sec.setting:
             parts.append(f"<p>Setting: {e(sec.setting)}.</p>")
-        parts.append("<table><tr><th>item</th><th>paper</th><th>vjax</th><th>verdict</th><th>why</th></tr>")
-        parts += [f"<tr><td>{e(r.item)}</td><td>{e(r.paper)}</td><td>{e(r.vjax)}</td>"
-                  f"<td class='{e(r.verdict.split()[0])}'>{e(r.verdict)}</td><td>{e(r.why)}</td></tr>" for r in sec.rows]
-        parts.append("</table>")
+        if sec.rows:
+            parts.append("<table><tr><th>item</th><th>paper</th><th>vjax</th><th>verdict</th><th>why</th></tr>")
+            parts += [f"<tr><td>{e(r.item)}</td><td>{e(r.paper)}</td><td>{e(r.vjax)}</td>"
+                      f"<td class='{e(r.verdict.split()[0])}'>{e(r.verdict)}</td><td>{e(r.why)}</td></tr>"
+                      for r in sec.rows]
+            parts.append("</table>")
         for label, rel in sec.figures:
             if rel is None:
                 parts.append(f"<p>{e(label)}: not produced</p>")

@@ -95,6 +95,20 @@ def test_same_key_same_world_whatever_the_policy_and_vmap(model):
     np.testing.assert_allclose(runs.inputs[1], rfdm.inputs, rtol=1e-12)  # RFDM-2's inputs do not depend on the arm
     np.testing.assert_allclose(runs.end_effector_m[0], none.end_effector_m, rtol=1e-12)  # vmapped = one by one
     assert not np.allclose(runs.end_effector_m[1], rfdm.end_effector_m)
+    metrics = cl.batch_metrics(keys, model, None, config)
+    one = cl.loop_metrics(none, config)
+    for field in ("collision_time_s", "min_moving_clearance_m", "time_to_reach_s"):
+        np.testing.assert_allclose(getattr(metrics, field)[0], getattr(one, field), rtol=1e-12)
+
+
+def test_switch_policy_runs_the_member_it_names(model):
+    world = cl.scripted_world(CALM, [(4.0, 6.0, 0.12, 1.0, 1)], START)
+    members = (cl.ConstantPolicy(1.0), cl.RFDMPolicy(rfdm2_untuned(), RFDM2_RULES), cl.ConstantPolicy(0.5))
+    for i, member in enumerate(members):
+        switched = cl.run_in_world(world, model, cl.SwitchPolicy(members, jnp.asarray(i)), CALM)
+        alone = cl.run_in_world(world, model, member, CALM)
+        np.testing.assert_allclose(switched.end_effector_m, alone.end_effector_m, rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(switched.policy_decision, alone.policy_decision)
 
 
 def test_collision_and_reach_follow_their_definitions(model):
@@ -165,7 +179,7 @@ def test_arguments_are_checked(model):
         cl.WorldConfig(num_inputs=4)
     with pytest.raises(ValueError, match="moving_speed_mps"):
         cl.WorldConfig(moving_speed_mps=0.0)
-    with pytest.raises(ValueError, match="periods"):
+    with pytest.raises(ValueError, match="world.time_s"):
         cl.run_in_world(calm_world(dataclasses.replace(CALM, duration_s=8.0)), model, None, CALM)
     with pytest.raises(ValueError, match="episodes"):
         cl.scripted_world(CALM, [(1.0, -2.0, 0.1, 1.0, 0)])

@@ -118,5 +118,13 @@ def test_config_validation_names_the_argument():
         perception.PerceptionConfig(min_samples=1)
     with pytest.raises(ValueError, match="valve_position_m"):
         perception.init_perception(CONFIG, jnp.zeros(2))
+    with pytest.raises(ValueError, match="received"):
+        perception.movement_estimate(np.zeros((10, 3)), np.ones(9, bool), CONFIG)
+    with pytest.raises(ValueError, match="valve_position_m"):
+        perception.movement_estimate(np.zeros((10, 2)), np.ones(10, bool), CONFIG)
+    with pytest.raises(ValueError, match="latency_s"):
+        perception.sensor_age(np.arange(5.0), np.ones(5, bool), np.full(4, 0.1), CONFIG)
+    with pytest.raises(ValueError, match="time_s"):
+        perception.sensor_age(np.array([0.0, np.nan]), np.ones(2, bool), 0.0, CONFIG)
     with pytest.raises(ValueError, match="num_inputs"):
         perception.rfdm_inputs(perception.Percept(*(jnp.zeros(()),) * 5), 4)

@@ -66,11 +66,12 @@ from flax import struct
 
 from vjax import perception
 from vjax.dmp.model import DMPConfig, DMPModel
-from vjax.dmp.rollout import RolloutConfig, RolloutState, Trajectory, implicit_time, initial_state
+from vjax.dmp.rollout import RolloutConfig, RolloutState, Trajectory, implicit_time, initial_state, validate_model
 from vjax.dmp.rollout import step as dmp_step
 from vjax.fuzzy import rfdm as rfdm_lib
 from vjax.fuzzy.tsk import RuleBase, TSKParams, tsk_output
 from vjax.numerics import matmul
+from vjax.validation import check_shape
 
 APPROACH, HOLD, RETRACT = 0, 1, 2
 MODE_NAMES = ("approach", "hold", "retract")
@@ -630,9 +631,22 @@ def _check_config(config):
         raise TypeError(f"config must be a WorldConfig (or a subclass), got {type(config).__name__}")
 
 
+def _check_world(world, config: WorldConfig, batched: bool):
+    if not isinstance(world, World):
+        raise TypeError(f"world must be a vjax.closed_loop.World, got {type(world).__name__}")
+    lead = (None,) if batched else ()
+    n = config.num_steps
+    check_shape("world.time_s", world.time_s, (*lead, n), what=f"the config's {n} periods")
+    for name, tail in (("valve_position_m", (n, 3)), ("valve_velocity_mps", (n, 3)), ("amplitude_m", (n,)),
+                       ("received", (n,)), ("latency_s", (n,)), ("measured_valve_m", (n, 3)),
+                       ("event_force_n", (n,)), ("start_position_m", (3,))):
+        check_shape(f"world.{name}", getattr(world, name), (*lead, *tail))
+
+
 def _check_model(model):
     if not isinstance(model, DMPModel):
         raise TypeError(f"model must be a vjax.dmp.DMPModel, got {type(model).__name__}")
+    validate_model(model)
     if model.attractors.shape[-1] != 3:
         raise ValueError(f"the closed loop needs a 3-D end-effector skill, the model has {model.attractors.shape[-1]} "
                          "dimensions")
@@ -661,8 +675,7 @@ def run_in_world(world: World, model: DMPModel, policy, config: WorldConfig, key
     """:func:`closed_loop` in a given :class:`World` (e.g. :func:`scripted_world`); ``key`` for the policy."""
     _check_config(config)
     _check_model(model)
-    if world.time_s.shape != (config.num_steps,):
-        raise ValueError(f"the world has {world.time_s.shape} periods, the config {config.num_steps}")
+    _check_world(world, config, batched=False)
     key = jax.random.key(0) if key is None else key
     return _closed_loop_in_world_jit(world, model, as_policy(policy, config.num_inputs), config, key)
 
@@ -714,9 +727,7 @@ def run_in_worlds(worlds: World, model: DMPModel, policy, config: WorldConfig, k
     :func:`stack_worlds`) in one jitted, vmapped call, with one policy key per world (``keys (B,)``)."""
     _check_config(config)
     _check_model(model)
-    if worlds.time_s.ndim != 2 or worlds.time_s.shape[1] != config.num_steps:
-        raise ValueError(f"worlds must be a batch (B, {config.num_steps}) of the config's periods, got time_s of "
-                         f"shape {worlds.time_s.shape}")
+    _check_world(worlds, config, batched=True)
     batch = worlds.time_s.shape[0]
     keys = jax.random.split(jax.random.key(0), batch) if keys is None else keys
     if jnp.shape(keys) != (batch,):

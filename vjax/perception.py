@@ -48,6 +48,7 @@ import numpy as np
 from flax import struct
 
 from vjax.fuzzy.rfdm import FORCE_MAX_N, FORCE_TORQUE_BETA
+from vjax.validation import check_array, check_instance, check_shape
 
 RFDM_INPUT_NAMES = {2: ("relative_movement", "sensor_delay"), 3: ("distance", "relative_movement", "force_level")}
 
@@ -228,9 +229,13 @@ def perceive_sequence(measurements: Measurement, config: PerceptionConfig, state
     Without ``state`` the filter starts (:func:`init_perception`) knowing the valve position of the
     first measurement, stamped ``time_s[0] - latency_s[0]``. Returns ``(final_state, percepts (T,))``.
     """
+    check_instance("config", config, PerceptionConfig)
+    check_instance("measurements", measurements, Measurement)
+    n = check_shape("measurements.time_s", measurements.time_s, (None,), what="one time per sensor period")[0]
+    for name, shape in (("received", (n,)), ("latency_s", (n,)), ("valve_position_m", (n, 3)),
+                        ("end_effector_position_m", (n, 3)), ("force_n", (n, 3)), ("torque_nm", (n, 3))):
+        check_array(f"measurements.{name}", getattr(measurements, name), shape)
     first_valve = jnp.asarray(measurements.valve_position_m)
-    if first_valve.ndim != 2 or first_valve.shape[-1] != 3:
-        raise ValueError(f"measurements.valve_position_m must have shape (T, 3), got {first_valve.shape}")
     if state is None:
         stamp = jnp.asarray(measurements.time_s[0], first_valve.dtype) - jnp.asarray(measurements.latency_s[0],
                                                                                    first_valve.dtype)
@@ -239,8 +244,13 @@ def perceive_sequence(measurements: Measurement, config: PerceptionConfig, state
 
 
 def _sequence(time_s, received, latency_s, valve_position_m, end_effector_position_m=None):
+    n = check_array("time_s", time_s, (None,), what="one time per sensor period [s]")[0]
+    check_shape("received", received, (n,), what="one flag per period")
+    if jnp.ndim(latency_s):
+        check_array("latency_s", latency_s, (n,), what="one latency per period [s]")
+    if valve_position_m is not None:
+        check_array("valve_position_m", valve_position_m, (n, 3), what="one measured valve position per period [m]")
     time_s = jnp.asarray(time_s)
-    n = time_s.shape[0]
     zeros3 = jnp.zeros((n, 3), time_s.dtype)
     return Measurement(
         time_s=time_s, received=jnp.asarray(received, bool), latency_s=jnp.broadcast_to(jnp.asarray(latency_s, time_s.dtype), (n,)),
@@ -260,6 +270,7 @@ def sensor_age(time_s, received, latency_s, config: PerceptionConfig = Perceptio
 def movement_estimate(valve_position_m, received, config: PerceptionConfig = PerceptionConfig()):
     """The normalised relative-movement input ``(T,)`` of measured valve positions ``(T, 3)`` [m]
     (meaningful where ``received (T,)``), one per sensor period of ``config.dt_s``."""
+    check_array("valve_position_m", valve_position_m, (None, 3), what="one measured valve position per period [m]")
     valve = jnp.asarray(valve_position_m)
     time_s = jnp.arange(valve.shape[0], dtype=valve.dtype) * config.dt_s
     _, percepts = perceive_sequence(_sequence(time_s, received, 0.0, valve), config)

@@ -35,6 +35,9 @@ from jax.experimental.pallas import triton as pallas_triton
 from vjax.auv.fused import _block_size, default_interpret, elementwise_rollout
 
 
+STORE_ALL_BYTES = 1 << 28  # 256 MiB: below this the forward stores every state (k = 1)
+
+
 def default_checkpoint_every(num_steps: int) -> int:
     """ceil(sqrt(T)): about sqrt(T) checkpoints and a segment buffer of about sqrt(T) states."""
     return max(1, math.isqrt(num_steps - 1) + 1) if num_steps > 1 else 1
@@ -66,22 +69,34 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
       advance: ``advance(k, carry, inputs) -> carry``, ``k`` an int32 scalar (the step).
       finish: ``finish(carry, inputs) -> list`` of ``num_outputs`` lanes.
       num_steps: T >= 1.
-      checkpoint_every: k, the segment length (default :func:`default_checkpoint_every`); k = 1 stores
-        every state (no recomputation), k = T only the initial one.
+      checkpoint_every: k, the segment length; k = 1 stores every state (no recomputation), k = T only
+        the initial one. Default: 1 while the stored states take at most :data:`STORE_ALL_BYTES`
+        (50 policies over 600 steps: 4 MiB), else :func:`default_checkpoint_every` (about sqrt(T)). On an
+        H100 (50 policies, 600 steps, state policy, float32) k = 1 gave 5.4 ms per gradient (3.2 x the
+        forward), k = 25 6.7 ms (3.9 x).
       block_size, interpret: as :func:`vjax.auv.fused.elementwise_rollout`.
     """
     num_steps = int(num_steps)
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
-    every = default_checkpoint_every(num_steps) if checkpoint_every is None else int(checkpoint_every)
-    if every < 1:
+    if checkpoint_every is not None and int(checkpoint_every) < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
-    every = min(every, num_steps)
-    segments = -(-num_steps // every)
-    ragged = segments * every != num_steps
     interpret = default_interpret() if interpret is None else interpret
 
-    def masked_step(k, carry, inputs):
+    def plan(padded: int, count: int, itemsize: int) -> tuple[int, int, bool]:
+        """(k, segments, ragged): by default every state is stored (k = 1: no recomputation, the
+        fastest backward) while that buffer stays under STORE_ALL_BYTES, else k = ceil(sqrt(T))."""
+        if checkpoint_every is not None:
+            every = int(checkpoint_every)
+        elif _pow2((num_steps + 1) * count) * padded * itemsize <= STORE_ALL_BYTES:
+            every = 1
+        else:
+            every = default_checkpoint_every(num_steps)
+        every = min(every, num_steps)
+        segments = -(-num_steps // every)
+        return every, segments, segments * every != num_steps
+
+    def masked_step(k, carry, inputs, ragged):
         new = advance(k, carry, inputs)
         if not ragged:
             return new
@@ -111,6 +126,7 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
     def forward_with_checkpoints(inputs):
         inputs, size, block, padded, tree, leaves = layout(inputs)
         count, dtype = len(leaves), inputs[0].dtype
+        every, segments, ragged = plan(padded, count, dtype.itemsize)
         rows = _pow2((segments + 1) * count)
 
         def kernel(*refs):
@@ -121,7 +137,8 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
             def segment(s, carry):
                 for c, leaf in enumerate(jax.tree.leaves(carry)):
                     store(ck_ref, s * count + c, leaf)
-                return jax.lax.fori_loop(0, every, lambda j, x: masked_step(s * every + j, x, values), carry)
+                return jax.lax.fori_loop(0, every, lambda j, x: masked_step(s * every + j, x, values, ragged),
+                                         carry)
 
             carry = jax.lax.fori_loop(0, segments, segment, carry)
             for c, leaf in enumerate(jax.tree.leaves(carry)):
@@ -148,6 +165,7 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
     def backward(inputs, checkpoints, cotangents):
         inputs, size, block, padded, tree, leaves = layout(inputs)
         count, dtype, n_in = len(leaves), inputs[0].dtype, len(inputs)
+        every, segments, ragged = plan(padded, count, dtype.itemsize)
         seg_rows = _pow2(every * count)
         cotangents = [jnp.pad(jnp.asarray(g, dtype), (0, padded - size)) for g in cotangents]
         floats = [i for i, leaf in enumerate(leaves) if jnp.issubdtype(leaf.dtype, jnp.floating)]
@@ -192,10 +210,13 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
                 def recompute(j, carry_leaves):
                     for c, leaf in enumerate(carry_leaves):
                         store(seg_ref, j * count + c, leaf)
-                    new = masked_step(s * every + j, jax.tree.unflatten(tree, carry_leaves), values)
+                    new = masked_step(s * every + j, jax.tree.unflatten(tree, carry_leaves), values, ragged)
                     return jax.tree.leaves(new)
 
-                jax.lax.fori_loop(0, every, recompute, start)
+                # states 0 .. k-1 of the segment (the step out of its last state is not needed)
+                last = jax.lax.fori_loop(0, every - 1, recompute, start)
+                for c, leaf in enumerate(last):
+                    store(seg_ref, (every - 1) * count + c, leaf)
 
                 def pull_back(jj, state):
                     g_carry, g_inputs = state
@@ -204,7 +225,7 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
                     before = read_carry(seg_ref, j * count)
 
                     def step_floats(float_leaves, xs):
-                        new = masked_step(k, jax.tree.unflatten(tree, merge(float_leaves, before)), xs)
+                        new = masked_step(k, jax.tree.unflatten(tree, merge(float_leaves, before)), xs, ragged)
                         return split(jax.tree.leaves(new))
 
                     _, pull = jax.vjp(step_floats, split(before), values)

@@ -31,6 +31,9 @@ BROKEN = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])
 CONTROLLED = (0, 4)
 
 
+TABLES = ("episodes", "price", "gradient")
+
+
 def engines() -> tuple[str, ...]:
     return ("matrix", "fleet", "fused") if jax.default_backend() == "gpu" else ("matrix", "fleet")
 
@@ -45,72 +48,78 @@ def main(argv=None) -> dict:
                         help="lax.fori_loop unroll factors of the fleet episode timed for the BPTT gradient")
     parser.add_argument("--price-iterations", type=int, nargs=2, default=None, metavar=("FEW", "MANY"),
                         help="the two Modified Price run lengths whose difference gives ms/iteration")
+    parser.add_argument("--tables", nargs="+", choices=TABLES, default=TABLES,
+                        help="which tables to measure (a time-limited GPU call can pick the one it needs)")
     args = parser.parse_args(argv)
     sizes = args.sizes or ([1, 64, 1024] if args.quick else [1, 64, 1024, 16_384, 131_072])
     params, task = cola2_params(), recovery.RecoveryTask()
     policy = FourierPolicy(kind="state", num_outputs=2)
     episode_rows, baseline, reference, failures = [], {}, {}, {}
-    for size in sizes:
-        thetas = 0.3 * jax.random.normal(jax.random.key(size), (size, policy.num_parameters))
-        for engine in engines():
-            if engine in failures:
-                continue
-            objective = jax.jit(recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine))
-            try:
-                costs = objective(thetas)
-            except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel
-                report_failure(failures, engine, error)
-                continue
-            reference.setdefault(size, costs)
-            difference = float(jnp.max(jnp.abs(costs - reference[size]) / jnp.abs(reference[size])))
-            seconds = time_call(objective, thetas, repeats=2, min_seconds=0.1)
-            baseline.setdefault(size, seconds)
-            add_row(episode_rows, [engine, size, task.num_steps, seconds, size / seconds, size * task.num_steps / seconds,
-                         baseline[size] / seconds, difference])
-    text = append_report("fault_recovery: eq. 8 episodes (600 steps, state policy, right surge broken)"
-                         + (" [quick]" if args.quick else ""),
-                         ["engine", "policies", "steps", "s", "episodes/s", "vehicle-steps/s", "vs matrix", "cost rel. diff"],
-                         episode_rows,
-                         "matrix: vmap of the matrix-form episode (reference); fleet: component form in XLA; "
-                         "fused: the whole episode in one Pallas kernel (GPU only). cost rel. diff: the largest "
-                         "relative difference of the float32 costs from the matrix engine's (same policies)."
-                         + "".join(f" {f}" for f in failures.values()), write=not args.no_report)
-    print(text)
+    if "episodes" in args.tables:
+        for size in sizes:
+            thetas = 0.3 * jax.random.normal(jax.random.key(size), (size, policy.num_parameters))
+            for engine in engines():
+                if engine in failures:
+                    continue
+                objective = jax.jit(recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine))
+                try:
+                    costs = objective(thetas)
+                except Exception as error:  # a toolchain whose Pallas lowering rejects the kernel
+                    report_failure(failures, engine, error)
+                    continue
+                reference.setdefault(size, costs)
+                difference = float(jnp.max(jnp.abs(costs - reference[size]) / jnp.abs(reference[size])))
+                seconds = time_call(objective, thetas, repeats=2, min_seconds=0.1)
+                baseline.setdefault(size, seconds)
+                add_row(episode_rows, [engine, size, task.num_steps, seconds, size / seconds, size * task.num_steps / seconds,
+                             baseline[size] / seconds, difference])
+        text = append_report("fault_recovery: eq. 8 episodes (600 steps, state policy, right surge broken)"
+                             + (" [quick]" if args.quick else ""),
+                             ["engine", "policies", "steps", "s", "episodes/s", "vehicle-steps/s", "vs matrix", "cost rel. diff"],
+                             episode_rows,
+                             "matrix: vmap of the matrix-form episode (reference); fleet: component form in XLA; "
+                             "fused: the whole episode in one Pallas kernel (GPU only). cost rel. diff: the largest "
+                             "relative difference of the float32 costs from the matrix engine's (same policies)."
+                             + "".join(f" {f}" for f in failures.values()), write=not args.no_report)
+        print(text)
 
     repeats, counts = 50, args.price_iterations or ((10, 50) if args.quick else (50, 300))
     if not 0 < counts[0] < counts[1]:
         parser.error(f"--price-iterations must be 0 < FEW < MANY, got {counts}")
-    price_rows, baseline = [], None
-    bounds = (-jnp.ones(policy.num_parameters), jnp.ones(policy.num_parameters))
-    optimiser = ModifiedPrice(population_size=40)  # small: the initial population is not what is timed
-    keys = jax.random.split(jax.random.key(0), repeats)
-    starts = jnp.zeros((repeats, policy.num_parameters))
-    for engine in engines():
-        if engine in failures:
-            continue
-        objective = recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine)
-        seconds, first = [], 0.0
-        for iterations in counts:
-            run = jax.jit(jax.vmap(lambda k, x, o=objective, n=iterations: optimiser.run(k, o, x, n, bounds).best_value))
-            start = time.perf_counter()
-            jax.block_until_ready(run(keys, starts))
-            first = max(first, time.perf_counter() - start)
-            seconds.append(time_call(run, keys, starts, repeats=2, min_seconds=0.0))
-        per_iteration = (seconds[1] - seconds[0]) / (counts[1] - counts[0])
-        baseline = baseline or per_iteration
-        add_row(price_rows, [engine, repeats, counts[1], first, seconds[1], 1e3 * per_iteration,
-                             baseline / per_iteration])
-    text = append_report("fault_recovery: Modified Price, 50 repeats in one vmapped call (state policy)"
-                         + (" [quick]" if args.quick else ""),
-                         ["engine", "repeats", "iterations", "first call s", "s", "ms/iteration", "vs matrix"], price_rows,
-                         f"first call: the longest first call (compilation included); ms/iteration = the difference of "
-                         f"{counts[1]} and {counts[0]} iterations (so the 40-point initial population drops out). An "
-                         "iteration is one trial episode per repeat (plus a quadratic point after a new best): its "
-                         "time is the sequential latency of an episode.",
-                         write=not args.no_report)
-    print(text)
-    return {"episodes": episode_rows, "price": price_rows,
-            "gradient": gradient_table(params, task, policy, repeats, args.unrolls, args.no_report)}
+    price_rows = []
+    if "price" in args.tables:
+        price_rows, baseline = [], None
+        bounds = (-jnp.ones(policy.num_parameters), jnp.ones(policy.num_parameters))
+        optimiser = ModifiedPrice(population_size=40)  # small: the initial population is not what is timed
+        keys = jax.random.split(jax.random.key(0), repeats)
+        starts = jnp.zeros((repeats, policy.num_parameters))
+        for engine in engines():
+            if engine in failures:
+                continue
+            objective = recovery.recovery_objective(params, BROKEN, policy, CONTROLLED, task, engine=engine)
+            seconds, first = [], 0.0
+            for iterations in counts:
+                run = jax.jit(jax.vmap(lambda k, x, o=objective, n=iterations: optimiser.run(k, o, x, n, bounds).best_value))
+                start = time.perf_counter()
+                jax.block_until_ready(run(keys, starts))
+                first = max(first, time.perf_counter() - start)
+                seconds.append(time_call(run, keys, starts, repeats=2, min_seconds=0.0))
+            per_iteration = (seconds[1] - seconds[0]) / (counts[1] - counts[0])
+            baseline = baseline or per_iteration
+            add_row(price_rows, [engine, repeats, counts[1], first, seconds[1], 1e3 * per_iteration,
+                                 baseline / per_iteration])
+        text = append_report("fault_recovery: Modified Price, 50 repeats in one vmapped call (state policy)"
+                             + (" [quick]" if args.quick else ""),
+                             ["engine", "repeats", "iterations", "first call s", "s", "ms/iteration", "vs matrix"], price_rows,
+                             f"first call: the longest first call (compilation included); ms/iteration = the difference of "
+                             f"{counts[1]} and {counts[0]} iterations (so the 40-point initial population drops out). An "
+                             "iteration is one trial episode per repeat (plus a quadratic point after a new best): its "
+                             "time is the sequential latency of an episode.",
+                             write=not args.no_report)
+        print(text)
+    gradient_rows = (gradient_table(params, task, policy, repeats, args.unrolls, args.no_report)
+                     if "gradient" in args.tables else [])
+    return {"episodes": episode_rows, "price": price_rows, "gradient": gradient_rows}
 
 
 def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool) -> list:
@@ -161,7 +170,8 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool)
                          rows, "ms/gradient: one value_and_grad of the summed cost of all policies (GD-BPTT's "
                          "iteration, its repeats vmapped); ms/forward: the costs alone on the same engine; "
                          "grad/fused forward: the gradient's time over the fused kernel's forward (GPU only, else "
-                         "nan); fused adjoint: the forward kernel with checkpoints every ~sqrt(600) steps and the "
+                         "nan); fused adjoint: the forward kernel storing the lane state at every step while that "
+                         "buffer stays under 256 MiB (else every ~sqrt(T) steps) and the "
                          "reverse kernel (vjax.auv.fused_adjoint); grad rel. diff: the largest difference from the "
                          "matrix engine's gradient relative to its largest entry."
                          + "".join(f" {f}" for f in failures.values()), write=not no_report)

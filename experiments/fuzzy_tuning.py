@@ -135,6 +135,7 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
     inputs, commands = apprenticeship.align_for_reaction(session.inputs, session.command, shift)
     floors = apprenticeship.tutor_floors(session.command, session.command_noise_free, session.intent, shift)
     floors["reaction_delay_s"] = shift * config.dt_s
+    floors.update(floor_attribution(session, shift, config))
     objective = apprenticeship.tuning_objective(rules, inputs, commands)
     bounds = apprenticeship.parameter_bounds(rules)
     grid = apprenticeship.comparison_grid(rules)
@@ -169,6 +170,24 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
     return dict(rules=rules, untuned=untuned, reference=reference, session=session, grid=grid, runs=runs,
                 objective_untuned=float(objective(to_vector(untuned)[None])[0]), model=model, config=config,
                 shift=shift, inputs=inputs, commands=commands, floors=floors)
+
+
+JUMP = 0.2  # an input step larger than this between two periods (a sensor-age reset, a force pulse...)
+AFTER_JUMP_S = 1.0
+
+
+def floor_attribution(session, shift: int, config) -> dict:
+    """How much of the tutor's floor comes from the ``AFTER_JUMP_S`` after a jump of a perceived input
+    (the sensor age resets when a sample arrives after a drop-out; a force pulse): the floor over the
+    other periods and the share of periods that are near a jump."""
+    inputs = np.asarray(session.inputs, dtype=float)
+    jump = np.concatenate([[False], np.max(np.abs(np.diff(inputs, axis=0)), axis=1) > JUMP])
+    window = int(round(AFTER_JUMP_S / config.dt_s)) + shift
+    near = np.convolve(jump.astype(float), np.ones(window + 1), mode="full")[: jump.shape[0]] > 0
+    if near.all():
+        return {"periods_near_input_jumps": 1.0, "total_away_from_input_jumps": None}
+    away = apprenticeship.tutor_floors(session.command, session.command_noise_free, session.intent, shift, ~near)
+    return {"periods_near_input_jumps": float(near.mean()), "total_away_from_input_jumps": away["total"]}
 
 
 def median_run(rmses) -> int:
@@ -282,10 +301,20 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
              f"{floors['motor_noise']:.4f}, delay + smoothing {floors['dynamics']:.4f}, total "
              f"{floors['total']:.4f} (the tutor's own policy as an RFDM; {floors['total_unaligned']:.4f} without "
              f"the {floors['reaction_delay_s']:.2f} s alignment)"]
+    if floors.get("total_away_from_input_jumps") is not None and floors["total"] > 0:
+        lines.append(f"  of which: {100 * floors['periods_near_input_jumps']:.0f} % of the periods lie within "
+                     f"{AFTER_JUMP_S:g} s (+ the delay) after an input jump > {JUMP} (sensor-age resets, force pulses); "
+                     f"away from them the floor is {floors['total_away_from_input_jumps']:.4f}")
     if tutor_kind == "human":
+        verdict = ("not reached: the tutor's own policy as an RFDM already scores above the goal; what remains is "
+                   "its delay and smoothing after input jumps and its motor noise, which no static map of the "
+                   "current inputs removes" if floors["total"] > PAPER_GOAL else
+                   ("reached" if max(summary["optimisers"][m]["rmse_vs_commands"] for m in ("GD", "CMA-ES")) <= PAPER_GOAL
+                    else "not reached, though the floor is below the goal"))
         lines.append(f"goal (issue 16): GD and CMA-ES <= {PAPER_GOAL:.4f} vs the commands (2 x the paper's GD "
                      f"{PAPER_TABLE2[('Ref', 'GD')]}); here GD {summary['optimisers']['GD']['rmse_vs_commands']:.4f}, "
-                     f"CMA-ES {summary['optimisers']['CMA-ES']['rmse_vs_commands']:.4f}, floor {floors['total']:.4f}")
+                     f"CMA-ES {summary['optimisers']['CMA-ES']['rmse_vs_commands']:.4f}, floor {floors['total']:.4f}: "
+                     f"{verdict}")
     if paper:
         pair_rows = [[f"{a} vs {b}", table[(a, b)], PAPER_TABLE2[(a, b)]] for (a, b) in PAPER_TABLE2]
         lines += ["", f"Table II (RMSE between solutions, median runs): vjax vs the paper (ICRA 2013 Table II). "
@@ -493,8 +522,8 @@ def plot_figures(out: Path, outcome, tutor_kind: str) -> None:
     plt.close(fig)
 
     # Fig. 7: surfaces on top, tuned membership functions below
-    systems = ([("Ref (hidden TSK)", outcome["reference"])] if tutor_kind == "tsk" else []) + [
-        (n, best_params(runs[n], rules)) for n in names]
+    ref = ("Ref (hidden TSK)", outcome["reference"]) if tutor_kind == "tsk" else ("human tutor's own policy", None)
+    systems = [ref] + [(n, median_params(runs[n], rules)) for n in names]  # Table II's median runs
     k = 41
     axis = np.linspace(0, 1, k)
     uu, vv = np.meshgrid(axis, axis, indexing="ij")
@@ -508,7 +537,8 @@ def plot_figures(out: Path, outcome, tutor_kind: str) -> None:
     xs = np.linspace(0, 1, 201)
     for i, (label, params) in enumerate(systems):
         ax = fig.add_subplot(2, len(systems), i + 1, projection="3d")
-        z = np.asarray(tsk_output(params, rules, jnp.asarray(points))).reshape(k, k)
+        z = np.asarray(tsk_output(params, rules, jnp.asarray(points)) if params is not None
+                       else tutor.human_intent(jnp.asarray(points))).reshape(k, k)
         ax.plot_surface(uu, vv, z, cmap="viridis", linewidth=0)
         ax.set_title(label, fontsize=9)
         ax.set_xlabel(labels[0], fontsize=7)
@@ -516,6 +546,9 @@ def plot_figures(out: Path, outcome, tutor_kind: str) -> None:
         ax.set_zlim(-1, 1)
         ax.set_zlabel("decision", fontsize=7)
         ax2 = fig.add_subplot(2, len(systems), len(systems) + i + 1)
+        if params is None:  # the human's policy is no fuzzy system: no membership functions
+            ax2.set_axis_off()
+            continue
         for j in range(rules.num_inputs):
             x = np.zeros((xs.size, rules.num_inputs))
             x[:, j] = xs

@@ -95,6 +95,8 @@ def test_same_key_same_world_whatever_the_policy_and_vmap(model):
     np.testing.assert_allclose(runs.inputs[1], rfdm.inputs, rtol=1e-12)  # RFDM-2's inputs do not depend on the arm
     np.testing.assert_allclose(runs.end_effector_m[0], none.end_effector_m, rtol=1e-12)  # vmapped = one by one
     assert not np.allclose(runs.end_effector_m[1], rfdm.end_effector_m)
+    vmapped = jax.vmap(lambda k: cl.closed_loop(k, model, None, config))(keys)  # vmappable over keys
+    np.testing.assert_allclose(vmapped.end_effector_m, runs.end_effector_m, rtol=1e-12)
     metrics = cl.batch_metrics(keys, model, None, config)
     one = cl.loop_metrics(none, config)
     for field in ("collision_time_s", "min_moving_clearance_m", "time_to_reach_s"):

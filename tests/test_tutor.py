@@ -144,6 +144,10 @@ def test_tutor_floors_and_alignment_on_known_signals():
     assert floors["dynamics"] == pytest.approx(0.0, abs=1e-12)
     assert floors["total"] == pytest.approx(np.sqrt(np.mean(noise[3:] ** 2)))
     assert floors["total_unaligned"] > 5 * floors["total"]
+    keep = np.arange(400) % 2 == 0
+    masked = apprenticeship.tutor_floors(noise_free + noise, noise_free, intent, 3, keep)
+    assert masked["motor_noise"] == pytest.approx(np.sqrt(np.mean(noise[keep] ** 2)))
+    assert masked["total"] == pytest.approx(np.sqrt(np.mean(noise[3:][keep[3:]] ** 2)))
     x, y = apprenticeship.align_for_reaction(np.stack([intent, intent], -1), noise_free, 3)
     np.testing.assert_allclose(np.asarray(y), noise_free[3:], rtol=1e-6, atol=1e-7)  # float32 by default
     np.testing.assert_allclose(np.asarray(x[:, 0]), intent[:-3], rtol=1e-6, atol=1e-7)

@@ -128,25 +128,35 @@ def _rmse(a, b) -> float:
     return float(np.sqrt(np.mean(np.square(np.asarray(a, dtype=float) - np.asarray(b, dtype=float)))))
 
 
-def tutor_floors(command, command_noise_free, intent, shift: int) -> dict:
+def tutor_floors(command, command_noise_free, intent, shift: int, mask=None) -> dict:
     """What a tutor's commands ``(T,)`` contain beyond a static function of the current inputs.
 
     Args:
       command: the recorded slider; command_noise_free: the same without motor noise; intent: the tutor's
         policy on the current inputs (before delay and smoothing); shift: the alignment of
-        :func:`align_for_reaction`.
+        :func:`align_for_reaction`; mask: optional ``(T,)`` bool, the commands to count (all when None).
     Returns:
       ``motor_noise``: RMSE(command, noise-free command); ``dynamics``: RMSE between the noise-free
       command and the intent of the inputs it is paired with (delay and smoothing); ``total``: RMSE between
-      the commands and that intent, the error of an RFDM that reproduced the tutor's policy exactly;
-      ``total_unaligned``: the same without the alignment.
+      the commands and that intent, the error of an RFDM that reproduced the tutor's policy exactly (not a
+      strict lower bound: a fitted map may trade some of the lag error); ``total_unaligned``: the same
+      without the alignment; ``shift_periods``.
     """
-    n = np.asarray(command).shape[0] - int(shift)
-    later = slice(int(shift), None)
+    command, noise_free, intent = (np.asarray(a, dtype=float) for a in (command, command_noise_free, intent))
+    t, shift = command.shape[0], int(shift)
+    if noise_free.shape != (t,) or intent.shape != (t,):
+        raise ValueError(f"command, command_noise_free and intent must all have shape ({t},), got "
+                         f"{noise_free.shape} and {intent.shape}")
+    if not 0 <= shift < t:
+        raise ValueError(f"shift must be in [0, {t}) periods, got {shift}")
+    keep = np.ones(t, bool) if mask is None else np.asarray(mask, bool)
+    if keep.shape != (t,) or not keep[shift:].any():
+        raise ValueError(f"mask must be a (T,) = ({t},) bool array selecting some commands after the shift")
+    later = keep[shift:]  # commands k >= shift, paired with the inputs of k - shift
     return {
-        "motor_noise": _rmse(command, command_noise_free),
-        "dynamics": _rmse(np.asarray(command_noise_free)[later], np.asarray(intent)[:n]),
-        "total": _rmse(np.asarray(command)[later], np.asarray(intent)[:n]),
-        "total_unaligned": _rmse(command, intent),
-        "shift_periods": int(shift),
+        "motor_noise": _rmse(command[keep], noise_free[keep]),
+        "dynamics": _rmse(noise_free[shift:][later], intent[: t - shift][later]),
+        "total": _rmse(command[shift:][later], intent[: t - shift][later]),
+        "total_unaligned": _rmse(command[keep], intent[keep]),
+        "shift_periods": shift,
     }

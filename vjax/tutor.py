@@ -38,9 +38,11 @@ Tutors:
     approximates the tutor, as a real tutor's subconscious knowledge is approximated.
 
   The delay and the smoothing make the command depend on past inputs, which no static map of the
-  current inputs reproduces; with the noise they set a floor under any RFDM's RMSE to the commands
-  (:func:`vjax.apprenticeship.tutor_floors` computes it from the recorded noise-free command and
-  intent).
+  current inputs reproduces (mostly in the second after an input jumps: the sensor age resets when a
+  sample arrives after a drop-out, a force pulse); with the noise they set a floor under any RFDM's
+  RMSE to the commands. :func:`vjax.apprenticeship.tutor_floors` estimates it as the RMSE of the
+  tutor's own policy (an RFDM that reproduced it exactly) from the recorded noise-free command and
+  intent; a tuned RFDM lands about there.
 * ``"tsk"`` (:class:`TSKTutor`): a hidden reference TSK (same rules, other parameters,
   :func:`vjax.fuzzy.rfdm.rfdm2_hidden_reference`) applied, noise-free and without delay, to the
   perceived inputs, so that parameter recovery can be measured exactly.

@@ -14,8 +14,10 @@ Where the layers meet (all pure functions of arrays):
 * layer 1, :mod:`vjax.dmp`: the reaching skill (a DMP fitted to demonstrations, :func:`reaching_skill`)
   stepped by :func:`vjax.dmp.rollout.step`, phase rate s' = -alpha r s with r the decision;
 * layer 2, :mod:`vjax.perception` (the robot's estimates of the valve's movement, the sensor age,
-  the distance and the force level) feeding a :class:`Policy`: :class:`RFDMPolicy` (the TSK of
-  :mod:`vjax.fuzzy`), :class:`ConstantPolicy` (r = 1 is "no RFDM"), or a tutor of :mod:`vjax.tutor`;
+  the distance and the force level) feeding a policy (a pytree with ``init`` and ``act``, below):
+  :class:`RFDMPolicy` (the TSK of :mod:`vjax.fuzzy`), :class:`ConstantPolicy` (r = 1 is "no RFDM"),
+  :class:`SequencePolicy` (a scripted r), :class:`SwitchPolicy` (one of several, chosen by a traced
+  index, so that many decision makers run as one compiled program) or a tutor of :mod:`vjax.tutor`;
 * layer 3 (:mod:`vjax.tutor` records sessions of this loop with a tutor's slider as the decision;
   :mod:`vjax.apprenticeship` is the tuning objective) is built on top and not imported here.
 
@@ -46,9 +48,9 @@ is back at 1, and approaches again.
 **Collision** (documented definition): during APPROACH, the end-effector is within
 ``contact_radius_m`` (0.05 m: inside the T-bar handle's reach) of the valve while the valve moves faster
 than ``moving_speed_mps`` (0.1 m/s, the peak speed of a 1.6 cm oscillation at 1 Hz: slower motion is
-a touch the gripper absorbs, and is also slow enough to grasp). :func:`loop_metrics` reports the time spent in collision, whether a
-collision happened, the smallest end-effector-valve distance while the valve was moving, and the time to
-reach.
+a touch the gripper absorbs, and is also slow enough to grasp). :func:`loop_metrics` reports the time
+spent in collision, whether a collision happened, the smallest end-effector-valve distance while the
+valve was moving, and the time to reach.
 
 The rollout is one ``lax.scan``; under :class:`RFDMPolicy` it is differentiable w.r.t. the RFDM's
 parameters (away from the mode switches and the phase clamps, which are piecewise constant).

@@ -25,8 +25,8 @@ Tutors:
     the commands information the inputs never carry (the movement estimator lags the true amplitude
     by its 2 s window, and holds during drop-outs); no RFDM can learn that residual (with a
     true-state tutor every optimiser stalled at an RMSE of about 0.38).
-  - *reaction delay* ``reaction_delay_s`` (0.2 s, rounded to whole periods): a simple visual reaction
-    time of a person is 0.2-0.25 s.
+  - *reaction delay* ``reaction_delay_s`` (0.2 s, rounded to whole periods): a person's simple visual
+    reaction time is about 0.2-0.25 s (e.g. R. D. Luce, "Response Times", Oxford UP 1986, ch. 2).
   - *smoothing* (first order, ``smoothing_time_s`` = 0.1 s): a hand does not jump the slider; an
     aimed movement takes a few tenths of a second, and the papers' tutor "smoothly moves the slider".
   - *motor noise* ``motor_noise`` (0.02, Gaussian per period, 1 % of the slider's travel): a hand

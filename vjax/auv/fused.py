@@ -44,11 +44,9 @@ def _block_size(size: int, block_size: int | None) -> int:
     return block
 
 
-def elementwise_rollout(body: Callable[[list], list], inputs: Sequence[jax.Array], num_outputs: int,
-                        block_size: int | None = None, interpret: bool | None = None) -> list[jax.Array]:
-    """Run ``body`` (lists of ``(block,)`` arrays -> list of ``num_outputs`` arrays) over 1-D
-    ``inputs`` of one length N, one Pallas program per block of lanes; returns ``num_outputs`` arrays
-    ``(N,)`` of the inputs' dtype. ``body`` must be elementwise across lanes (it may loop inside)."""
+def pad_lanes(inputs: Sequence[jax.Array], block_size: int | None):
+    """Check that ``inputs`` are 1-D arrays of one length N and pad them (repeating the last lane) to a
+    whole number of blocks, in the first input's dtype. Returns ``(inputs, N, block, padded N)``."""
     inputs = [jnp.asarray(x) for x in inputs]
     if not inputs or any(x.ndim != 1 or x.shape != inputs[0].shape for x in inputs):
         raise ValueError(f"inputs must be 1-D arrays of one length, got shapes {[x.shape for x in inputs]}")
@@ -56,7 +54,16 @@ def elementwise_rollout(body: Callable[[list], list], inputs: Sequence[jax.Array
     size = inputs[0].shape[0]
     block = _block_size(size, block_size)
     padded = -(-size // block) * block
-    inputs = [jnp.pad(x.astype(dtype), (0, padded - size), mode="edge") for x in inputs]
+    return [jnp.pad(x.astype(dtype), (0, padded - size), mode="edge") for x in inputs], size, block, padded
+
+
+def elementwise_rollout(body: Callable[[list], list], inputs: Sequence[jax.Array], num_outputs: int,
+                        block_size: int | None = None, interpret: bool | None = None) -> list[jax.Array]:
+    """Run ``body`` (lists of ``(block,)`` arrays -> list of ``num_outputs`` arrays) over 1-D
+    ``inputs`` of one length N, one Pallas program per block of lanes; returns ``num_outputs`` arrays
+    ``(N,)`` of the inputs' dtype. ``body`` must be elementwise across lanes (it may loop inside)."""
+    inputs, size, block, padded = pad_lanes(inputs, block_size)
+    dtype = inputs[0].dtype
     interpret = default_interpret() if interpret is None else interpret
 
     def kernel(*refs):

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pallas_triton
 
-from vjax.auv.fused import _block_size, default_interpret, elementwise_rollout
+from vjax.auv.fused import default_interpret, elementwise_rollout, pad_lanes
 
 
 STORE_ALL_BYTES = 1 << 28  # 256 MiB: below this the forward stores every state (k = 1)
@@ -104,14 +104,7 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
 
     def layout(inputs):
         """The padded inputs, the block and the carry's structure and leaf count."""
-        inputs = [jnp.asarray(x) for x in inputs]
-        if not inputs or any(x.ndim != 1 or x.shape != inputs[0].shape for x in inputs):
-            raise ValueError(f"inputs must be 1-D arrays of one length, got shapes {[x.shape for x in inputs]}")
-        dtype = inputs[0].dtype
-        size = inputs[0].shape[0]
-        block = _block_size(size, block_size)
-        padded = -(-size // block) * block
-        inputs = [jnp.pad(x.astype(dtype), (0, padded - size), mode="edge") for x in inputs]
+        inputs, size, block, padded = pad_lanes(inputs, block_size)
         shapes = jax.eval_shape(lambda xs: init(list(xs)), inputs)
         leaves, tree = jax.tree.flatten(shapes)
         return inputs, size, block, padded, tree, leaves

@@ -7,8 +7,10 @@
 # RFDM's 15 parameters (6 centres, 6 widths, 3 outputs) on a tutor's commands (eq. 4) with gradient descent
 # (eq. 3-5), the Cross-Entropy Method, CMA-ES and Modified Price's algorithm.
 #
-# **Quick mode.** This notebook uses a synthetic TSK tutor (a hidden reference RFDM, so parameter recovery is
-# measurable exactly) and small budgets so that it runs in about a minute on 2 CPU cores. The full run,
+# **Quick mode.** This notebook records one 60 s apprenticeship session in the closed loop (the arm follows a
+# DMP reproduction whose phase rate is the tutor's slider while the valve oscillates, `vjax.tutor`), with the
+# synthetic TSK tutor (a hidden reference RFDM applied to the perceived inputs, so parameter recovery is
+# measurable exactly), and small budgets so that it runs in about a minute on 2 CPU cores. The full run,
 # `python3 -m experiments.fuzzy_tuning --tutor tsk` (and `--tutor human`), uses the paper's budgets
 # (GD 15000 iterations, CEM 500 x 400 samples, CMA-ES 10000, Price 15000), restarts, a recorded tutor session
 # and the closed loop; its Table II is in the reproduction report (`results/report.md`).
@@ -59,14 +61,25 @@ surface_axes(fig.add_subplot(1, 2, 2, projection="3d"), reference, "tutor (hidde
 plt.show()
 
 # %% [markdown]
-# ## Layer 3: apprenticeship tuning
-# The tutor's commands on 400 random input pairs; J(theta) = 1/2 sum (f_RFDM - f_tutor)^2 (eq. 4) over a
-# batch of parameter vectors, the one objective every optimiser takes.
+# ## Layer 3: apprenticeship tuning on a recorded session
+# One session of the closed loop (layer 1 + the tutor's slider as the decision, `tutor.simulate_session`):
+# the perceived inputs (relative movement, sensor delay) and the tutor's commands, every 0.1 s. Then
+# J(theta) = 1/2 sum (f_RFDM - f_tutor)^2 (eq. 4) over a batch of parameter vectors, the one objective every
+# optimiser takes.
 
 # %%
+from vjax import tutor
+
 key_data, key_opt = jax.random.split(jax.random.key(0))
-inputs = jax.random.uniform(key_data, (400, 2))
-targets = tsk_output(reference, rules, inputs)
+session = tutor.simulate_session(key_data, tutor.SessionConfig(duration_s=60.0), "tsk", num_inputs=2)
+inputs, targets = session.inputs, session.command
+fig, ax = plt.subplots(figsize=(8, 2.8))
+ax.plot(session.time_s, inputs[:, 0], label="relative movement (perceived)")
+ax.plot(session.time_s, inputs[:, 1], label="sensor delay (perceived)")
+ax.plot(session.time_s, targets, "k", label="tutor's command")
+ax.set_xlabel("time [s]"), ax.set_ylabel("input / command"), ax.legend(fontsize=7)
+ax.set_title("recorded apprenticeship session (RFDM-2, TSK tutor)")
+plt.show()
 objective = tuning_objective(rules, inputs, targets)
 x0, bounds = to_vector(untuned), parameter_bounds(rules)
 optimisers = {  # quick budgets (the full ones are in experiments/fuzzy_tuning.py)
@@ -95,8 +108,9 @@ plt.show()
 # %% [markdown]
 # ## Fig. 7 and Table II beside the paper's
 # The tuned surfaces, and the pairwise RMSE between output surfaces on the grid. The paper's numbers come
-# from `experiments/paper_numbers.py` (ICRA 2013 §VI.E, Table II). With a TSK tutor the reference is exact,
-# so vjax's RMSEs fall far below the paper's (whose tutor was a human); the paper's reading, "the closest
+# from `experiments/paper_numbers.py` (ICRA 2013 §VI.E, Table II). With a TSK tutor the reference surface is
+# known exactly (the paper's was a human's); at these quick budgets only CMA-ES converges, the full budgets
+# of `experiments.fuzzy_tuning` bring GD below the paper's 0.0263 too. The paper's reading, "the closest
 # solutions to the reference are obtained from CMA-ES and GD", is what can be compared.
 
 # %%

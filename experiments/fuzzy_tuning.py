@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import paper_numbers
 from experiments.common import (Progress, base_parser, cli, ensure_dir, format_table, parse_args, positive_int,
                                 status_note)
 from vjax import apprenticeship, closed_loop, tutor
@@ -59,11 +60,8 @@ from vjax.optim import CMAES, CrossEntropyMethod, GradientDescent, ModifiedPrice
 
 QUICK_TIME = "about 1 to 2 minutes on 2 CPU cores"
 TABLE2_NAMES = ("Ref", "GD", "CEM", "CMA-ES", "Price")
-PAPER_TABLE2 = {
-    ("Ref", "GD"): 0.0263, ("Ref", "CEM"): 0.1015, ("Ref", "CMA-ES"): 0.0044, ("Ref", "Price"): 0.1665,
-    ("GD", "CEM"): 0.1067, ("GD", "CMA-ES"): 0.0285, ("GD", "Price"): 0.1558,
-    ("CEM", "CMA-ES"): 0.0994, ("CEM", "Price"): 0.1955, ("CMA-ES", "Price"): 0.1699,
-}
+# the paper's Table II, from the one place the papers' numbers live (experiments/paper_numbers.py)
+PAPER_TABLE2 = {tuple(pair.split(" vs ")): value for pair, value in paper_numbers.TABLE2_ICRA2013.items()}
 PAPER_GOAL = 2 * PAPER_TABLE2[("Ref", "GD")]  # issue 16: GD and CMA-ES within 2x of the paper's GD
 MAX_REACTION_S = 1.0  # the tutor's reaction delay is searched in [0, 1] s
 # chapter Fig. 5 in closed loop: the valve oscillates "in specific times" (2013 §VI): one big oscillation

@@ -185,3 +185,6 @@ def test_arguments_are_checked(model):
         cl.run_in_world(calm_world(dataclasses.replace(CALM, duration_s=8.0)), model, None, CALM)
     with pytest.raises(ValueError, match="episodes"):
         cl.scripted_world(CALM, [(1.0, -2.0, 0.1, 1.0, 0)])
+    for bad in ((1.0, float("nan"), 0.1, 1.0, 0), (1.0, 2.0, float("nan"), 1.0, 0), (1.0, 2.0, 0.1, -1.0, 0)):
+        with pytest.raises(ValueError, match="episodes"):
+            cl.scripted_world(CALM, [bad])

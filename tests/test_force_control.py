@@ -88,9 +88,12 @@ def test_law_algebra():
     kp, kd = jnp.full(6, 100.0), jnp.full(6, 10.0)
     out = np.asarray(fc.hybrid_force_motion(sel, desired, measured, gain, e, ed, kp, kd))
     force = np.asarray(desired + gain * (desired - measured))
-    np.testing.assert_allclose(out[[0, 1, 2, 4, 5]], force[[0, 1, 2, 4, 5]], rtol=1e-14)
+    # the chapter (§3.6): "forces and torques are controlled in the 5-axes while motion is controlled
+    # around the z-axis in order to turn the valve": rotation about z is index 5 of (x, y, z, roll, pitch, yaw)
+    np.testing.assert_array_equal(np.asarray(sel), [1, 1, 1, 1, 1, 0])
+    np.testing.assert_allclose(out[[0, 1, 2, 3, 4]], force[[0, 1, 2, 3, 4]], rtol=1e-14)
     assert out[2] == pytest.approx(10.0 + 2.0 * 3.0)
-    assert out[3] == pytest.approx(100.0 * 0.3 + 10.0 * 0.2)  # roll: motion control turns the valve
+    assert out[5] == pytest.approx(100.0 * 0.5 + 10.0 * 0.2)  # about z: motion control turns the valve
     np.testing.assert_array_equal(np.asarray(fc.approach_selection(2)), [0, 0, 1, 0, 0, 0])
 
 

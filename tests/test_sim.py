@@ -87,6 +87,20 @@ def test_frames_round_trip_and_velocity_jacobian():
         np.testing.assert_allclose(qvel[:3], frames.FLIP @ (r_ned @ nu[:3]), atol=1e-12)
 
 
+def test_pose_to_quaternion_at_every_angle_including_yaw_pi():
+    """eta_to_qpos gives a unit quaternion of R_b^n at every attitude: yaw = +-pi (the vehicle facing
+    south, where a trace-based matrix-to-quaternion formula returns the identity), roll = pi, and random
+    angles over the whole circle."""
+    rng = np.random.default_rng(2)
+    angles = [(0.0, 0.0, np.pi), (0.1, -0.2, -np.pi), (np.pi, 0.0, 0.0), (0.0, 0.0, np.pi - 1e-9)]
+    angles += [tuple(a) for a in rng.uniform(-np.pi, np.pi, (20, 3))]
+    for phi, theta, psi in angles:
+        qpos = frames.eta_to_qpos(jnp.array([1.0, -2.0, 3.0, phi, theta, psi]))
+        assert abs(float(jnp.linalg.norm(qpos[3:])) - 1.0) < 1e-12
+        np.testing.assert_allclose(frames.qpos_rotation_ned(qpos), fossen.rotation_matrix(phi, theta, psi),
+                                   atol=1e-12)
+
+
 # ---------------------------------------------------------------------------------------------------
 # A small world: the vehicle alone, with a CG offset (statics, jit/vmap/grad, bad inputs)
 # ---------------------------------------------------------------------------------------------------

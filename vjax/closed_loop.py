@@ -458,8 +458,10 @@ def scripted_world(config: WorldConfig, episodes, start_position_m=None) -> Worl
     if rows.shape[0] == 0:
         rows = np.zeros((1, 5))
         rows[0, 1] = 1.0
-    if np.any(rows[:, 1] <= 0) or np.any(rows[:, 2] < 0) or not np.all(np.isin(rows[:, 4], (0, 1, 2))):
-        raise ValueError(f"episodes need durations > 0, amplitudes >= 0 and axes in {{0, 1, 2}}, got {rows.tolist()}")
+    if (not np.all(np.isfinite(rows)) or np.any(rows[:, 1] <= 0) or np.any(rows[:, 2] < 0) or np.any(rows[:, 3] < 0)
+            or not np.all(np.isin(rows[:, 4], (0, 1, 2)))):
+        raise ValueError("episodes: expected finite (start_s, duration_s > 0, amplitude_m >= 0, frequency_hz >= 0, "
+                         f"axis in {{0, 1, 2}}) rows, got {rows.tolist()}")
     start = np.asarray(config.start_centre_m if start_position_m is None else start_position_m, dtype=float)
     if start.shape != (3,) or not np.all(np.isfinite(start)):
         raise ValueError(f"start_position_m must be a finite (3,) position, got {start}")

@@ -49,8 +49,9 @@ def approach_selection(axis: int = 2):
 
 
 def turning_selection():
-    """``(6,)``: the chapter's turning phase: forces and torques on 5 axes, motion about z (roll)."""
-    return jnp.array([1.0, 1.0, 1.0, 0.0, 1.0, 1.0])
+    """``(6,)``: the chapter's turning phase: forces and torques on 5 axes, motion about the task
+    frame's z axis (the approach axis; index 5 of :data:`AXES`), about which the wrist turns the valve."""
+    return jnp.array([1.0, 1.0, 1.0, 1.0, 1.0, 0.0])
 
 
 def _law(selection, desired, measured, force_gain, pose_error, velocity_error, kp, kd, feedforward):

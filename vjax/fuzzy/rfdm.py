@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vjax.fuzzy.tsk import RuleBase, TSKParams, make_params
-from vjax.validation import check_array, check_instance, check_real, check_shape, shape_of
+from vjax.validation import check_array, check_instance, check_real, shape_of
 
 FORWARD, STOP, BACKWARD = 0, 1, 2
 

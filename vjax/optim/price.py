@@ -212,7 +212,7 @@ class ModifiedPrice:
         def step(carry):
             key, population, values, evaluations, non_finite, done = carry
             key, select_key = jax.random.split(key)
-            f_min, f_max, every_finite, working = finite_spread(values)
+            f_min, f_max, _, working = finite_spread(values)
             spread = f_max - f_min
             scores = jax.random.gumbel(select_key, (m,), x0.dtype)
             if self.selection == "biased":

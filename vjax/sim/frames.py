@@ -28,7 +28,6 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from vjax.auv import fossen
 from vjax.numerics import matmul
 
 # diag(1, -1, -1): NED <-> MuJoCo world, FRD <-> FLU body (a rotation by pi about x).
@@ -83,14 +82,24 @@ def rotation_ned_to_mj(r_ned):
 def eta_to_qpos(eta):
     """vjax.auv pose ``eta (6,)`` [m, rad] (NED, ZYX Euler) -> free-joint ``qpos (7,)`` (JAX, differentiable)."""
     eta = jnp.asarray(eta)
-    r = rotation_ned_to_mj(fossen.rotation_matrix(eta[3], eta[4], eta[5]))
-    return jnp.concatenate([vec_ned_to_mj(eta[:3]), _mat_to_quat_jax(r)])
+    return jnp.concatenate([vec_ned_to_mj(eta[:3]), _euler_to_quat_mj(eta[3], eta[4], eta[5])])
 
 
-def _mat_to_quat_jax(r):
-    """Quaternion of a rotation matrix for rotations away from pi (w > 0 branch), JAX."""
-    w = 0.5 * jnp.sqrt(jnp.maximum(1.0 + r[0, 0] + r[1, 1] + r[2, 2], 1e-12))
-    return jnp.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
+def _euler_to_quat_mj(phi, theta, psi):
+    """The free joint's quaternion (w, x, y, z) of the ZYX Euler angles, JAX, valid at every angle
+    (yaw = +-pi included, where a trace-based matrix-to-quaternion formula breaks down).
+
+    q_ned = q_z(psi) q_y(theta) q_x(phi) is the quaternion of R_b^n
+    (:func:`vjax.auv.fossen.rotation_matrix`); the MuJoCo rotation P R_b^n P, with P = FLIP the
+    rotation by pi about x (quaternion p = (0, 1, 0, 0)), is p q_ned p^-1 = (w, x, -y, -z)."""
+    cf, sf = jnp.cos(phi / 2), jnp.sin(phi / 2)
+    ct, st = jnp.cos(theta / 2), jnp.sin(theta / 2)
+    cp, sp = jnp.cos(psi / 2), jnp.sin(psi / 2)
+    w = cp * ct * cf + sp * st * sf
+    x = cp * ct * sf - sp * st * cf
+    y = cp * st * cf + sp * ct * sf
+    z = sp * ct * cf - cp * st * sf
+    return jnp.stack([w, x, -y, -z])
 
 
 def qpos_rotation_ned(qpos):

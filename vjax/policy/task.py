@@ -20,11 +20,10 @@ import numpy as np
 from flax import struct
 
 from vjax.auv import integrators
-from vjax.auv.params import validate_health
+from vjax.auv.params import NUM_THRUSTERS, validate_health
 from vjax.validation import is_traced, shape_of
 
 HORIZONTAL_THRUSTERS = (0, 1, 4)  # surge port, surge starboard, sway
-NUM_THRUSTERS = 5
 
 
 def _pair(name: str, value) -> tuple[float, float]:

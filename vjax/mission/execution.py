@@ -1,0 +1,107 @@
+"""Execution level: the controllers that turn the layers' references into thruster forces and joint
+targets (Kormushev et al., "Robot Learning for Persistent Autonomy" §2, execution level).
+
+* **Vehicle**: a PD(+I) station keeper on (x, y, z, yaw) with the errors in the body frame, its wrench
+  ``(X, Y, Z, N)`` [N, N m] allocated to the 5 thrusters by the pseudo-inverse of the configuration
+  matrix (:func:`vjax.auv.controller.allocation_matrix`). ``health_aware=True`` (the fault-recovery
+  switch) allocates with the pseudo-inverse of B diag(health) instead, i.e. the broken thruster's column
+  removed (a model-based reallocation; the learned Fourier recovery policy of :mod:`vjax.policy` is
+  trained on the horizontal vjax.auv task, not wired here).
+* **Arm**: Carrera et al. 2014 eq. 11, qdot = J+ xdot with the joint limits of :mod:`vjax.arm`; the
+  Cartesian command is the skill's end-effector velocity minus the vehicle's (§III-F) plus a
+  proportional correction of the tip error, all in the vehicle body frame (FRD); the joint targets of
+  the world's position servos are q + qdot dt.
+* **Hybrid force/motion** (chapter eq. 2, :func:`vjax.force_control._law`): along the approach axis the
+  command is F_des + k_p (F_des - F_act) (the vehicle pushes: PANDORA's surge push), motion control on
+  the other axes.
+
+Frames: NED world, FRD body (vjax.auv); the valve frame is NED turned by the valve yaw about z, origin
+at the handle centre, x into the panel. Units: m, rad, s, N.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from vjax import arm
+from vjax.auv.controller import CONTROLLED_DOFS
+from vjax.force_control import _law, approach_selection
+from vjax.numerics import matmul
+
+
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    """Static controller gains. Vehicle PD per (x, y, z, yaw) [N/m, N s/m; N m/rad, N m s/rad], integral
+    [N/(m s)] with its clamp [m s]; the arm's tip-error gain [1/s] and rate clamp [rad/s]; the force loop's
+    k_p [-] (eq. 2)."""
+
+    kp: tuple = (120.0, 120.0, 150.0, 60.0)
+    kd: tuple = (200.0, 200.0, 200.0, 50.0)
+    ki: tuple = (4.0, 4.0, 10.0, 1.0)
+    integral_limit: float = 2.0
+    arm_kp: float = 2.0
+    arm_rate_limit: float = 1.0
+    force_gain: float = 1.0
+
+
+def yaw_matrix(yaw):
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    z, o = jnp.zeros_like(c), jnp.ones_like(c)
+    return jnp.stack([jnp.stack([c, -s, z]), jnp.stack([s, c, z]), jnp.stack([z, z, o])])
+
+
+def wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def vehicle_wrench(gains: Gains, integral, eta, nu, target, force_axis=None, dt: float = 0.05):
+    """Station keeping: ``eta, nu (6,)`` NED pose / FRD velocity, ``target (4,)`` (x, y, z, yaw) NED.
+    ``force_axis``: None, or ``(surge_force,)`` [N] that replaces the surge (body x) PD term (the hybrid
+    push). Returns ``(integral (4,), wrench (4,) = X, Y, Z, N)``."""
+    c, s = jnp.cos(eta[5]), jnp.sin(eta[5])
+    dx, dy = target[0] - eta[0], target[1] - eta[1]
+    error = jnp.stack([c * dx + s * dy, -s * dx + c * dy, target[2] - eta[2], wrap(target[3] - eta[5])])
+    integral = jnp.clip(integral + dt * error, -gains.integral_limit, gains.integral_limit)
+    velocity = jnp.stack([nu[0], nu[1], nu[2], nu[5]])
+    wrench = (jnp.asarray(gains.kp) * error + jnp.asarray(gains.ki) * integral - jnp.asarray(gains.kd) * velocity)
+    if force_axis is not None:
+        wrench = wrench.at[0].set(force_axis)
+        integral = integral.at[0].set(0.0)
+    return integral, wrench
+
+
+def allocate(configuration, wrench, health, health_aware: bool):
+    """Thruster commands ``(5,)`` [N] for ``wrench (4,)`` (X, Y, Z, N): pinv(B_c) w, or pinv(B_c diag(h)) w
+    when ``health_aware`` (``configuration (6, 5)``, ``health (5,)``)."""
+    b = jnp.asarray(configuration)[np.asarray(CONTROLLED_DOFS)]
+    if health_aware:
+        b = b * jnp.where(health > 0.05, health, 0.0)[None, :]
+    return matmul(jnp.linalg.pinv(b), wrench)
+
+
+def hybrid_push(desired_n, measured_n, force_gain):
+    """Chapter eq. 2 on the approach axis (selection (1, 0, ..., 0)): the surge force [N] commanded."""
+    sel = approach_selection(0)
+    w = _law(sel, jnp.zeros(6).at[0].set(desired_n), jnp.zeros(6).at[0].set(measured_n), force_gain,
+             jnp.zeros(6), jnp.zeros(6), 0.0, 0.0, jnp.zeros(6))
+    return w[0]
+
+
+def arm_targets(gains: Gains, q, tip_body, tip_target_body, ee_velocity_body, roll_rate, dt: float,
+                axis_mask=None):
+    """Eq. 11 with limits: joint targets ``(4,)`` for the position servos. ``q (4,)`` joint angles, ``tip_body``
+    and ``tip_target_body (3,)`` the tip and its reference in the body frame (FRD) [m], ``ee_velocity_body
+    (3,)`` the skill's tip velocity relative to the vehicle [m/s], ``roll_rate`` [rad/s]; ``axis_mask (3,)``
+    zeroes the Cartesian command on force-controlled axes. Returns ``(targets (4,), qdot (4,))``."""
+    xdot = ee_velocity_body + gains.arm_kp * (tip_target_body - tip_body)
+    if axis_mask is not None:
+        xdot = xdot * axis_mask
+    qd = arm._solve(q, xdot, roll_rate, dt, float(arm.GRIPPER_LENGTH), jnp.asarray(arm.LOWER, q.dtype),
+                    jnp.asarray(arm.UPPER, q.dtype))
+    qd = jnp.clip(qd, -gains.arm_rate_limit, gains.arm_rate_limit)
+    qd = jnp.where(jnp.isfinite(qd), qd, 0.0)
+    target = jnp.clip(q + qd * dt, jnp.asarray(arm.LOWER, q.dtype), jnp.asarray(arm.UPPER, q.dtype))
+    return target, qd

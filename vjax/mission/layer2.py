@@ -1,0 +1,50 @@
+"""Layer 2: the RFDMs on the EKF's estimates modulate the DMP's phase rate and direction.
+
+Ahmadzadeh et al. 2013 (RFDM-2: relative movement, sensor delay) during the approach, and Kormushev et
+al., "Robot Learning for Persistent Autonomy" §3.7 (RFDM-3: distance, relative movement, gamma =
+(|F| + beta |T|) / F_max, eq. 3) near the valve and in contact. The decision r in [-1, 1] is the DMP's
+phase rate, s' = -alpha r s (:func:`vjax.dmp.rollout.advance_phase`): +1 advances along the learned path,
+0 waits, -1 retracts along it.
+
+Inputs (normalised to [0, 1]): relative movement = |v_hat - v_ref| / ``movement_scale`` (the EKF's tip
+velocity in the valve frame minus the skill's own commanded tip velocity: the motion the robot did not
+ask for), sensor delay = (time since the last camera sample) / ``delay_scale``, distance = |p_hat| /
+``distance_scale``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from vjax.dmp import rollout as dmp_rollout
+from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES
+from vjax.fuzzy.tsk import _tsk_output
+
+
+def rfdm2_inputs(movement, delay):
+    return jnp.stack([jnp.clip(movement, 0.0, 1.0), jnp.clip(delay, 0.0, 1.0)])
+
+
+def rfdm3_inputs(distance, movement, gamma):
+    return jnp.stack([jnp.clip(distance, 0.0, 1.0), jnp.clip(movement, 0.0, 1.0), jnp.clip(gamma, 0.0, 1.0)])
+
+
+def decide(rfdm2, rfdm3, inputs2, inputs3, near, use_rfdm: bool):
+    """The decision ``()`` in [-1, 1]: RFDM-2 far from the valve, RFDM-3 when ``near``; 1 without RFDM."""
+    if not use_rfdm:
+        return jnp.ones((), inputs2.dtype)
+    r2 = _tsk_output(rfdm2, RFDM2_RULES, inputs2)
+    r3 = _tsk_output(rfdm3, RFDM3_RULES, inputs3)
+    return jnp.clip(jnp.where(near, r3, r2), -1.0, 1.0)
+
+
+def advance_skill(model, dmp_state, decision, dt: float, active):
+    """One DMP step at phase rate ``decision`` (frozen where ``active`` is False; the 2014 contact stop)."""
+    new = dmp_rollout.step(model, dmp_state, decision, dmp_rollout.RolloutConfig(num_steps=1, dt=dt))
+    new = new.replace(done=dmp_state.done)
+    return jax_where(active, new, dmp_state)
+
+
+def jax_where(c, a, b):
+    import jax
+    return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)

@@ -1,0 +1,445 @@
+"""The complete autonomous valve-turning mission as one pure function of a PRNG key (issue 12).
+
+``mission(key, config, model, rfdm2, rfdm3) -> Outcome`` runs, in the MJX world of :mod:`vjax.sim.env`,
+the hierarchy of Kormushev et al., "Robot Learning for Persistent Autonomy" §2-3 with the parts of
+Carrera et al. 2012 (EKF, valve frame), 2014 (8-DoF DMP, eq. 11) and Ahmadzadeh et al. 2013 (RFDM,
+valve oscillation): every control step (``config.timestep * config.substeps`` s)
+
+1. sensing (:mod:`.sensing`): camera (rate, noise, field of view, drop-outs, outliers), AHRS/IMU, F/T;
+2. estimation: the EKF of the tip in the valve frame (or, ablation ``use_ekf=False``, the raw camera);
+3. layer 2 (:mod:`.layer2`): RFDM-2 on (movement, delay) far from the valve, RFDM-3 on (distance,
+   movement, gamma) near it and in contact, as the DMP's phase rate and direction (-1 retracts along
+   the path); ``use_rfdm=False`` runs the plain DMP (decision 1, no abort);
+4. layer 1: one step of the 8-DoF DMP (:mod:`.layer1`) in the estimated valve frame;
+5. operational / tactical / strategic levels (:mod:`.operational`, :mod:`.tactical`, :mod:`.strategic`);
+6. execution (:mod:`.execution`): vehicle station keeping + allocation (health-aware with
+   ``recovery``), the arm by eq. 11 with limits, the hybrid force/motion push (chapter eq. 2; ablation
+   ``use_force_control=False``: a position push ``push_depth_m`` into the handle);
+7. one MJX world step (``substeps`` MuJoCo steps) with the disturbance push (the valve oscillation,
+   :mod:`.plant`) and the grasp torque.
+
+**Grasp model** [EST, documented]: the MJCF's end-effector is a sphere on the wrist-roll axis, which
+cannot transmit a torque about that axis by contact. While the tip is in contact with the handle within
+``capture_radius_m`` of the valve axis (pushing with more than the contact threshold), the gripper is
+taken as closed on the bar: a torsional spring ``grasp_stiffness`` between the wrist roll (since the
+grasp) and the valve angle applies tau (saturated at ``grasp_torque_max_nm``: the jaw slips above it)
+to the valve through ``qfrc_external`` and -tau to the roll joint; tau is added to the F/T torque about
+the approach axis. A locked valve (``WorldParams.valve_locked``) does not move, tau saturates, gamma
+rises, RFDM-3 retracts, and the tactical level reports the valve blocked after ``max_retries``.
+
+**Randomised per trial** (:func:`sample_conditions`, all from ``key``): start pose about the nominal
+(panel pose uncertainty, ``start_std_m``, ``start_yaw_std``), oscillation amplitude in [0,
+``oscillation_max_m``] and frequency in ``oscillation_hz``, current of speed up to ``current_max_mps``
+(horizontal, random direction), camera drop-out probability up to ``dropout_max``, valve friction in
+``friction_range_nm``, each valve blocked with ``blocked_probability``, thruster health (one thruster
+broken with ``broken_thruster``).
+
+Outcome causes (:data:`CAUSES`): none (all valves turned), collision (the vehicle's bow within
+``collision_clearance_m`` of the panel), force limit (|F| > ``force_limit_n``), lost valve (no camera
+sample for ``lost_s``), timeout, blocked valve (a valve reported blocked and it was), false blocked (a
+free valve reported blocked), diverged (the world became non-finite).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vjax import validation
+from vjax.dmp.frames import TargetFrame
+from vjax.dmp.model import DMPModel
+from vjax.dmp.rollout import initial_state, validate_model
+from vjax.estimation.ekf import EKFParams
+from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES
+from vjax.fuzzy.tsk import TSKParams, validate_params as validate_tsk
+from vjax.tutor import human_policy_2, human_policy_3
+from vjax.mission import execution, layer1, layer2, operational as op, plant, sensing, strategic, tactical
+
+CAUSES = ("none", "collision", "force_limit", "lost_valve", "timeout", "blocked_valve", "false_blocked", "diverged")
+NONE, COLLISION, FORCE_LIMIT, LOST_VALVE, TIMEOUT, BLOCKED_VALVE, FALSE_BLOCKED, DIVERGED = range(8)
+BOW_M = 0.75  # [m] the hull's front ahead of the body origin (mjcf's visual hulls: 0.6 + 0.1535)
+
+
+@dataclasses.dataclass(frozen=True)
+class MissionConfig:
+    """Static mission settings (units: s, m, rad, N). See the module docstring for the meaning."""
+
+    valves: tuple = (1,)
+    horizon_s: float = 60.0
+    timestep: float = 0.01
+    substeps: int = 5
+    # operational
+    desired_force_n: float = 8.0
+    contact_threshold_n: float = 3.0
+    force_limit_n: float = 80.0
+    push_s: float = 1.5
+    push_timeout_s: float = 6.0
+    push_depth_m: float = 0.05
+    turn_angle_rad: float = float(np.pi / 2)
+    roll_rate: float = 0.6
+    turn_timeout_s: float = 8.0
+    home_fraction: float = 0.5
+    # grasp model
+    capture_radius_m: float = 0.035
+    grasp_stiffness: float = 20.0
+    grasp_torque_max_nm: float = 4.0
+    # tactical
+    max_retries: int = 1
+    blocked_fraction: float = 0.2
+    abort_threshold: float = -0.6
+    # layer 2 inputs
+    force_max_n: float = 30.0
+    beta: float = 10.0
+    movement_scale: float = 0.15
+    delay_scale: float = 3.0
+    distance_scale: float = 1.0
+    near_m: float = 0.25
+    # sensors
+    camera_period_steps: int = 4
+    camera_std_m: float = 0.005
+    camera_fov_deg: float = 60.0
+    camera_range_m: float = 3.0
+    outlier_probability: float = 0.01
+    imu_std: float = 0.5
+    ft_std_n: float = 0.3
+    jerk_psd: float = 1.0
+    lost_s: float = 8.0
+    collision_clearance_m: float = 0.05
+    # randomisation
+    start_std_m: float = 0.08
+    start_yaw_std: float = 0.05
+    oscillation_max_m: float = 0.05
+    oscillation_hz: tuple = (0.05, 0.25)
+    current_max_mps: float = 0.1
+    dropout_max: float = 0.2
+    friction_range_nm: tuple = (0.5, 2.0)
+    blocked_probability: float = 0.1
+    # ablations
+    use_rfdm: bool = True
+    tutor: bool = False  # layer 3: the tutor's command (vjax.tutor.human_policy_2/3) is the decision
+    use_ekf: bool = True
+    use_force_control: bool = True
+    broken_thruster: int = -1
+    recovery: bool = False
+    record: bool = False
+
+    def __post_init__(self):
+        if not self.valves or any((not isinstance(v, int)) or not 0 <= v < 4 for v in self.valves):
+            raise ValueError(f"valves: expected a non-empty tuple of valve indices 0-3, got {self.valves!r}")
+        for name in ("horizon_s", "timestep", "desired_force_n", "contact_threshold_n", "force_limit_n",
+                     "turn_angle_rad", "roll_rate", "force_max_n", "movement_scale", "delay_scale",
+                     "distance_scale", "grasp_torque_max_nm"):
+            validation.check_real(name, getattr(self, name), 0.0, None, lo_open=True)
+        validation.check_int("substeps", self.substeps, 1)
+        validation.check_int("camera_period_steps", self.camera_period_steps, 1)
+        validation.check_int("max_retries", self.max_retries, 0)
+        for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction"):
+            validation.check_real(name, getattr(self, name), 0.0, 1.0)
+        if not -1 <= self.broken_thruster < 5:
+            raise ValueError(f"broken_thruster: expected -1 (none) or 0-4, got {self.broken_thruster}")
+
+    @property
+    def dt(self) -> float:
+        return self.timestep * self.substeps
+
+    @property
+    def num_steps(self) -> int:
+        return int(round(self.horizon_s / self.dt))
+
+
+class Conditions(NamedTuple):
+    """One trial's randomised conditions (module docstring)."""
+
+    start_eta: jax.Array        # (6,) NED pose [m, rad]
+    oscillation_m: jax.Array    # ()
+    oscillation_hz: jax.Array   # ()
+    oscillation_phase: jax.Array  # ()
+    current_ned: jax.Array      # (3,) [m/s]
+    dropout: jax.Array          # () probability
+    friction_nm: jax.Array      # (4,)
+    locked: jax.Array           # (4,) 1 blocked
+    health: jax.Array           # (5,)
+
+
+class Outcome(NamedTuple):
+    """A mission's result (all arrays; a leading trial axis when vmapped)."""
+
+    success: jax.Array          # () bool: every valve of config.valves turned
+    cause: jax.Array            # () int, index into CAUSES
+    valves_turned: jax.Array    # () int
+    valves_blocked: jax.Array   # () int reported blocked
+    blocked_correct: jax.Array  # () bool: every blocked report was a locked valve
+    time_s: jax.Array           # () [s] until done (or the horizon)
+    retries: jax.Array          # () int
+    trace: dict | None = None
+
+
+def sample_conditions(key, config: MissionConfig) -> Conditions:
+    """The randomised conditions of one trial (module docstring)."""
+    k = jax.random.split(key, 10)
+    start = jnp.concatenate([config.start_std_m * jax.random.normal(k[0], (3,)), jnp.zeros(2),
+                             config.start_yaw_std * jax.random.normal(k[1], (1,))])
+    lo, hi = config.oscillation_hz
+    heading = 2 * np.pi * jax.random.uniform(k[5], ())
+    speed = config.current_max_mps * jax.random.uniform(k[6], ())
+    health = jnp.ones(5)
+    if config.broken_thruster >= 0:
+        health = health.at[config.broken_thruster].set(0.0)
+    f_lo, f_hi = config.friction_range_nm
+    return Conditions(
+        start_eta=start,
+        oscillation_m=config.oscillation_max_m * jax.random.uniform(k[2], ()),
+        oscillation_hz=lo + (hi - lo) * jax.random.uniform(k[3], ()),
+        oscillation_phase=2 * np.pi * jax.random.uniform(k[4], ()),
+        current_ned=jnp.stack([speed * jnp.cos(heading), speed * jnp.sin(heading), 0.0]),
+        dropout=config.dropout_max * jax.random.uniform(k[7], ()),
+        friction_nm=f_lo + (f_hi - f_lo) * jax.random.uniform(k[8], (4,)),
+        locked=(jax.random.uniform(k[9], (4,)) < config.blocked_probability).astype(jnp.float32),
+        health=health)
+
+
+def _world_params(world, c: Conditions):
+    base = world.default_params()
+    return base.replace(current_ned=c.current_ned.astype(base.current_ned.dtype), health=c.health,
+                        valve_friction_nm=c.friction_nm, valve_locked=c.locked)
+
+
+def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams, c: Conditions,
+         world=None):
+    world = plant.make_world(config.timestep, config.substeps) if world is None else world
+    ix = plant.Indices(world)
+    gains = execution.Gains()
+    dt = config.dt
+    f32 = jnp.float32
+    handles = jnp.asarray(plant.valve_handles_ned(world), f32)
+    valves = jnp.asarray(config.valves)
+    n_valves = len(config.valves)
+    ekf_params = EKFParams(camera_std=config.camera_std_m, imu_std=config.imu_std, jerk_psd=config.jerk_psd, dt=dt)
+    folded = jnp.asarray(world.config.folded_arm, f32)
+    m_eff = float(world.vehicle.mass_kg) + float(np.asarray(world.vehicle.added_mass)[0, 0])
+    final_phase = jnp.exp(-model.alpha * model.duration)
+    home_phase = jnp.exp(-model.alpha * model.duration * (1.0 - config.home_fraction))
+    free_valves = 1.0 - c.locked
+
+    key, k_reset = jax.random.split(key)
+    s = world.reset(k_reset, _world_params(world, c))
+    d0 = world.initial_data(eta=c.start_eta.astype(f32))
+    s = s.replace(data=jax.tree.map(lambda a, b: jnp.asarray(b, a.dtype), s.data, d0))
+    s = world.step(s, jnp.concatenate([jnp.zeros(5), folded]))
+    frame0 = TargetFrame(position=handles[valves[0]], yaw=jnp.zeros((), f32))
+    pose0 = layer1.observe_pose8(ix, world, s, frame0)
+    tip0 = plant.tip_ned(ix, s.data)
+    mean0, cov0 = sensing.ekf_init(pose0[4:7] + 0.05 * jax.random.normal(key, (3,)), 0.1, f32)
+    z0 = jnp.zeros((), f32)
+    i0 = jnp.zeros((), jnp.int32)
+    carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, raw_p=mean0[:3], raw_v=jnp.zeros(3),
+                 age=z0, move=z0, mode=i0, timer=z0, vidx=i0, retries=i0, evidence=i0, turned=i0, blocked=i0,
+                 wrong=i0, status=i0, valve0=z0, roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
+                 done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key)
+
+    def body(cr, step_index):
+        s = cr["world"]
+        obs = s.observation
+        eta, nu, q, ft_site, valve_angles = obs[:6], obs[6:12], obs[12:16], obs[20:26], obs[26:30]
+        d = s.data
+        valve = valves[cr["vidx"]]
+        handle = handles[valve]
+        tip = plant.tip_ned(ix, d)
+        p_true = tip - handle
+        vel = (tip - cr["prev_tip"]) / dt
+        acc = (vel - cr["prev_vel"]) / dt
+        key, k_cam, k_imu, k_ft = jax.random.split(cr["key"], 4)
+        # -- sensing
+        visible = sensing.camera_visible(tip, plant.gripper_axis_ned(ix, d), handle, config.camera_fov_deg,
+                                         config.camera_range_m)
+        tick = (step_index % config.camera_period_steps) == 0
+        z_cam, received = sensing.camera_sample(k_cam, p_true, visible, tick, config.camera_std_m, c.dropout,
+                                                config.outlier_probability)
+        z_imu = acc + config.imu_std * jax.random.normal(k_imu, (3,))
+        wrench = plant.ft_ned(ix, d, ft_site) + config.ft_std_n * jax.random.normal(k_ft, (6,))
+        force = wrench[:3]
+        torque = wrench[3:].at[0].add(cr["grasp"])
+        normal = -force[0]  # the push of the tip on the panel along +x (into the panel)
+        gamma = (jnp.linalg.norm(force) + config.beta * jnp.linalg.norm(torque)) / config.force_max_n
+        # -- estimation
+        mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool))
+        raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])
+        raw_p = jnp.where(received, z_cam, cr["raw_p"])
+        age = jnp.where(received, 0.0, cr["age"] + dt)
+        p_hat, v_hat = (mean[:3], mean[3:6]) if config.use_ekf else (raw_p, raw_v)
+        # -- layer 2
+        ref, ref_vel = cr["dmp"].position, cr["dmp"].velocity
+        mode = cr["mode"]
+        contact_mode = (mode == op.PUSH) | (mode == op.TURN)
+        v_ref = jnp.where(contact_mode, 0.0, ref_vel[4:7])
+        move = 0.8 * cr["move"] + 0.2 * jnp.linalg.norm(v_hat - v_ref) / config.movement_scale
+        dist = jnp.linalg.norm(p_hat)
+        near = (dist < config.near_m) | contact_mode
+        inputs2 = layer2.rfdm2_inputs(move, age / config.delay_scale)
+        inputs3 = layer2.rfdm3_inputs(dist / config.distance_scale, move, gamma)
+        r = layer2.decide(rfdm2, rfdm3, inputs2, inputs3, near, config.use_rfdm)
+        if config.tutor:
+            r = jnp.where(near, human_policy_3(inputs3[0], inputs3[1], inputs3[2]),
+                          human_policy_2(inputs2[0], inputs2[1]))
+        # -- operational events
+        contact = op.contact_detected(normal, config.contact_threshold_n)
+        timer = cr["timer"] + dt
+        at_end = cr["dmp"].phase <= final_phase * 1.001
+        lateral = jnp.linalg.norm(p_true[1:])
+        grasped = (mode == op.TURN) & contact & (lateral < config.capture_radius_m)
+        progress = valve_angles[valve] - cr["valve0"]
+        turned = progress >= 0.95 * config.turn_angle_rad
+        abort_rfdm = (r < config.abort_threshold) if config.use_rfdm else jnp.zeros((), bool)
+        abort = ((mode == op.TURN) & (abort_rfdm | (timer > config.turn_timeout_s))) | (
+            (mode == op.PUSH) & (abort_rfdm | (timer > config.push_timeout_s)))
+        pushed = contact & (timer >= config.push_s)
+        home = cr["dmp"].phase >= home_phase
+        # -- tactical (on the abort / turned events)
+        retries, evidence, give_up = tactical.after_abort(cr["retries"], cr["evidence"],
+                                                          progress / config.turn_angle_rad, config.max_retries,
+                                                          config.blocked_fraction)
+        status = jnp.where(abort, tactical.valve_status(False, give_up, evidence), cr["status"])
+        status = jnp.where((mode == op.TURN) & turned, tactical.TURNED, status)
+        retries = jnp.where(abort, retries, cr["retries"])
+        evidence = jnp.where(abort, evidence, cr["evidence"])
+        finished = (mode == op.RETRACT) & home & (status != tactical.PENDING)
+        last = cr["vidx"] >= n_valves - 1
+        new_mode, timer = op.transition(mode, timer, contact=contact, skill_at_end=at_end, pushed=pushed,
+                                        turned=turned, abort=abort, home=home, valve_finished=status != tactical.PENDING,
+                                        last_valve=last)
+        # -- strategic: count and move on when a valve is finished
+        turned_n = cr["turned"] + jnp.where(finished & (status == tactical.TURNED), 1, 0)
+        blocked_n = cr["blocked"] + jnp.where(finished & (status == tactical.BLOCKED), 1, 0)
+        wrong = cr["wrong"] + jnp.where(finished & (status == tactical.BLOCKED) & (c.locked[valve] < 0.5), 1, 0)
+        vidx, _ = strategic.next_valve(cr["vidx"], jnp.where(finished, status, 0), n_valves)
+        evidence = jnp.where(finished, 0, evidence)
+        retries_valve_reset = finished
+        status = jnp.where(finished, tactical.PENDING, status)
+        all_done = finished & last
+        # -- layer 1: the DMP (advances in approach under r, frozen in contact, backward in retract)
+        decision = jnp.where(mode == op.RETRACT, -1.0, r)
+        dmp = layer2.advance_skill(model, cr["dmp"], decision, dt, (mode == op.APPROACH) | (mode == op.RETRACT))
+        shift = handles[valves[vidx]] - handle  # a new valve: the same skill in its frame
+        dmp = dmp.replace(position=dmp.position - jnp.where(finished, 1.0, 0.0) * jnp.concatenate(
+            [shift, jnp.zeros(1), shift, jnp.zeros(1)]))
+        # -- execution
+        valve_hat = tip - p_hat  # the estimated valve frame origin (NED; the robot knows its own tip)
+        ref = dmp.position
+        target = jnp.concatenate([ref[:3] + valve_hat, ref[3:4]])
+        in_contact = (new_mode == op.PUSH) | (new_mode == op.TURN)
+        surge = None
+        if config.use_force_control:
+            push = execution.hybrid_push(config.desired_force_n, normal, gains.force_gain)
+            surge_cmd = push * jnp.cos(eta[5])
+        else:
+            target = target.at[0].add(jnp.where(in_contact, config.push_depth_m, 0.0))
+        integral, w = execution.vehicle_wrench(gains, cr["integral"], eta, nu, target, dt=dt)
+        if config.use_force_control:
+            w = w.at[0].set(jnp.where(in_contact, surge_cmd, w[0]))
+            integral = integral.at[0].set(jnp.where(in_contact, 0.0, integral[0]))
+        thrust = execution.allocate(world.vehicle.configuration, w, c.health, config.recovery)
+        yaw_r = execution.yaw_matrix(eta[5])
+        tip_body = jax.lax.stop_gradient(plant.arm_tip_body(q))
+        tip_target_body = yaw_r.T @ (ref[4:7] + valve_hat - eta[:3])
+        ee_vel_body = yaw_r.T @ (dmp.velocity[4:7] - dmp.velocity[0:3]) * jnp.where(in_contact, 0.0, 1.0)
+        mask = jnp.where(in_contact & config.use_force_control, jnp.array([0.0, 1.0, 1.0]), jnp.ones(3))
+        roll = jnp.where(new_mode == op.TURN, cr["roll"] + config.roll_rate * dt, jnp.where(in_contact, cr["roll"], 0.0))
+        joints, _ = execution.arm_targets(gains, q, tip_body, tip_target_body, ee_vel_body, 0.0, dt, mask)
+        joints = joints.at[3].set(ref[7] + roll)
+        # grasp torque (module docstring)
+        start_turn = (new_mode == op.TURN) & (mode != op.TURN)
+        valve0 = jnp.where(start_turn, valve_angles[valve], cr["valve0"])
+        roll0 = jnp.where(start_turn, q[3], cr["roll0"])
+        twist = (q[3] - roll0) - (valve_angles[valve] - valve0)
+        tau = jnp.where(grasped, jnp.clip(config.grasp_stiffness * twist, -config.grasp_torque_max_nm,
+                                          config.grasp_torque_max_nm), 0.0)
+        w_osc = 2 * np.pi * c.oscillation_hz
+        push_osc = m_eff * c.oscillation_m * w_osc ** 2 * jnp.sin(w_osc * cr["time"] + c.oscillation_phase)
+        qfrc = jnp.zeros(ix.nv, f32).at[0].set(push_osc).at[1].set(-0.5 * push_osc * jnp.cos(c.oscillation_phase))
+        qfrc = qfrc.at[jnp.asarray(ix.valve_dofs)[valve]].add(tau).at[ix.roll_dof].add(-tau)
+        s_new = s.replace(info=dict(s.info, qfrc_external=qfrc))
+        s_new = world.step(s_new, jnp.concatenate([thrust, joints]).astype(s.observation.dtype))
+        # -- failures
+        bow = eta[0] + BOW_M * jnp.cos(eta[5])
+        cause = jnp.where(bow > ix.panel_north - config.collision_clearance_m, COLLISION, NONE)
+        cause = jnp.where(jnp.linalg.norm(force) > config.force_limit_n, FORCE_LIMIT, cause)
+        cause = jnp.where(age > config.lost_s, LOST_VALVE, cause)
+        cause = jnp.where(s_new.done, DIVERGED, cause)
+        failed = cause != NONE
+        done_now = failed | all_done
+        new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move,
+                   mode=jnp.where(all_done, op.DONE, new_mode).astype(jnp.int32), timer=timer, vidx=vidx,
+                   retries=retries, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
+                   valve0=valve0, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),
+                   done=done_now, time=cr["time"] + dt, prev_tip=tip, prev_vel=vel, grasp=tau, key=key)
+        del retries_valve_reset
+        out = jax.tree.map(lambda a, b: jnp.where(cr["done"], a, b), cr, new)
+        trace = None
+        if config.record:
+            trace = dict(time=cr["time"], mode=mode, decision=jnp.where(mode == op.RETRACT, -1.0, r), p_true=p_true,
+                         p_hat=p_hat, camera=z_cam, received=received, normal_force=normal, gamma=gamma,
+                         valve_angle=valve_angles[valve], phase=cr["dmp"].phase, reference=cr["dmp"].position,
+                         pose=layer1.observe_pose8(ix, world, s, TargetFrame(position=handle, yaw=jnp.zeros((), f32))),
+                         movement=move, torque=tau, inputs2=inputs2, inputs3=inputs3, near=near,
+                         active=(~cr["done"]) & (mode != op.RETRACT))
+        return out, trace
+
+    final, trace = jax.lax.scan(body, carry, jnp.arange(config.num_steps))
+    n_turned = final["turned"]
+    cause = jnp.where(final["done"], final["cause"], TIMEOUT)
+    cause = jnp.where((cause == NONE) & (final["wrong"] > 0), FALSE_BLOCKED, cause)
+    cause = jnp.where((cause == NONE) & (final["blocked"] > 0), BLOCKED_VALVE, cause)
+    success = (cause == NONE) & (n_turned == n_valves)
+    del free_valves
+    return Outcome(success=success, cause=cause, valves_turned=n_turned, valves_blocked=final["blocked"],
+                   blocked_correct=final["wrong"] == 0, time_s=final["time"], retries=final["retries"], trace=trace)
+
+
+def _check(config, model, rfdm2, rfdm3):
+    validation.check_instance("config", config, MissionConfig)
+    validate_model(model)
+    if model.num_dims != 8:
+        raise ValueError(f"model: expected the 8-DoF skill (vehicle x, y, z, yaw, tip x, y, z, roll), got "
+                         f"{model.num_dims} dimensions")
+    validate_tsk(rfdm2, RFDM2_RULES, "rfdm2")
+    validate_tsk(rfdm3, RFDM3_RULES, "rfdm3")
+
+
+def mission(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
+            conditions: Conditions | None = None, world=None) -> Outcome:
+    """One complete mission (pure; ``jit`` with ``config`` static, ``vmap`` over ``key``/``conditions``).
+
+    ``conditions`` default: :func:`sample_conditions` of ``key``. ``world``: the MJX world (default
+    :func:`vjax.mission.plant.make_world` of the config's time step; pass another object with the same
+    public API to swap the step function). Raises ``ValueError`` for a bad key, config, model or RFDM."""
+    validation.check_key("key", key)
+    _check(config, model, rfdm2, rfdm3)
+    k_cond, k_run = jax.random.split(key)
+    c = sample_conditions(k_cond, config) if conditions is None else conditions
+    return _run(k_run, config, model, rfdm2, rfdm3, c, world)
+
+
+def missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
+             conditions: Conditions | None = None) -> Outcome:
+    """``len(keys)`` missions in one vmapped, jitted call (``keys (N, 2)``; ``conditions`` batched or None)."""
+    validation.check_key("keys", keys, batch_ndim=1)
+    _check(config, model, rfdm2, rfdm3)
+    return _missions_jit(keys, config, model, rfdm2, rfdm3, conditions)
+
+
+def _missions(keys, config, model, rfdm2, rfdm3, conditions):
+    def one(key, cond):
+        k_cond, k_run = jax.random.split(key)
+        c = sample_conditions(k_cond, config) if cond is None else cond
+        return _run(k_run, config, model, rfdm2, rfdm3, c)
+
+    if conditions is None:
+        return jax.vmap(lambda k: one(k, None))(keys)
+    return jax.vmap(one)(keys, conditions)
+
+
+_missions_jit = jax.jit(_missions, static_argnums=1)

@@ -1,0 +1,68 @@
+"""Sensors read from the MJX world and the online valve-tracking EKF (Carrera et al. 2012 §3.1, 3.3).
+
+Per control step ``dt`` [s] (documented models, all in the valve frame: origin the handle centre, x into
+the panel):
+
+* **Camera** (the in-hand camera of the MJCF, 2012: +-0.005 m): every ``camera_period`` steps it measures
+  the tip position relative to the valve, ``z = p_tip - p_valve + w``, ``w ~ N(0, std^2 I)``, when the
+  handle is inside the camera's cone (half-angle ``fov/2`` about the gripper axis) and closer than
+  ``max_range``; each sample is lost with probability ``dropout`` (drop-outs) and is an outlier (a
+  0.1 m-scale jump) with probability ``outlier``.
+* **AHRS/IMU** (2012: 0.5 m/s^2), every step: the tip's acceleration in the valve frame (the vehicle's
+  AHRS acceleration plus the arm's known kinematics; :mod:`vjax.estimation.ekf` docstring) + noise,
+  from finite differences of the true tip velocity.
+* **F/T** (the MJCF's ``ft`` site): the world's reading rotated into the valve frame, plus the modelled
+  grasp torque about the approach axis, plus N(0, ft_std^2) noise.
+
+The EKF is :mod:`vjax.estimation.ekf`'s constant-acceleration model and gated Joseph update run one
+step at a time (the same ``_update``), so the mission's estimate is the tested filter's.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from vjax.estimation import ekf
+from vjax.numerics import matmul
+
+
+def camera_visible(tip, gripper_axis, handle, fov_deg: float, max_range: float):
+    """``()`` bool: the handle (world point) lies in the cone about ``gripper_axis`` from ``tip``."""
+    d = handle - tip
+    r = jnp.linalg.norm(d) + 1e-9
+    cos = jnp.dot(d, gripper_axis) / r
+    return (r < max_range) & ((cos >= jnp.cos(jnp.deg2rad(fov_deg / 2))) | (r < 0.08))
+
+
+def camera_sample(key, p_true, visible, tick, std, dropout, outlier):
+    """``(z (3,), received ())``: one camera sample of the tip position in the valve frame."""
+    k1, k2, k3, k4 = jax.random.split(key, 4)
+    z = p_true + std * jax.random.normal(k1, (3,), p_true.dtype)
+    bad = jax.random.uniform(k3, ()) < outlier
+    z = jnp.where(bad, z + 0.1 * jax.random.normal(k4, (3,), p_true.dtype), z)
+    received = tick & visible & (jax.random.uniform(k2, ()) >= dropout)
+    return z, received
+
+
+def ekf_init(p0, position_std: float = 0.1, dtype=jnp.float32):
+    """EKF state (mean (9,), cov (9, 9)) at ``p0 (3,)`` with ``position_std`` [m], velocity 0.1 m/s,
+    acceleration 0.5 m/s^2 standard deviations."""
+    mean = jnp.zeros(9, dtype).at[:3].set(p0)
+    var = jnp.concatenate([jnp.full(3, position_std ** 2), jnp.full(3, 0.01), jnp.full(3, 0.25)]).astype(dtype)
+    return mean, jnp.diag(var)
+
+
+def ekf_step(params: ekf.EKFParams, mean, cov, z_camera, camera_mask, z_imu, imu_mask):
+    """One predict + camera update + IMU update (2012 §3.1; :func:`vjax.estimation.ekf._filter`'s body).
+    Returns ``(mean, cov, camera_used)``."""
+    f, q = ekf.transition_matrices(params.dt, params.jerk_psd)
+    f, q = f.astype(mean.dtype), q.astype(mean.dtype)
+    mean = matmul(f, mean)
+    cov = matmul(matmul(f, cov), f.T) + q
+    mean, cov, used, _ = ekf._update(mean, cov, z_camera, ekf.camera_model, params.camera_std, params.camera_gate,
+                                     camera_mask)
+    eye = jnp.eye(3, dtype=mean.dtype)
+    mean, cov, _, _ = ekf._update(mean, cov, z_imu, lambda x: ekf.imu_model(x, eye), params.imu_std,
+                                  params.imu_gate, imu_mask)
+    return mean, cov, used

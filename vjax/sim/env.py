@@ -286,26 +286,37 @@ class World:
         validation.check_finite("action", action)
 
     # -- dynamics -------------------------------------------------------------------------------
-    def physics_step(self, d: mjx.Data, thrust, params: WorldParams, action, qfrc_extra=None):
+    def step_constants(self, params: WorldParams) -> hydro.StepConstants:
+        """What :meth:`physics_step` derives from ``params`` alone (:func:`vjax.sim.hydro.step_constants`):
+        compute it once while the parameters stay the same (:meth:`step` does so once per control step,
+        :meth:`rollout` once per episode), not in every MuJoCo step."""
+        return hydro.step_constants(self.model, self.layout, self.vehicle, params, self.config.timestep)
+
+    def physics_step(self, d: mjx.Data, thrust, params: WorldParams, action, qfrc_extra=None,
+                     constants: hydro.StepConstants | None = None):
         """One MuJoCo step: hydrodynamic forward with the delivered thrust health * thrust, Euler, then
         the thrusters' exact lag (:func:`vjax.auv.thrusters.lag_step`), as vjax.auv's semi-implicit Euler.
-        Returns ``(data, thrust)``."""
-        vehicle = hydro.vehicle_params(self.vehicle, params)
-        m = hydro.model_with_params(self.model, self.layout, params)
+        ``constants``: :meth:`step_constants` of ``params`` if already computed (the same numbers; saves
+        rebuilding the model and the vehicle's parameters in every MuJoCo step). Returns ``(data, thrust)``."""
+        c = self.step_constants(params) if constants is None else constants
         if self.n_arm:
             d = d.replace(ctrl=action[5:])
-        d = hydro.step(m, d, self.layout, vehicle, params, thrusters.delivered_thrust(thrust, params.health),
-                       qfrc_extra)
-        return d, thrusters.lag_step(vehicle, thrust, action[:5], self.config.timestep)
+        d = hydro.step(c.model, d, self.layout, c.vehicle, params, thrusters.delivered_thrust(thrust, params.health),
+                       qfrc_extra, c)
+        return d, thrust + c.lag_blend * (thrusters.saturate(c.vehicle, action[:5]) - thrust)
 
-    def _step(self, state: State, action) -> State:
+    def _step(self, state: State, action, constants: hydro.StepConstants | None = None) -> State:
         action = jnp.asarray(action, state.data.qpos.dtype)
+        constants = self.step_constants(state.params) if constants is None else constants
 
         def body(carry, _):
             d, thrust = carry
-            return self.physics_step(d, thrust, state.params, action, state.info["qfrc_external"]), None
+            return self.physics_step(d, thrust, state.params, action, state.info["qfrc_external"], constants), None
 
-        (d, thrust), _ = jax.lax.scan(body, (state.data, state.info["thrust_n"]), None, length=self.substeps)
+        if self.substeps == 1:
+            d, thrust = body((state.data, state.info["thrust_n"]), None)[0]
+        else:
+            (d, thrust), _ = jax.lax.scan(body, (state.data, state.info["thrust_n"]), None, length=self.substeps)
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(thrust))
         inside = jnp.all(jnp.abs(d.qpos[:3]) < BOX_HALF_SIZE_M)
         keep = state.done | ~finite
@@ -325,8 +336,10 @@ class World:
         return self._step_jit(state, action)
 
     def _rollout(self, state: State, actions):
+        constants = self.step_constants(state.params)  # the parameters are fixed over an episode
+
         def body(s, a):
-            s = self._step(s, a)
+            s = self._step(s, a, constants)
             return s, (s.observation, s.reward, s.done, s.data.qpos)
 
         final, (obs, reward, done, qpos) = jax.lax.scan(body, state, actions)

@@ -168,6 +168,44 @@ def vehicle_force(vehicle: VehicleParams, qpos, qvel, delivered_n, current_ned):
     return matmul(j.T, tau)
 
 
+@struct.dataclass
+class StepConstants:
+    """What a world's step needs from its parameters and does not change between MuJoCo steps while the
+    parameters stay the same (computed once per env step or per rollout by :func:`step_constants`,
+    not in every substep).
+
+    Attributes:
+      vehicle: the vjax.auv parameters with the world's hydrodynamic leaves (:func:`vehicle_params`).
+      model: the MJX model with the valves' friction, damping and lock (:func:`model_with_params`).
+      hull_force: ``()`` [N] and hull_centre: ``(3,)`` FLU [m], the hull's share of the buoyancy
+        (:func:`hull_buoyancy`); link_lift: ``(n_arm_bodies,)`` [N] each arm body's buoyancy.
+      current_mj: ``(3,)`` the current in MuJoCo world axes [m/s].
+      lag_blend: ``(5,)`` the fraction of the thrust gap the lag closes in one MuJoCo step
+        (:func:`vjax.auv.thrusters.lag_blend`).
+    """
+
+    vehicle: VehicleParams
+    model: mjx.Model
+    hull_force: jax.Array
+    hull_centre: jax.Array
+    link_lift: jax.Array
+    current_mj: jax.Array
+    lag_blend: jax.Array
+
+
+def step_constants(m, layout: Layout, vehicle: VehicleParams, p: WorldParams, timestep: float) -> StepConstants:
+    """:class:`StepConstants` of the parameters ``p`` (``vehicle`` the world's compiled vjax.auv
+    parameters; ``timestep`` [s] the MuJoCo step)."""
+    vehicle = vehicle_params(vehicle, p)
+    hull_force, hull_centre = hull_buoyancy(layout, p)
+    dtype = hull_centre.dtype
+    return StepConstants(vehicle=vehicle, model=model_with_params(m, layout, p), hull_force=hull_force,
+                         hull_centre=hull_centre,
+                         link_lift=p.arm_buoyancy_ratio * GRAVITY * jnp.asarray(layout.arm_masses, dtype),
+                         current_mj=frames.vec_ned_to_mj(p.current_ned),
+                         lag_blend=thrusters.lag_blend(vehicle, timestep) * jnp.ones(5, dtype))
+
+
 def hull_buoyancy(layout: Layout, p: WorldParams):
     """(force [N], centre (3,) in the FLU body frame) of the hull's share of the buoyancy."""
     cob = frames.vec_ned_to_mj(p.cob_m)
@@ -179,14 +217,21 @@ def hull_buoyancy(layout: Layout, p: WorldParams):
     return hull, centre
 
 
-def body_wrenches(m, d, layout: Layout, p: WorldParams):
+def body_wrenches(m, d, layout: Layout, p: WorldParams, constants: StepConstants | None = None):
     """``xfrc_applied (nbody, 6)``: buoyancy of hull and arm links, drag of the arm links (world frame,
-    [force, torque] with the force at each body's centre of mass, MuJoCo's convention)."""
+    [force, torque] with the force at each body's centre of mass, MuJoCo's convention). ``constants``:
+    :func:`step_constants` of ``p`` when already computed (else computed here)."""
     dtype = d.qpos.dtype
     xfrc = jnp.zeros((m.nbody, 6), dtype)
     v = layout.vehicle_body
     up = jnp.array([0.0, 0.0, 1.0], dtype)
-    force_b, centre_b = hull_buoyancy(layout, p)
+    if constants is None:
+        force_b, centre_b = hull_buoyancy(layout, p)
+        current = frames.vec_ned_to_mj(p.current_ned)
+        lift_n = p.arm_buoyancy_ratio * GRAVITY * jnp.asarray(layout.arm_masses, dtype)
+    else:
+        force_b, centre_b, current, lift_n = (constants.hull_force, constants.hull_centre, constants.current_mj,
+                                              constants.link_lift)
     point = d.xpos[v] + matmul(d.xmat[v], centre_b)
     hull_force = force_b * up
     xfrc = xfrc.at[v].set(jnp.concatenate([hull_force, jnp.cross(point - d.xipos[v], hull_force)]))
@@ -195,10 +240,10 @@ def body_wrenches(m, d, layout: Layout, p: WorldParams):
         roots = np.asarray(m.body_rootid)[ids]
         offset = d.xipos[ids] - d.subtree_com[roots]
         velocity = d.cvel[ids, 3:] + jnp.cross(d.cvel[ids, :3], offset)  # link COM velocities (world)
-        relative = velocity - frames.vec_ned_to_mj(p.current_ned)[None, :]
+        relative = velocity - current[None, :]
         speed = jnp.sqrt(jnp.sum(relative ** 2, axis=-1, keepdims=True) + 1e-12)
         drag = -p.arm_drag[:, None] * speed * relative
-        lift = p.arm_buoyancy_ratio * GRAVITY * jnp.asarray(layout.arm_masses, dtype)[:, None] * up[None, :]
+        lift = lift_n[:, None] * up[None, :]
         xfrc = xfrc.at[ids, :3].add(drag + lift)
     return xfrc
 
@@ -216,21 +261,23 @@ def model_with_params(m, layout: Layout, p: WorldParams):
                      jnt_range=m.jnt_range.at[layout.valve_joints].set(ranges))
 
 
-def forward(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delivered_n, qfrc_extra=None):
+def forward(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delivered_n, qfrc_extra=None,
+            constants: StepConstants | None = None):
     """MJX's forward dynamics (``mjx.forward``'s stages, 3.17.0) with the hydrodynamics added.
 
     Args:
       m: MJX model (valve parameters already set, :func:`model_with_params`); d: MJX data.
       vehicle: the vjax.auv parameters (:func:`vehicle_params`); delivered_n: ``(5,)`` [N].
       qfrc_extra: optional ``(nv,)`` further generalised force (tests, disturbances).
+      constants: :func:`step_constants` of ``p`` if already computed (the buoyancy terms are read from it).
     Returns:
       the data with ``qacc``, sensors, and ``qfrc_applied``/``xfrc_applied`` set to the forces used.
     """
     with jax.default_matmul_precision("highest"):  # MJX's own products too (TF32 on GPUs otherwise)
-        return _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra)
+        return _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants)
 
 
-def _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra):
+def _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants=None):
     d = mjx.kinematics(m, d)
     d = mjx.com_pos(m, d)
     d = mjx.camlight(m, d)
@@ -250,7 +297,7 @@ def _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra):
         vehicle_force(vehicle, d.qpos[:7], d.qvel[:6], delivered_n, p.current_ned))
     if qfrc_extra is not None:
         qfrc = qfrc + qfrc_extra
-    d = d.replace(qfrc_applied=qfrc, xfrc_applied=body_wrenches(m, d, layout, p))
+    d = d.replace(qfrc_applied=qfrc, xfrc_applied=body_wrenches(m, d, layout, p, constants))
     d = mjx.fwd_actuation(m, d)
     d = mjx.fwd_acceleration(m, d)
     if d._impl.efc_J.size == 0:
@@ -260,8 +307,9 @@ def _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra):
     return mjx.sensor_acc(m, d)
 
 
-def step(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delivered_n, qfrc_extra=None):
+def step(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delivered_n, qfrc_extra=None,
+         constants: StepConstants | None = None):
     """One MuJoCo Euler step (semi-implicit in velocity) of :func:`forward`."""
-    d = forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra)
+    d = forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants)
     with jax.default_matmul_precision("highest"):
         return mjx.euler(m, d)

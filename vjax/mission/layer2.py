@@ -14,9 +14,10 @@ ask for), sensor delay = (time since the last camera sample) / ``delay_scale``, 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
-from vjax.dmp import rollout as dmp_rollout
+from vjax.dmp.rollout import RolloutConfig, step as dmp_step
 from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES
 from vjax.fuzzy.tsk import _tsk_output
 
@@ -40,11 +41,6 @@ def decide(rfdm2, rfdm3, inputs2, inputs3, near, use_rfdm: bool):
 
 def advance_skill(model, dmp_state, decision, dt: float, active):
     """One DMP step at phase rate ``decision`` (frozen where ``active`` is False; the 2014 contact stop)."""
-    new = dmp_rollout.step(model, dmp_state, decision, dmp_rollout.RolloutConfig(num_steps=1, dt=dt))
+    new = dmp_step(model, dmp_state, decision, RolloutConfig(num_steps=1, dt=dt))
     new = new.replace(done=dmp_state.done)
-    return jax_where(active, new, dmp_state)
-
-
-def jax_where(c, a, b):
-    import jax
-    return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
+    return jax.tree.map(lambda x, y: jnp.where(active, x, y), new, dmp_state)

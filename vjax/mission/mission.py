@@ -210,7 +210,9 @@ def _world_params(world, c: Conditions):
 
 def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams, c: Conditions,
          world=None):
-    world = plant.make_world(config.timestep, config.substeps) if world is None else world
+    if world is None:
+        with jax.ensure_compile_time_eval():
+            world = plant.make_world(config.timestep, config.substeps)
     ix = plant.Indices(world)
     gains = execution.Gains()
     dt = config.dt
@@ -418,6 +420,8 @@ def mission(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3
     public API to swap the step function). Raises ``ValueError`` for a bad key, config, model or RFDM."""
     validation.check_key("key", key)
     _check(config, model, rfdm2, rfdm3)
+    if world is None:
+        world = plant.make_world(config.timestep, config.substeps)
     k_cond, k_run = jax.random.split(key)
     c = sample_conditions(k_cond, config) if conditions is None else conditions
     return _run(k_run, config, model, rfdm2, rfdm3, c, world)
@@ -428,6 +432,7 @@ def missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfd
     """``len(keys)`` missions in one vmapped, jitted call (``keys (N, 2)``; ``conditions`` batched or None)."""
     validation.check_key("keys", keys, batch_ndim=1)
     _check(config, model, rfdm2, rfdm3)
+    plant.make_world(config.timestep, config.substeps)  # built (and cached) outside the trace
     return _missions_jit(keys, config, model, rfdm2, rfdm3, conditions)
 
 

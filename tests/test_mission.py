@@ -1,0 +1,116 @@
+"""The complete mission (vjax.mission, issue 12): the RFDM-to-DMP link of the 8-DoF skill learned from
+the world's demonstrations, and complete MJX missions (one compiled program, 2 trials: a free valve that
+must be turned, a blocked valve that must be reported). What tests/test_closed_loop.py already covers
+(the 3-D reaching skill's +1/-1 and the RFDM loop's gradient) is not repeated; tests/test_force_control.py
+covers eq. 2 on a mass-spring wall, here it is checked on the panel in the MJX world."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vjax.dmp.rollout import initial_state
+from vjax.fuzzy import rfdm
+from vjax.fuzzy.tsk import from_vector, to_vector
+from vjax.mission import layer1, layer2
+from vjax.mission import mission as M
+from vjax.mission import operational as op
+
+
+@pytest.fixture(scope="module")
+def skill():
+    model, times, poses = layer1.recorded_skill()
+    return model, poses
+
+
+def _skill_path(model, start, decisions, dt=0.05):
+    state = initial_state(model, start)
+
+    def body(s, r):
+        s = layer2.advance_skill(model, s, r, dt, jnp.ones((), bool))
+        return s, s.position
+
+    return jax.lax.scan(body, state, decisions)
+
+
+def test_decision_minus_one_retracts_along_the_8dof_path(skill):
+    model, poses = skill
+    start = jnp.asarray(poses[0, 0])
+    n = 200
+    forward_state, forward = _skill_path(model, start, jnp.ones(n))
+    back_state, back = _skill_path(model, start, jnp.concatenate([jnp.ones(n), -jnp.ones(n)]))
+    # +1 advanced: the tip got near the handle (valve-frame origin), far from the start
+    assert float(jnp.linalg.norm(forward[-1, 4:7])) < 0.5 * float(jnp.linalg.norm(start[4:7]))
+    # -1 comes back along the path: each retracting point lies near the forward path
+    fwd = np.asarray(forward[:, 4:7])
+    ret = np.asarray(back[n + 20:, 4:7])
+    gaps = np.min(np.linalg.norm(ret[:, None] - fwd[None], axis=-1), axis=1)
+    assert gaps.max() < 0.05, gaps.max()
+    assert float(back_state.phase) > float(forward_state.phase) * 5  # the phase ran backward
+
+
+def test_rfdm_driven_skill_is_differentiable(skill):
+    model, poses = skill
+    start = jnp.asarray(poses[0, 0])
+    base = rfdm.rfdm2_untuned()
+    theta0 = to_vector(base)
+    move = 0.3 + 0.2 * jnp.sin(jnp.linspace(0, 6, 80))
+
+    def loss(theta):
+        p2 = from_vector(theta, rfdm.RFDM2_RULES)
+
+        def body(s, m):
+            r = layer2.decide(p2, rfdm.rfdm3_untuned(), layer2.rfdm2_inputs(m, 0.2), jnp.zeros(3), False, True)
+            return layer2.advance_skill(model, s, r, 0.05, jnp.ones((), bool)), None
+
+        final, _ = jax.lax.scan(body, initial_state(model, start), move)
+        return jnp.sum(final.position[4:7] ** 2)
+
+    g = jax.grad(loss)(theta0)
+    direction = jnp.zeros_like(theta0).at[-3].set(1.0)  # the Forward output constant
+    eps = 1e-2
+    fd = (loss(theta0 + eps * direction) - loss(theta0 - eps * direction)) / (2 * eps)
+    assert np.isfinite(np.asarray(g)).all()
+    np.testing.assert_allclose(float(g @ direction), float(fd), rtol=0.05, atol=1e-5)
+    assert abs(float(fd)) > 1e-4  # the output constant moves the skill
+
+
+@pytest.fixture(scope="module")
+def runs(skill):
+    model, _ = skill
+    config = M.MissionConfig(horizon_s=40.0, record=True)
+    keys = jax.random.split(jax.random.PRNGKey(1), 2)
+    base = jax.vmap(lambda k: M.sample_conditions(k, config))(keys)
+    cond = base._replace(locked=jnp.array([[0, 0, 0, 0], [0, 1, 0, 0]], jnp.float32), oscillation_m=jnp.zeros(2),
+                         dropout=jnp.zeros(2), current_ned=jnp.zeros((2, 3)))
+    out = M.missions(keys, config, model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned(), cond)
+    return config, jax.tree.map(np.asarray, out)
+
+
+def test_a_complete_mission_turns_the_valve(runs):
+    config, out = runs
+    assert bool(out.success[0]), M.CAUSES[int(out.cause[0])]
+    assert int(out.valves_turned[0]) == 1
+    tr = out.trace
+    turned = tr["valve_angle"][0][tr["mode"][0] == op.RETRACT]
+    assert turned.max() >= 0.95 * config.turn_angle_rad
+
+
+def test_a_blocked_valve_is_reported_not_forced(runs):
+    config, out = runs
+    assert not bool(out.success[1])
+    assert M.CAUSES[int(out.cause[1])] == "blocked_valve"
+    assert int(out.valves_blocked[1]) == 1 and bool(out.blocked_correct[1])
+    assert int(out.retries[1]) == config.max_retries
+    assert np.abs(out.trace["normal_force"][1]).max() < config.force_limit_n
+
+
+def test_hybrid_force_law_holds_the_commanded_force_on_the_panel(runs):
+    config, out = runs
+    tr = out.trace
+    pushing = tr["mode"][0] == op.PUSH
+    t = tr["time"][0][pushing]
+    settled = pushing.copy()
+    settled[pushing] = t >= t.min() + 1.0
+    mean = tr["normal_force"][0][settled].mean()
+    assert abs(mean - config.desired_force_n) < 0.15 * config.desired_force_n, mean

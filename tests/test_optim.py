@@ -247,15 +247,15 @@ ALL = [GradientDescent(0.1), CrossEntropyMethod(num_samples=8), CMAES(), CMAES(r
 
 
 @pytest.mark.parametrize("build, error, match", [
-    (lambda: CMAES(initial_std=0.0), ValueError, "initial_std must be in"),
+    (lambda: CMAES(initial_std=0.0), ValueError, "initial_std: expected values in"),
     (lambda: CMAES(initial_std=-1.0), ValueError, "initial_std"),
-    (lambda: CMAES(initial_std=float("nan")), ValueError, "initial_std must be finite"),
+    (lambda: CMAES(initial_std=float("nan")), ValueError, "initial_std: expected finite values"),
     (lambda: CMAES(boundary_penalty=-1.0), ValueError, "boundary_penalty"),
     (lambda: SimulatedAnnealing(initial_std=0.0), ValueError, "initial_std"),
     (lambda: SimulatedAnnealing(temperature_decay=1.5), ValueError, "temperature_decay"),
-    (lambda: GradientDescent(float("nan")), ValueError, "learning_rate must be finite"),
+    (lambda: GradientDescent(float("nan")), ValueError, "learning_rate: expected finite values"),
     (lambda: GradientDescent(-0.1), ValueError, "learning_rate"),
-    (lambda: GradientDescent(True), TypeError, "learning_rate must be a real number"),
+    (lambda: GradientDescent(True), TypeError, "learning_rate: expected real numbers"),
     (lambda: GradientDescent("0.1"), TypeError, "learning_rate"),
     (lambda: CrossEntropyMethod(elite_fraction=0.0), ValueError, "elite_fraction"),
     (lambda: CrossEntropyMethod(elite_fraction=1.5), ValueError, "elite_fraction"),
@@ -274,14 +274,14 @@ def test_bad_hyperparameters_are_refused_before_the_run(build, error, match):
 
 
 @pytest.mark.parametrize("build, error, match", [
-    (lambda: CMAES(population_size=1), ValueError, "population_size must be >= 2"),
-    (lambda: CMAES(population_size=8.0), TypeError, "population_size must be an integer"),
+    (lambda: CMAES(population_size=1), ValueError, "population_size: expected an integer >= 2"),
+    (lambda: CMAES(population_size=8.0), TypeError, "population_size: expected an integer"),
     (lambda: CMAES(population_size=True), TypeError, "population_size"),
     (lambda: CMAES(restarts="lbfgs"), ValueError, "restarts"),
     (lambda: CMAES(max_restarts=-1), ValueError, "max_restarts"),
     (lambda: CMAES(restart_from="somewhere"), ValueError, "restart_from"),
     (lambda: CrossEntropyMethod(num_samples=1), ValueError, "num_samples"),
-    (lambda: DifferentialEvolution(population_size=3), ValueError, "population_size must be >= 4"),
+    (lambda: DifferentialEvolution(population_size=3), ValueError, "population_size: expected an integer >= 4"),
     (lambda: SimulatedAnnealing(population_size=0), ValueError, "population_size"),
     (lambda: ModifiedPrice(population_size=2), ValueError, "population_size"),
     (lambda: ControlledRandomSearch(population_size=2), ValueError, "population_size"),
@@ -294,7 +294,7 @@ def test_bad_static_settings_are_refused_at_construction(build, error, match):
 
 
 def test_price_population_too_small_for_the_dimension():
-    with pytest.raises(ValueError, match="population_size >= D \\+ 2 = 7"):
+    with pytest.raises(ValueError, match="population_size: expected an integer >= D \\+ 2 = 7"):
         ControlledRandomSearch(population_size=6).run(jax.random.key(0), sphere, jnp.zeros(5), 5,
                                                       (-jnp.ones(5), jnp.ones(5)))
 
@@ -328,8 +328,8 @@ def test_objective_of_the_wrong_shape_is_refused_before_the_scan(optimiser, obje
 
 @pytest.mark.parametrize("optimiser", [o for o in ALL if not isinstance(o, GradientDescent)], ids=lambda o: o.name)
 @pytest.mark.parametrize("key, error, match", [
-    (0, TypeError, "key must be a PRNG key"),
-    (None, TypeError, "key must be a PRNG key"),
+    (0, TypeError, "key .*expected a PRNG key"),
+    (None, TypeError, "key .*expected a PRNG key"),
     (np.zeros(2, np.float32), TypeError, "dtype float32"),
     (jax.random.split(jax.random.key(0), 3), ValueError, "a batch of shape \\(3,\\)"),
 ])
@@ -348,8 +348,8 @@ def test_a_raw_uint32_key_is_accepted():
     (jnp.zeros((2, 2)), BOX2, ValueError, "flat vector"),
     (jnp.array([0.0, jnp.nan]), BOX2, ValueError, "NaN"),
     (None, BOX2, TypeError, "x0"),
-    (jnp.zeros(2), (-jnp.ones(3), jnp.ones(3)), ValueError, "must be a scalar or have shape \\(2,\\)"),
-    (jnp.zeros(2), (jnp.ones(2), -jnp.ones(2)), ValueError, "lower bound must be <"),
+    (jnp.zeros(2), (-jnp.ones(3), jnp.ones(3)), ValueError, "expected shape \\(\\) or \\(1,\\) or \\(2,\\)"),
+    (jnp.zeros(2), (jnp.ones(2), -jnp.ones(2)), ValueError, "expected every lower bound < its upper bound"),
     (jnp.zeros(2), (-jnp.ones(2),), ValueError, "pair"),
     (jnp.zeros(2), (-jnp.ones(2), jnp.array([1.0, jnp.inf])), ValueError, "finite"),
 ])
@@ -363,7 +363,7 @@ def test_float32_start_with_a_float64_objective_is_refused(optimiser):
     with jax.enable_x64(True):
         target = jnp.ones(2, jnp.float64)
         objective = lambda x: jnp.sum((x - target) ** 2, -1)  # noqa: E731  (promotes float32 to float64)
-        with pytest.raises(ValueError, match="objective returns float64 values for float32 parameters"):
+        with pytest.raises(ValueError, match="got float64 values for float32 parameters"):
             optimiser.run(jax.random.key(0), objective, jnp.zeros(2, jnp.float32), 5,
                           (-jnp.ones(2, jnp.float32), jnp.ones(2, jnp.float32)))
 

@@ -51,11 +51,11 @@ def test_optimiser_arguments():
         CMAES().run(jax.random.key(0), objective, jnp.array([0.0, jnp.nan]), 5)
     with pytest.raises(ValueError, match="box"):
         ModifiedPrice().run(jax.random.key(0), objective, jnp.zeros(2), 5)
-    with pytest.raises(ValueError, match="lower bound must be <"):
+    with pytest.raises(ValueError, match="expected every lower bound < its upper bound"):
         ModifiedPrice().run(jax.random.key(0), objective, jnp.zeros(2), 5, (jnp.ones(2), jnp.zeros(2)))
     with pytest.raises(ValueError, match="selection"):
         ModifiedPrice(selection="best").run(jax.random.key(0), objective, jnp.zeros(2), 5, (-jnp.ones(2), jnp.ones(2)))
-    with pytest.raises(ValueError, match="unknown gradient-descent method"):
+    with pytest.raises(ValueError, match=r"GD\.method: expected one of"):
         GradientDescent(method="newton").run(None, objective, jnp.zeros(2), 5)
 
 
@@ -148,6 +148,50 @@ def test_shared_checks_message_format_and_tracing_rule():
     np.testing.assert_array_equal(jax.jit(traced)(jnp.array([np.nan, 5.0])), [np.nan, 10.0])
     with pytest.raises(ValueError, match=r"x: expected shape \(\.\.\., 2\)"):
         jax.jit(traced)(jnp.zeros(3))
+
+
+def test_shared_checks_for_choices_keys_shapes_and_real_arrays():
+    with pytest.raises(ValueError, match=r"^mode: expected one of \('a', 'b'\) \(the variant\), got 'c'$"):
+        validation.check_choice("mode", "c", ("a", "b"), what="the variant")
+    with pytest.raises(ValueError, match=r"^mode: expected one of \('a', 'b'\), got \[1\]$"):
+        validation.check_choice("mode", [1], ("a", "b"))  # unhashable: refused, not a crash
+    validation.check_choice("mode", "b", ("a", "b"))
+    with pytest.raises(ValueError, match=r"^g: expected shape \(2,\) or \(4, 2\) \(x, y\), got shape \(3, 2\)$"):
+        validation.check_shape_in("g", np.zeros((3, 2)), [(2,), (4, 2)], what="x, y")
+    assert validation.check_shape_in("g", np.zeros((4, 2)), [(2,), (4, 2)]) == (4, 2)
+    with pytest.raises(TypeError, match=r"^f: expected a function \(P, D\) -> \(P,\), got int$"):
+        validation.check_callable("f", 3, "(P, D) -> (P,)")
+    with pytest.raises(TypeError, match=r"^w: expected real numbers, got bool True$"):
+        validation.check_real_array("w", True)
+    with pytest.raises(TypeError, match=r"^w: expected real numbers, got dtype complex"):
+        validation.check_real_array("w", np.ones(2, complex))
+    with pytest.raises(ValueError, match=r"^w: expected values in \(0, inf\), got \[ 1\., -1\.\] \(1 outside"):
+        validation.check_real_array("w", np.array([1.0, -1.0]), 0.0, lo_open=True)
+    with pytest.raises(ValueError, match=r"^n: expected an integer >= 1 \(the budget\), got 0$"):
+        validation.check_int("n", 0, 1, what="the budget")
+    with pytest.raises(ValueError, match=r"^t: expected values in \[0, 2\] \(\[s\]\), got 3\.0$"):
+        validation.check_real("t", 3, 0.0, 2.0, what="[s]")
+    validation.check_key("key", jax.random.key(0))
+    validation.check_key("key", jax.random.PRNGKey(0))
+    validation.check_key("keys", jax.random.split(jax.random.key(0), 3), batch_ndim=1)
+    validation.check_key("keys", jnp.zeros((3, 2), jnp.uint32), batch_ndim=1)
+    with pytest.raises(TypeError, match=r"^key: expected a PRNG key \(jax\.random\.key\(seed\)\), got int 0$"):
+        validation.check_key("key", 0)
+    with pytest.raises(TypeError, match=r"^key: expected a PRNG key .*got an array of dtype float32 and shape \(2,\)$"):
+        validation.check_key("key", np.zeros(2, np.float32))
+    with pytest.raises(ValueError, match=r"^key: expected one PRNG key of shape \(\) .*got a batch of shape \(3,\)$"):
+        validation.check_key("key", jax.random.split(jax.random.key(0), 3))
+    with pytest.raises(ValueError, match=r"^keys: expected a 1-D batch of PRNG keys, got one key$"):
+        validation.check_key("keys", jax.random.key(0), batch_ndim=1)
+
+    def traced(x, key):  # inside jit: dtype and shape checks run, value checks do not
+        validation.check_real_array("x", x, 0.0, 1.0)
+        validation.check_key("key", key)
+        return x * 2
+
+    np.testing.assert_array_equal(jax.jit(traced)(jnp.array([5.0]), jax.random.key(0)), [10.0])
+    with pytest.raises(TypeError, match="x: expected real numbers, got dtype bool"):
+        jax.jit(traced)(jnp.array([True]), jax.random.key(0))
 
 
 # fuzzy ---------------------------------------------------------------------------------------------------

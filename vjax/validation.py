@@ -145,17 +145,20 @@ def check_instance(name: str, x, kind: type | tuple[type, ...]) -> None:
         raise TypeError(f"{name}: expected a {names}, got {type(x).__name__}")
 
 
-def check_int(name: str, x, minimum: int | None = None) -> int:
-    """A Python/NumPy integer (not a bool) >= ``minimum``; ``TypeError``/``ValueError`` otherwise."""
-    if isinstance(x, bool) or not isinstance(x, numbers.Integral):
-        raise TypeError(f"{name}: expected an integer, got {type(x).__name__} {x!r}")
+def check_int(name: str, x, minimum: int | None = None, what: str = "") -> int:
+    """A Python/NumPy integer (not a bool) >= ``minimum``; ``TypeError``/``ValueError`` otherwise.
+
+    ``what`` describes the number, e.g. ``"the budget"``."""
+    detail = f" ({what})" if what else ""
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, numbers.Integral):
+        raise TypeError(f"{name}: expected an integer{detail}, got {type(x).__name__} {x!r}")
     if minimum is not None and int(x) < minimum:
-        raise ValueError(f"{name}: expected an integer >= {minimum}, got {int(x)}")
+        raise ValueError(f"{name}: expected an integer >= {minimum}{detail}, got {int(x)}")
     return int(x)
 
 
 def check_real(name: str, x, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-               hi_open: bool = False) -> float:
+               hi_open: bool = False, what: str = "") -> float:
     """A finite real number (not a bool) in the interval; ``TypeError``/``ValueError`` otherwise."""
     if isinstance(x, bool) or not isinstance(x, numbers.Real):
         if isinstance(x, (np.ndarray, jax.Array)) and np.shape(x) == () and not is_traced(x):
@@ -165,5 +168,78 @@ def check_real(name: str, x, lo: float | None = None, hi: float | None = None, *
     if lo is None and hi is None:
         check_finite(name, float(x))
     else:
-        check_range(name, float(x), lo, hi, lo_open=lo_open, hi_open=hi_open)
+        check_range(name, float(x), lo, hi, lo_open=lo_open, hi_open=hi_open, what=what)
     return float(x)
+
+
+def check_real_array(name: str, x, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+                     hi_open: bool = False, what: str = "") -> None:
+    """Real numbers of any shape (a scalar or an array; not bool, not complex): ``TypeError`` otherwise
+    (runs on tracers too, from the dtype); the concrete values must be finite and, where ``lo``/``hi`` are
+    given, inside the interval (:func:`check_range`; skipped for tracers)."""
+    if isinstance(x, (bool, np.bool_)):
+        raise TypeError(f"{name}: expected real numbers, got bool {x!r}")
+    shape_of(name, x)
+    dtype = np.dtype(x.dtype) if hasattr(x, "dtype") else np.asarray(x).dtype
+    if dtype == bool or not np.issubdtype(dtype, np.number) or np.issubdtype(dtype, np.complexfloating):
+        raise TypeError(f"{name}: expected real numbers, got dtype {dtype}")
+    if lo is None and hi is None:
+        check_finite(name, x)
+    else:
+        check_range(name, x, lo, hi, lo_open=lo_open, hi_open=hi_open, what=what)
+
+
+def check_choice(name: str, x, allowed, what: str = "") -> None:
+    """Raise ``ValueError`` unless ``x`` is one of ``allowed`` (a static setting: a name, a variant)."""
+    allowed = tuple(allowed)
+    try:
+        ok = x in allowed
+    except TypeError:  # an unhashable or incomparable object
+        ok = False
+    if not ok:
+        detail = f" ({what})" if what else ""
+        raise ValueError(f"{name}: expected one of {allowed}{detail}, got {x!r}")
+
+
+def check_shape_in(name: str, x, shapes: Sequence[Shape], what: str = "") -> tuple[int, ...]:
+    """Raise ``ValueError`` unless ``x`` has one of ``shapes`` (each as in :func:`check_shape`). Runs on
+    tracers too. Returns the actual shape."""
+    got = shape_of(name, x)
+    for shape in shapes:
+        try:
+            return check_shape(name, x, shape)
+        except ValueError:
+            pass
+    detail = f" ({what})" if what else ""
+    expected = " or ".join(format_shape(tuple(s)) for s in shapes)
+    raise ValueError(f"{name}: expected shape {expected}{detail}, got shape {got}")
+
+
+def check_callable(name: str, x, what: str = "") -> None:
+    """Raise ``TypeError`` unless ``x`` is callable; ``what`` says what it maps, e.g. ``"(P, D) -> (P,)"``."""
+    if not callable(x):
+        detail = f" {what}" if what else ""
+        raise TypeError(f"{name}: expected a function{detail}, got {type(x).__name__}")
+
+
+def check_key(name: str, key, batch_ndim: int = 0) -> None:
+    """A PRNG key: a typed key (``jax.random.key(seed)``) of shape ``()`` or a raw ``uint32 (2,)`` key
+    (``jax.random.PRNGKey``); with ``batch_ndim`` = B, a batch of such keys with B leading axes.
+    ``TypeError`` for something that is not a key, ``ValueError`` for a key batch of the wrong rank.
+    Runs on tracers too (dtype and shape only)."""
+    expected = "one PRNG key of shape ()" if batch_ndim == 0 else f"a {batch_ndim}-D batch of PRNG keys"
+    if not (hasattr(key, "dtype") and hasattr(key, "shape")) or isinstance(key, (bool, numbers.Number)):
+        shown = f" {key!r}" if key is None or isinstance(key, (bool, numbers.Number)) else ""
+        raise TypeError(f"{name}: expected a PRNG key (jax.random.key(seed)), got {type(key).__name__}{shown}")
+    shape = tuple(int(d) for d in key.shape)
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        batch = shape
+    elif np.dtype(key.dtype) == np.uint32 and shape[-1:] == (2,):
+        batch = shape[:-1]
+    else:
+        raise TypeError(f"{name}: expected a PRNG key (jax.random.key(seed) or a raw uint32 (2,) key), got an "
+                        f"array of dtype {key.dtype} and shape {shape}")
+    if len(batch) != batch_ndim:
+        hint = " (vmap over the keys for several runs)" if batch_ndim == 0 else ""
+        got = f"a batch of shape {batch}" if batch else "one key"
+        raise ValueError(f"{name}: expected {expected}{hint}, got {got}")

@@ -17,8 +17,8 @@ pure method::
 * ``result`` is an :class:`OptimiserResult` whose ``status`` (:class:`OptimiserStatus`) says whether the
   run is to be trusted; :func:`status_summary` turns it into one line (``None`` when the run is clean).
 
-Validation. Every ``run`` checks its arguments before tracing the search (the argument's name, what it
-got, what is expected): the key, that ``objective`` returns ``(P,)`` values of ``x0``'s dtype (with
+Validation. Every ``run`` checks its arguments before tracing the search, with the helpers of
+:mod:`vjax.validation` and in its one message format (``<argument>: expected ..., got ...``): the key, that ``objective`` returns ``(P,)`` values of ``x0``'s dtype (with
 ``jax.eval_shape``, before the scan), the shapes and finiteness of ``x0`` and ``bounds``, the budget,
 and the optimiser's numeric hyperparameters. Values are checked only where they are concrete: a
 hyperparameter, ``x0`` or bound that is traced (vmapped over, or an argument of an enclosing ``jit``)
@@ -44,6 +44,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+
+from vjax import validation
+from vjax.validation import (check_callable, check_int, check_real_array, check_shape, check_shape_in, is_traced,
+                             shape_of)
 
 Objective = Callable[[jax.Array], jax.Array]
 Bounds = tuple[jax.Array, jax.Array] | None
@@ -241,31 +245,35 @@ def all_finite(*arrays) -> jax.Array:
 
 
 # ----------------------------------------------------------------------------------------------------
-# validation
+# validation: the optimisers' own vocabulary on top of :mod:`vjax.validation` (one message format,
+# ``<argument>: expected ..., got ...``). A setting is named ``<optimiser>.<field>`` (``CEM.initial_std``),
+# a ``run`` argument ``<argument> (<optimiser>.run)``.
 
 
 def is_concrete(value) -> bool:
-    return not isinstance(value, jax.core.Tracer)
+    """True unless ``value`` holds a JAX tracer."""
+    return not is_traced(value)
 
 
 def is_number(value) -> bool:
     """A concrete real scalar (Python, NumPy or a concrete 0-d JAX array), not a bool."""
-    if not is_concrete(value) or isinstance(value, (bool, np.bool_)):
+    if is_traced(value) or isinstance(value, (bool, np.bool_)):
         return False
     return isinstance(value, (numbers.Real, np.generic, np.ndarray, jax.Array)) and np.ndim(value) == 0
 
 
+def _run_argument(argument: str, name: str) -> str:
+    return f"{argument} ({name}.run)"
+
+
 def check_static_int(value, name: str, owner: str, minimum: int) -> None:
     """A static integer setting (a population size): a Python/NumPy int, not a bool, ``>= minimum``."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{owner}: {name} must be an integer, got {value!r} ({type(value).__name__})")
-    if value < minimum:
-        raise ValueError(f"{owner}: {name} must be >= {minimum}, got {value}")
+    check_int(f"{owner}.{name}", value, minimum)
 
 
 def check_choice(value, name: str, owner: str, allowed) -> None:
-    if value not in allowed:
-        raise ValueError(f"{owner}: {name} = {value!r}; expected one of {tuple(allowed)}")
+    """A static setting that must be one of ``allowed``."""
+    validation.check_choice(f"{owner}.{name}", value, allowed)
 
 
 def check_hyperparameter(value, name: str, owner: str, *, low=None, high=None, low_open: bool = True,
@@ -276,89 +284,51 @@ def check_hyperparameter(value, name: str, owner: str, *, low=None, high=None, l
     ``low``/``high`` (open or closed ends). Raises ``TypeError`` for a bool or a non-number,
     ``ValueError`` otherwise, naming ``owner.name``, what it got and what is expected.
     """
-    if not is_concrete(value):
+    if is_traced(value):
         return
-    if isinstance(value, (bool, np.bool_)) or (hasattr(value, "dtype") and np.dtype(value.dtype) == np.bool_):
-        raise TypeError(f"{owner}: {name} must be a real number, got the bool {value!r}")
-    if not isinstance(value, (numbers.Real, np.ndarray, jax.Array, np.generic)):
-        raise TypeError(f"{owner}: {name} must be a real number, got {value!r} ({type(value).__name__})")
-    array = np.asarray(value)
-    if not np.issubdtype(array.dtype, np.number) or np.issubdtype(array.dtype, np.complexfloating):
-        raise TypeError(f"{owner}: {name} must be a real number, got dtype {array.dtype}")
-    array = array.astype(float)
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{owner}: {name} must be finite, got {value!r}")
-    interval = (("(" if low_open else "[") + ("-inf" if low is None else f"{low:g}") + ", "
-                + ("inf" if high is None else f"{high:g}") + (")" if high_open or high is None else "]"))
-    too_low = low is not None and np.any(array <= low if low_open else array < low)
-    too_high = high is not None and np.any(array >= high if high_open else array > high)
-    if too_low or too_high:
-        raise ValueError(f"{owner}: {name} must be in {interval}, got {value!r}")
+    check_real_array(f"{owner}.{name}", value, low, high, lo_open=low_open, hi_open=high_open)
 
 
 def check_key(key, name: str) -> None:
     """A PRNG key for one run: a typed key ``jax.random.key(seed)`` of shape ``()`` or a raw ``uint32 (2,)``."""
-    if key is None or isinstance(key, (bool, int, float, np.integer, np.floating)):
-        raise TypeError(f"{name}: key must be a PRNG key (jax.random.key(seed)), got {key!r}")
-    if not hasattr(key, "dtype") or not hasattr(key, "shape"):
-        raise TypeError(f"{name}: key must be a PRNG key (jax.random.key(seed)), got {type(key).__name__}")
-    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
-        if key.shape != ():
-            raise ValueError(f"{name}: key must be one PRNG key of shape (), got a batch of shape {key.shape} "
-                             "(vmap run over the keys for several runs)")
-        return
-    if np.dtype(key.dtype) == np.uint32 and tuple(key.shape) == (2,):
-        return
-    raise TypeError(f"{name}: key must be a PRNG key (jax.random.key(seed) or a raw uint32 (2,) key), got an "
-                    f"array of dtype {key.dtype} and shape {tuple(key.shape)}")
+    validation.check_key(_run_argument("key", name), key)
 
 
 def check_iterations(num_iterations, name: str) -> None:
-    if isinstance(num_iterations, (bool, np.bool_)) or not isinstance(num_iterations, (int, np.integer)):
-        raise TypeError(f"{name}: num_iterations (the budget) must be an integer >= 1, got {num_iterations!r} "
-                        f"({type(num_iterations).__name__})")
-    if num_iterations < 1:
-        raise ValueError(f"{name}: num_iterations (the budget) must be an integer >= 1, got {num_iterations!r}")
+    check_int(_run_argument("num_iterations", name), num_iterations, 1, what="the budget")
 
 
 def as_x0(x0, name: str) -> jax.Array:
     """``x0`` as a floating ``(D,)`` array (integers are cast to the default float dtype)."""
-    if isinstance(x0, (bool, np.bool_)) or x0 is None:
-        raise TypeError(f"{name}: x0 must be a flat vector (D,) of floats, got {x0!r}")
-    try:
-        x = jnp.asarray(x0)
-    except TypeError as error:
-        raise TypeError(f"{name}: x0 must be a flat vector (D,) of floats, got {type(x0).__name__}") from error
-    if x.ndim != 1 or x.size < 1:
-        raise ValueError(f"{name}: x0 must be a flat vector (D,) with D >= 1, got shape {x.shape}")
+    label = _run_argument("x0", name)
+    check_shape(label, x0, (None,), "a flat vector of the D >= 1 parameters")
+    if shape_of(label, x0)[0] < 1:
+        raise ValueError(f"{label}: expected a flat vector of D >= 1 parameters, got shape (0,)")
+    check_real_array(label, x0)
+    x = jnp.asarray(x0)
     if not jnp.issubdtype(x.dtype, jnp.floating):
-        if jnp.issubdtype(x.dtype, jnp.complexfloating) or x.dtype == jnp.bool_:
-            raise TypeError(f"{name}: x0 must hold real numbers, got dtype {x.dtype}")
         x = x.astype(jnp.result_type(float))
-    if is_concrete(x) and not bool(np.all(np.isfinite(np.asarray(x)))):
-        raise ValueError(f"{name}: x0 contains NaN or inf: {np.asarray(x)}")
     return x
 
 
 def check_bounds(bounds, x: jax.Array, name: str) -> None:
     if bounds is None:
         return
+    label = _run_argument("bounds", name)
     if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
         items = f" of {len(bounds)} items" if hasattr(bounds, "__len__") else ""
-        raise ValueError(f"{name}: bounds must be a pair (lower, upper), each a scalar or ({x.shape[0]},), "
+        raise ValueError(f"{label}: expected a pair (lower, upper), each a scalar or ({x.shape[0]},), "
                          f"got {type(bounds).__name__}{items}")
-    for label, b in zip(("lower", "upper"), bounds):
-        shape = tuple(np.shape(b))
-        if shape not in ((), (1,), x.shape):
-            raise ValueError(f"{name}: the {label} bound must be a scalar or have shape {x.shape} (one per "
-                             f"parameter), got shape {shape}")
-    if not all(is_concrete(b) for b in bounds):
+    for side, b in zip(("lower", "upper"), bounds):
+        side_label = _run_argument(f"the {side} bound", name)
+        check_shape_in(side_label, b, [(), (1,), x.shape], "a scalar, or one bound per parameter")
+        check_real_array(side_label, b)
+    if is_traced(bounds):
         return
     lower, upper = (np.broadcast_to(np.asarray(b, dtype=float), x.shape) for b in bounds)
-    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        raise ValueError(f"{name}: bounds must be finite, got {lower} and {upper}")
     if np.any(lower >= upper):
-        raise ValueError(f"{name}: every lower bound must be < its upper bound, got {lower} and {upper}")
+        raise ValueError(f"{label}: expected every lower bound < its upper bound, got lower {lower} and upper "
+                         f"{upper}")
 
 
 def check_objective(objective, x: jax.Array, population_sizes, name: str) -> None:
@@ -366,26 +336,26 @@ def check_objective(objective, x: jax.Array, population_sizes, name: str) -> Non
 
     Checked with ``jax.eval_shape`` (traces, computes nothing) before the search is traced.
     """
-    if not callable(objective):
-        raise TypeError(f"{name}: objective must be a function (P, D) -> (P,), got {type(objective).__name__}")
+    label = _run_argument("objective", name)
+    check_callable(label, objective, "(P, D) -> (P,)")
     for size in dict.fromkeys(population_sizes):
+        batch = f"for a batch of shape ({size}, {x.shape[0]})"
         probe = jax.ShapeDtypeStruct((size, x.shape[0]), x.dtype)
         out = jax.eval_shape(objective, probe)
         if not isinstance(out, jax.ShapeDtypeStruct):
-            raise ValueError(f"{name}: objective must return one array of shape ({size},) for a batch of "
-                             f"shape ({size}, {x.shape[0]}), got {jax.tree.structure(out)}")
+            raise ValueError(f"{label}: expected one array of shape ({size},) {batch}, got "
+                             f"{jax.tree.structure(out)}")
         if out.shape != (size,):
             hint = " (a scalar: the objective must evaluate every row of the batch)" if out.shape == () else (
                 " (drop the trailing axis)" if out.shape == (size, 1) else "")
-            raise ValueError(f"{name}: objective must return shape ({size},) for a batch of shape "
-                             f"({size}, {x.shape[0]}), got {out.shape}{hint}")
+            raise ValueError(f"{label}: expected shape ({size},) {batch}, got shape {out.shape}{hint}")
         if not jnp.issubdtype(out.dtype, jnp.floating):
-            raise ValueError(f"{name}: objective must return floating values, got dtype {out.dtype}")
+            raise ValueError(f"{label}: expected floating values, got dtype {out.dtype}")
         if out.dtype != x.dtype:
             raise ValueError(
-                f"{name}: objective returns {out.dtype} values for {x.dtype} parameters; the search runs in "
-                f"x0's dtype, so pass x0 as {out.dtype} (x0.astype(jnp.{out.dtype})) or make the objective "
-                f"return {x.dtype}")
+                f"{label}: expected {x.dtype} values (the search runs in x0's dtype), got {out.dtype} values for "
+                f"{x.dtype} parameters; pass x0 as {out.dtype} (x0.astype(jnp.{out.dtype})) or make the "
+                f"objective return {x.dtype}")
 
 
 def validate_run_arguments(x0, num_iterations, bounds=None, name: str = "optimiser", *, key=None,

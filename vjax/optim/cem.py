@@ -55,8 +55,9 @@ class CrossEntropyMethod:
         check_hyperparameter(self.smoothing, "smoothing", self.name, low=0.0, high=1.0)
         check_hyperparameter(self.min_std, "min_std", self.name, low=0.0, low_open=False)
         if is_number(self.elite_fraction) and round(float(self.elite_fraction) * self.num_samples) < 1:
-            raise ValueError(f"{self.name}: elite_fraction * num_samples = {float(self.elite_fraction)} * "
-                             f"{self.num_samples} rounds to 0 elites; expected at least 1")
+            raise ValueError(f"{self.name}.elite_fraction: expected elite_fraction * num_samples to round to at "
+                             f"least 1 elite, got {float(self.elite_fraction)} * {self.num_samples}, which rounds "
+                             "to 0 elites")
 
     @full_precision
     def run(self, key, objective, x0, num_iterations: int, bounds=None):

@@ -48,12 +48,10 @@ class GradientDescent:
     name: str = struct.field(pytree_node=False, default="GD")
 
     def __post_init__(self):
-        if self.method not in GD_METHODS:
-            raise ValueError(f"unknown gradient-descent method {self.method!r}; expected one of {GD_METHODS}")
+        check_choice(self.method, "method", self.name, GD_METHODS)
 
     def validate(self) -> None:
         """Check the numeric hyperparameters where they are concrete (see :mod:`vjax.optim.base`)."""
-        check_choice(self.method, "method", self.name, GD_METHODS)
         check_hyperparameter(self.learning_rate, "learning_rate", self.name, low=0.0)
 
     def transform(self) -> optax.GradientTransformation:

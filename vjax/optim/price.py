@@ -71,6 +71,7 @@ from vjax.optim.base import (
     scan_iterations,
     validate_run_arguments,
 )
+from vjax.validation import check_instance
 
 PRICE_OPTIONS = {
     "selection": ("uniform", "biased"),
@@ -130,14 +131,15 @@ def finite_spread(values: jax.Array):
 
 def _price_check_run_arguments(optimiser, key, objective, x0, num_iterations, bounds, trial_sizes):
     if bounds is None:
-        raise ValueError(f"{optimiser.name} searches a box: pass bounds=(lower (D,), upper (D,))")
+        raise ValueError(f"bounds ({optimiser.name}.run): expected a box (lower (D,), upper (D,)), which "
+                         f"{optimiser.name} searches, got None")
     optimiser.validate()
     x0, bounds = validate_run_arguments(x0, num_iterations, bounds, optimiser.name, key=key, needs_key=True)
     size = optimiser.population(x0.shape[0])
     if size < x0.shape[0] + 2:
         raise ValueError(
-            f"{optimiser.name} needs population_size >= D + 2 = {x0.shape[0] + 2} (n + 1 distinct members to "
-            f"reflect and a worst point to replace), got {size}")
+            f"{optimiser.name}.population_size: expected an integer >= D + 2 = {x0.shape[0] + 2} (n + 1 distinct "
+            f"members to reflect and a worst point to replace), got {size}")
     validate_run_arguments(x0, num_iterations, bounds, optimiser.name, objective=objective,
                            population_sizes=(size, *trial_sizes))
     return x0, bounds, size
@@ -173,11 +175,9 @@ class ModifiedPrice:
 
     def __post_init__(self):
         for option, allowed in PRICE_OPTIONS.items():
-            if getattr(self, option) not in allowed:
-                raise ValueError(f"ModifiedPrice.{option} = {getattr(self, option)!r}; expected one of {allowed}")
+            check_choice(getattr(self, option), option, self.name, allowed)
         check_static_int(self.population_size, "population_size", self.name, 3)
-        if not isinstance(self.quadratic_step, (bool, np.bool_)):
-            raise TypeError(f"{self.name}: quadratic_step must be a bool, got {self.quadratic_step!r}")
+        check_instance(f"{self.name}.quadratic_step", self.quadratic_step, (bool, np.bool_))
 
     def validate(self) -> None:
         """Check the numeric hyperparameters where they are concrete (see :mod:`vjax.optim.base`)."""
@@ -305,8 +305,7 @@ class ControlledRandomSearch:
         if self.population_size is not None:
             check_static_int(self.population_size, "population_size", self.name, 3)
         check_choice(self.initial_population, "initial_population", self.name, ("uniform", "halton"))
-        if not isinstance(self.local_mutation, (bool, np.bool_)):
-            raise TypeError(f"{self.name}: local_mutation must be a bool, got {self.local_mutation!r}")
+        check_instance(f"{self.name}.local_mutation", self.local_mutation, (bool, np.bool_))
 
     def validate(self) -> None:
         check_hyperparameter(self.tolerance, "tolerance", self.name, low=0.0, low_open=False)

@@ -1,9 +1,11 @@
-"""CMA-ES, simulated annealing and differential evolution through evosax 0.3, in vjax's interface.
+"""CMA-ES, OpenAI-ES, simulated annealing and differential evolution through evosax 0.3, in vjax's interface.
 
 * CMA-ES (Hansen 2001/2016; used in Ahmadzadeh et al., ICRA 2013, §VI-C with population 8, the
   default for 15 parameters, and 3x larger) -> ``evosax.algorithms.CMA_ES``.
 * Simulated annealing and differential evolution (the fault-recovery optimisers of Kormushev et al.,
   "Robot Learning for Persistent Autonomy" §4) -> ``SimulatedAnnealing`` and ``DifferentialEvolution``.
+* OpenAI-ES (Salimans et al. 2017; the large-population search over parallel MJX worlds of
+  ``experiments/mjx_fault_recovery.py``) -> ``OpenES``.
 
 evosax handles no box bounds (its strategies sample unconstrained): candidates are clipped into the
 box before evaluation. For CMA-ES the distribution is told the fitness of the clipped point plus a
@@ -25,8 +27,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import optax
 from evosax.algorithms import CMA_ES as _EvosaxCMAES
 from evosax.algorithms import DifferentialEvolution as _EvosaxDE
+from evosax.algorithms import Open_ES as _EvosaxOpenES
 from evosax.algorithms import SimulatedAnnealing as _EvosaxSA
 from flax import struct
 
@@ -262,3 +266,53 @@ class DifferentialEvolution:
         start = (best_x, best_value, jnp.asarray(self.population_size, jnp.int32), count_non_finite(raw))
         return _run_ask_tell(es, params, state, key, objective, start, num_iterations, bounds, 0.0,
                              initial_evaluations=self.population_size)
+
+
+@struct.dataclass
+class OpenES:
+    """OpenAI-ES (Salimans, Ho, Chen, Sidor & Sutskever 2017, "Evolution strategies as a scalable
+    alternative to reinforcement learning") through ``evosax.algorithms.Open_ES``: antithetic Gaussian
+    perturbations of the mean, centred-rank fitness shaping, and Adam (``learning_rate``) on the mean
+    along the estimated gradient. The perturbation spread decays geometrically from ``initial_std`` to
+    ``final_std`` over the run (evosax's default is a constant 1). Candidates are clipped into the box
+    with CMA-ES's quadratic boundary penalty (module docstring). ``population_size`` is static and even
+    (antithetic pairs)."""
+
+    initial_std: float = 0.1
+    final_std: float = 0.01
+    learning_rate: float = 0.05
+    boundary_penalty: float = 1e3
+    population_size: int = struct.field(pytree_node=False, default=16)
+    name: str = struct.field(pytree_node=False, default="OpenES")
+
+    def __post_init__(self):
+        check_static_int(self.population_size, "population_size", self.name, 2)
+        if self.population_size % 2:
+            raise ValueError(f"{self.name}.population_size: expected an even number (antithetic pairs), got "
+                             f"{self.population_size}")
+
+    def validate(self) -> None:
+        """Check the numeric hyperparameters where they are concrete (see :mod:`vjax.optim.base`)."""
+        check_hyperparameter(self.initial_std, "initial_std", self.name, low=0.0)
+        check_hyperparameter(self.final_std, "final_std", self.name, low=0.0)
+        check_hyperparameter(self.learning_rate, "learning_rate", self.name, low=0.0)
+        check_hyperparameter(self.boundary_penalty, "boundary_penalty", self.name, low=0.0, low_open=False)
+
+    @full_precision
+    def run(self, key, objective, x0, num_iterations: int, bounds=None):
+        """``num_iterations`` generations of ``population_size`` evaluations each, from mean ``x0``."""
+        self.validate()
+        x0, bounds = validate_run_arguments(x0, num_iterations, bounds, self.name, key=key, needs_key=True,
+                                            objective=objective, population_sizes=(self.population_size,))
+        initial_std = jnp.asarray(self.initial_std, x0.dtype)
+        ratio = jnp.asarray(self.final_std, x0.dtype) / initial_std
+
+        def std_schedule(generation):
+            return initial_std * ratio ** (generation / num_iterations)
+
+        es = _EvosaxOpenES(population_size=self.population_size, solution=jnp.zeros_like(x0),
+                           optimizer=optax.adam(jnp.asarray(self.learning_rate, x0.dtype)), std_schedule=std_schedule)
+        init_key, key = jax.random.split(key)
+        state = es.init(init_key, x0, es.default_params)
+        return _run_ask_tell(es, es.default_params, state, key, objective, _nothing_evaluated(x0), num_iterations,
+                             bounds, self.boundary_penalty)

@@ -6,8 +6,12 @@ then do the same for the 3-input RFDM-3 of the book chapter (§3.7). Writes, und
 
 * ``convergence.csv``: optimiser, restart, iteration, evaluations, objective (RFDM-2; RFDM-3 in ``rfdm3/``);
 * ``table2.csv``: pairwise RMSE between the tuned systems laid out like Table II; Ref is the hidden
-  TSK's surface (``--tutor tsk``) or, for ``--tutor human``, the tutor's recorded commands, each paired
-  with the perceived inputs the tutor reacted to (its reaction delay is estimated from the data);
+  TSK's surface (``--tutor tsk``) or, for ``--tutor human``, the tutor's recorded commands after
+  reaction-time alignment (``--align-delay``, ``--align-smoothing``; default ``auto``: the tutor's
+  reaction delay and slider smoothing are estimated from the recording alone, each command is paired
+  with the inputs the tutor reacted to, and the RFDM's decisions pass through the estimated slider lag
+  before they are compared; :func:`vjax.apprenticeship.estimate_reaction_delay`). The text output
+  also gives every tuned RFDM's RMSE to the raw and to the delay-aligned commands;
 * ``summary.json``: per optimiser ``rmse_vs_ref``, ``iterations``, ``evaluations``, ``wall_s``
   (plus the spread over restarts, compile time, objective, the RMSE to the commands and to the tutor's
   own policy), the tutor's noise floors, and ``closed_loop``: the tutor, every tuned RFDM, the untuned
@@ -64,6 +68,7 @@ TABLE2_NAMES = ("Ref", "GD", "CEM", "CMA-ES", "Price")
 PAPER_TABLE2 = {tuple(pair.split(" vs ")): value for pair, value in paper_numbers.TABLE2_ICRA2013.items()}
 PAPER_GOAL = 2 * PAPER_TABLE2[("Ref", "GD")]  # issue 16: GD and CMA-ES within 2x of the paper's GD
 MAX_REACTION_S = 1.0  # the tutor's reaction delay is searched in [0, 1] s
+SMOOTHING_TIMES_S = apprenticeship.DEFAULT_SMOOTHING_TIMES_S  # and its slider's time constant in [0, 0.5] s
 # chapter Fig. 5 in closed loop: the valve oscillates "in specific times" (2013 §VI): one big oscillation
 # (start [s], duration [s], amplitude [m], frequency [Hz], axis y) while the arm is 40 % of the way there
 FIG5_EPISODE = (4.0, 6.0, 0.12, 1.0, 1)
@@ -118,8 +123,49 @@ def run_optimiser(optimiser, iterations, objective, keys, initial_guesses, bound
     return result, t1 - t0, t2 - t1
 
 
-def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, restarts: int, progress: Progress):
-    """Simulate a session and tune the RFDM with every optimiser. Returns a dict of everything computed."""
+def alignment_setting(text: str):
+    """``--align-delay`` / ``--align-smoothing``: ``auto`` (estimated from the recording), ``none`` or a
+    number of seconds >= 0."""
+    if text in ("auto", "none"):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value >= 0):
+        import argparse
+
+        raise argparse.ArgumentTypeError(f"expected auto, none or a number of seconds >= 0, got {text!r}")
+    return value
+
+
+def align_demonstration(session, config, align_delay, align_smoothing):
+    """The reaction-time alignment of a recorded session: ``(aligned session, delay_steps, tau_s,
+    estimate or None)``. ``auto`` settings are estimated from the recording alone
+    (:func:`vjax.apprenticeship.estimate_reaction_delay`), never from ``config``."""
+    dt = config.dt_s
+    if align_delay == "auto":
+        delays = None
+    else:
+        delays = (0,) if align_delay == "none" else (int(round(align_delay / dt)),)
+    if align_smoothing == "auto":
+        taus = SMOOTHING_TIMES_S
+    else:
+        taus = (0.0,) if align_smoothing == "none" else (float(align_smoothing),)
+    estimate = None
+    if delays is None or len(taus) > 1:
+        max_delay = min(MAX_REACTION_S, (session.inputs.shape[0] // 4) * dt)
+        estimate = apprenticeship.estimate_reaction_delay(session, max_delay, taus, delay_steps=delays)
+        delay, tau = estimate.delay_steps, estimate.smoothing_time_s
+    else:
+        delay, tau = delays[0], taus[0]
+    return apprenticeship.align_session(session, delay), delay, tau, estimate
+
+
+def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, restarts: int, progress: Progress,
+              align_delay="none", align_smoothing="none"):
+    """Simulate a session, align it for the tutor's reaction (``align_*``: ``auto``, ``none`` or seconds)
+    and tune the RFDM with every optimiser. Returns a dict of everything computed."""
     rules = RFDM2_RULES if num_inputs == 2 else RFDM3_RULES
     untuned = rfdm2_untuned() if num_inputs == 2 else rfdm3_untuned()
     reference = rfdm2_hidden_reference() if num_inputs == 2 else rfdm3_hidden_reference()
@@ -127,14 +173,23 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
     model = closed_loop.reaching_skill()
     config = tutor.SessionConfig(duration_s=budget.session_s, num_inputs=num_inputs)
     session = tutor.simulate_session(key_session, config, tutor_kind, num_inputs=num_inputs, model=model)
-    # pair each command with the inputs the tutor reacted to (its delay, estimated from the data)
-    max_shift = min(int(round(MAX_REACTION_S / config.dt_s)), session.inputs.shape[0] // 2 - 1)
-    shift = apprenticeship.estimate_reaction_shift(session.inputs, session.command, rules, untuned, max_shift)
-    inputs, commands = apprenticeship.align_for_reaction(session.inputs, session.command, shift)
-    floors = apprenticeship.tutor_floors(session.command, session.command_noise_free, session.intent, shift)
+    # reaction-time alignment: pair each command with the inputs the tutor reacted to, and model its slider lag
+    aligned, shift, tau, estimate = align_demonstration(session, config, align_delay, align_smoothing)
+    smoothing = None if tau == 0 else apprenticeship.smoothing_factor(tau, config.dt_s)
+    inputs, commands = aligned.inputs, aligned.command
+    floors = apprenticeship.tutor_floors(session.command, session.command_noise_free, session.intent, shift,
+                                         smoothing=smoothing)
+    floors["ref"] = floors["total_response"] if smoothing is not None else floors["total"]
     floors["reaction_delay_s"] = shift * config.dt_s
+    floors["smoothing_time_s"] = tau
+    floors["alignment"] = {"delay": str(align_delay), "smoothing": str(align_smoothing),
+                           "estimated": estimate is not None,
+                           "criterion_rmse": None if estimate is None else estimate.residual_rmse}
+    # the simulator's settings, printed beside the estimate as a check (never used to align)
+    floors["true_reaction_delay_s"] = config.reaction_delay_steps * config.dt_s if tutor_kind == "human" else 0.0
+    floors["true_smoothing_time_s"] = config.smoothing_time_s if tutor_kind == "human" else 0.0
     floors.update(floor_attribution(session, shift, config))
-    objective = apprenticeship.tuning_objective(rules, inputs, commands)
+    objective = apprenticeship.tuning_objective(rules, inputs, commands, smoothing)
     bounds = apprenticeship.parameter_bounds(rules)
     grid = apprenticeship.comparison_grid(rules)
     if restarts == 1:
@@ -143,13 +198,15 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
         initial = apprenticeship.random_initial_guesses(key_guess, untuned, restarts)
     keys = jax.random.split(key_opt, restarts)
     progress(f"RFDM-{num_inputs}, tutor {tutor_kind}: {session.inputs.shape[0]} samples, "
-             f"{rules.num_parameters} parameters, {restarts} restart(s); estimated reaction delay "
-             f"{floors['reaction_delay_s']:.2f} s; floor (tutor's own policy) {floors['total']:.4f}")
+             f"{rules.num_parameters} parameters, {restarts} restart(s); reaction delay {floors['reaction_delay_s']:.2f} s, "
+             f"smoothing {tau:.3f} s ({'estimated' if estimate is not None else 'given'}; simulated "
+             f"{floors['true_reaction_delay_s']:.2f} s, {floors['true_smoothing_time_s']:.3f} s); floor vs Ref "
+             f"(tutor's own policy) {floors['ref']:.4f}")
 
     def rmse_vs_ref(params):
         if tutor_kind == "tsk":
             return float(apprenticeship.surface_rmse(params, reference, rules, grid))
-        return float(apprenticeship.data_rmse(params, rules, inputs, commands))
+        return float(apprenticeship.data_rmse(params, rules, inputs, commands, smoothing))
 
     runs = {}
     for name, (optimiser, iterations) in make_optimisers(budget, session.inputs.shape[0]).items():
@@ -167,7 +224,7 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
                  f"{np.nanmedian(rmses) if finite.any() else float('nan'):.4f}  run {wall_s:.2f} s, compile {compile_s:.1f} s")
     return dict(rules=rules, untuned=untuned, reference=reference, session=session, grid=grid, runs=runs,
                 objective_untuned=float(objective(to_vector(untuned)[None])[0]), model=model, config=config,
-                shift=shift, inputs=inputs, commands=commands, floors=floors)
+                shift=shift, inputs=inputs, commands=commands, floors=floors, smoothing=smoothing, estimate=estimate)
 
 
 JUMP = 0.2  # an input step larger than this between two periods (a sensor-age reset, a force pulse...)
@@ -216,7 +273,7 @@ def pairwise_table(outcome, tutor_kind: str, names) -> dict:
                 table[(a, b)] = (float(apprenticeship.surface_rmse(outcome["reference"], params[b], rules, grid))
                                  if tutor_kind == "tsk" else
                                  float(apprenticeship.data_rmse(params[b], rules, outcome["inputs"],
-                                                                outcome["commands"])))
+                                                                outcome["commands"], outcome["smoothing"])))
             else:
                 table[(a, b)] = float(apprenticeship.surface_rmse(params[a], params[b], rules, grid))
     return table
@@ -253,14 +310,19 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
         "goal_rmse_vs_commands": PAPER_GOAL if tutor_kind == "human" else None,
         "optimisers": {},
     }
+
+    def raw_rmse(params):
+        return float(apprenticeship.data_rmse(params, rules, session.inputs, session.command))
+
     for name, run in runs.items():
         rmses = run["rmses"]
         result = run["result"]
         params = median_params(run, rules)
         summary["optimisers"][name] = {
-            "rmse_vs_commands": float(apprenticeship.data_rmse(params, rules, inputs, commands)),
-            "rmse_vs_commands_unaligned": float(apprenticeship.data_rmse(params, rules, session.inputs,
-                                                                         session.command)),
+            "rmse_vs_commands": float(apprenticeship.data_rmse(params, rules, inputs, commands, outcome["smoothing"])),
+            "rmse_vs_commands_raw": raw_rmse(params),
+            "rmse_vs_commands_unaligned": raw_rmse(params),
+            "rmse_vs_commands_delay_aligned": float(apprenticeship.data_rmse(params, rules, inputs, commands)),
             "rmse_vs_tutor_policy": float(apprenticeship.data_rmse(params, rules, session.inputs, session.intent)),
             "median_run": run["median"],
             "rmse_vs_ref": float(rmses[run["best"]]),
@@ -285,34 +347,41 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
     plot_figures(out, outcome, tutor_kind)
     plot_fig5_closed_loop(out, outcome, tutor_kind)
 
-    header = ["optimiser", "RMSE vs Ref: median [IQR] over starts", "best run", "vs commands", "vs tutor policy",
-              "iterations", "evaluations", "run s", "paper iterations"]
+    header = ["optimiser", "RMSE vs Ref: median [IQR] over starts", "best run", "vs raw commands",
+              "vs delay-aligned", "vs tutor policy", "iterations", "evaluations", "run s", "paper iterations"]
     body = []
     for name, s in summary["optimisers"].items():
         spread = (f"{s['rmse_vs_ref_median']:.4f} [{s['rmse_vs_ref_q25']:.4f}, {s['rmse_vs_ref_q75']:.4f}]"
                   if s["rmse_vs_ref_median"] is not None else "diverged")
-        body.append([name, spread, s["rmse_vs_ref"], s["rmse_vs_commands"], s["rmse_vs_tutor_policy"],
-                     s["iterations"], s["evaluations"], f"{s['wall_s']:.2f}", PAPER_ITERATIONS[name]])
+        body.append([name, spread, s["rmse_vs_ref"], s["rmse_vs_commands_raw"], s["rmse_vs_commands_delay_aligned"],
+                     s["rmse_vs_tutor_policy"], s["iterations"], s["evaluations"], f"{s['wall_s']:.2f}",
+                     PAPER_ITERATIONS[name]])
     floors = outcome["floors"]
     lines = [f"RFDM-{rules.num_inputs}, tutor = {tutor_kind}; Ref = {summary['ref']}", format_table(header, body),
-             f"tutor floors (RMSE to the commands that no static map of the inputs removes): motor noise "
-             f"{floors['motor_noise']:.4f}, delay + smoothing {floors['dynamics']:.4f}, total "
-             f"{floors['total']:.4f} (the tutor's own policy as an RFDM; {floors['total_unaligned']:.4f} without "
-             f"the {floors['reaction_delay_s']:.2f} s alignment)"]
+             f"reaction alignment: delay {floors['reaction_delay_s']:.2f} s, slider smoothing "
+             f"{floors['smoothing_time_s']:.3f} s ({'estimated from the recording' if floors['alignment']['estimated'] else 'given'}"
+             f"; the simulator's settings, as a check: {floors['true_reaction_delay_s']:.2f} s, "
+             f"{floors['true_smoothing_time_s']:.3f} s)",
+             f"tutor floors (the tutor's own policy used as an RFDM): vs Ref {floors['ref']:.4f}, vs the raw commands "
+             f"{floors['total_raw']:.4f}, vs the delay-aligned commands {floors['total']:.4f}; motor noise "
+             f"{floors['motor_noise']:.4f}, delay + smoothing left after the delay alignment {floors['dynamics']:.4f}"
+             + (f"; inverting the slider lag on the commands instead would leave {floors['total_inverse']:.4f} "
+                f"(the inverse amplifies the motor noise)" if "total_inverse" in floors else "")]
     if floors.get("total_away_from_input_jumps") is not None and floors["total"] > 0:
         lines.append(f"  of which: {100 * floors['periods_near_input_jumps']:.0f} % of the periods lie within "
                      f"{AFTER_JUMP_S:g} s (+ the delay) after an input jump > {JUMP} (sensor-age resets, force pulses); "
                      f"away from them the floor is {floors['total_away_from_input_jumps']:.4f}")
     if tutor_kind == "human":
-        verdict = ("not reached: the tutor's own policy as an RFDM already scores above the goal; what remains is "
-                   "its delay and smoothing after input jumps and its motor noise, which no static map of the "
-                   "current inputs removes" if floors["total"] > PAPER_GOAL else
-                   ("reached" if max(summary["optimisers"][m]["rmse_vs_commands"] for m in ("GD", "CMA-ES")) <= PAPER_GOAL
-                    else "not reached, though the floor is below the goal"))
-        lines.append(f"goal (issue 16): GD and CMA-ES <= {PAPER_GOAL:.4f} vs the commands (2 x the paper's GD "
-                     f"{PAPER_TABLE2[('Ref', 'GD')]}); here GD {summary['optimisers']['GD']['rmse_vs_commands']:.4f}, "
-                     f"CMA-ES {summary['optimisers']['CMA-ES']['rmse_vs_commands']:.4f}, floor {floors['total']:.4f}: "
-                     f"{verdict}")
+        for key, label, floor in (("rmse_vs_commands", "Ref", floors["ref"]),
+                                  ("rmse_vs_commands_delay_aligned", "the delay-aligned commands", floors["total"]),
+                                  ("rmse_vs_commands_raw", "the raw commands", floors["total_raw"])):
+            worst = max(summary["optimisers"][m][key] for m in ("GD", "CMA-ES"))
+            verdict = ("reached" if worst <= PAPER_GOAL else
+                       "not reached: the tutor's own policy already scores above the goal" if floor > PAPER_GOAL else
+                       "not reached, though the floor is below the goal")
+            lines.append(f"goal (issue 16): GD and CMA-ES <= {PAPER_GOAL:.4f} (2 x the paper's GD "
+                         f"{PAPER_TABLE2[('Ref', 'GD')]}) vs {label}: GD {summary['optimisers']['GD'][key]:.4f}, "
+                         f"CMA-ES {summary['optimisers']['CMA-ES'][key]:.4f}, floor {floor:.4f}: {verdict}")
     if paper:
         pair_rows = [[f"{a} vs {b}", table[(a, b)], PAPER_TABLE2[(a, b)]] for (a, b) in PAPER_TABLE2]
         lines += ["", f"Table II (RMSE between solutions, median runs): vjax vs the paper (ICRA 2013 Table II). "
@@ -328,8 +397,14 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
 def ref_description(tutor_kind: str, outcome) -> str:
     if tutor_kind == "tsk":
         return "the hidden TSK tutor's output surface on the comparison grid"
-    return (f"the human tutor's recorded commands, each paired with the perceived inputs "
-            f"{outcome['floors']['reaction_delay_s']:.2f} s earlier (its reaction delay, estimated from the data)")
+    floors = outcome["floors"]
+    how = "estimated from the recording" if floors["alignment"]["estimated"] else "given"
+    text = (f"the human tutor's recorded commands, each paired with the perceived inputs "
+            f"{floors['reaction_delay_s']:.2f} s earlier (its reaction delay, {how})")
+    if outcome["smoothing"] is not None:
+        text += (f", the RFDM's decisions passed through the tutor's slider lag (first order, "
+                 f"{floors['smoothing_time_s']:.3f} s, {how}) before they are compared")
+    return text
 
 
 def loop_summary(metrics: closed_loop.LoopMetrics) -> dict:
@@ -572,12 +647,23 @@ def main(argv=None) -> dict:
                         help="random initial guesses per optimiser (vmapped)")
     parser.add_argument("--rfdm", choices=("2", "3", "both"), default="both",
                         help="the 2-input RFDM (ICRA 2013), the 3-input one (chapter), or both")
+    parser.add_argument("--align-delay", type=alignment_setting, default=None,
+                        help="reaction-time alignment of the recording: auto (the tutor's reaction delay estimated "
+                             "from the recording), none, or seconds (default: auto for --tutor human, none for tsk)")
+    parser.add_argument("--align-smoothing", type=alignment_setting, default=None,
+                        help="the tutor's slider lag (first order) modelled in the tuning objective: auto "
+                             "(estimated from the recording with the delay), none, or a time constant in seconds "
+                             "(default: auto for --tutor human, none for tsk)")
     args = parse_args(parser, argv)
+    default_alignment = "auto" if args.tutor == "human" else "none"
+    align_delay = default_alignment if args.align_delay is None else args.align_delay
+    align_smoothing = default_alignment if args.align_smoothing is None else args.align_smoothing
     progress = Progress("fuzzy_tuning")
     budget = QUICK if args.quick else FULL
     summaries, texts = {}, []
     for inputs in ((2, 3) if args.rfdm == "both" else (int(args.rfdm),)):
-        outcome = tune_rfdm(inputs, args.tutor, args.seed, budget, args.restarts, progress)
+        outcome = tune_rfdm(inputs, args.tutor, args.seed, budget, args.restarts, progress, align_delay,
+                            align_smoothing)
         outcome["closed_loop"] = compare_in_closed_loop(outcome, args.tutor, budget, args.seed, progress)
         out = args.out if inputs == 2 else args.out / "rfdm3"
         summary, text = write_outputs(out, outcome, args.tutor, args.restarts, progress, paper=inputs == 2)

@@ -132,6 +132,13 @@ def test_the_reaction_delay_is_found_in_the_data(sessions):
         # the 0.2 s delay (4 periods) plus the smoothing's lag (tau = 0.1 s, about 2 periods)
         assert CONFIG.reaction_delay_steps <= shift <= CONFIG.reaction_delay_steps + 4
         assert apprenticeship.estimate_reaction_shift(tsk.inputs, tsk.command, rules, prior, 20) == 0
+        # reaction-time alignment from the recording alone (tests/test_alignment.py): delay and smoothing
+        taus = (0.0, 0.05, 0.1, 0.2)
+        estimate = apprenticeship.estimate_reaction_delay(human, 0.5, taus)
+        assert abs(estimate.delay_steps - CONFIG.reaction_delay_steps) <= 1
+        assert estimate.smoothing_time_s == pytest.approx(CONFIG.smoothing_time_s, abs=0.05)
+        none = apprenticeship.estimate_reaction_delay(tsk, 0.5, taus)
+        assert (none.delay_steps, none.smoothing_time_s) == (0, 0.0)
 
 
 def test_tutor_floors_and_alignment_on_known_signals():

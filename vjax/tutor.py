@@ -40,9 +40,17 @@ Tutors:
   The delay and the smoothing make the command depend on past inputs, which no static map of the
   current inputs reproduces (mostly in the second after an input jumps: the sensor age resets when a
   sample arrives after a drop-out, a force pulse); with the noise they set a floor under any RFDM's
-  RMSE to the commands. :func:`vjax.apprenticeship.tutor_floors` estimates it as the RMSE of the
+  RMSE to the raw commands. :func:`vjax.apprenticeship.tutor_floors` estimates it as the RMSE of the
   tutor's own policy (an RFDM that reproduced it exactly) from the recorded noise-free command and
   intent; a tuned RFDM lands about there.
+
+  Reaction-time alignment (as in learning from human demonstration: the robot learns the tutor's
+  decision, not its reaction): :func:`vjax.apprenticeship.estimate_reaction_delay` estimates the delay
+  and the slider's smoothing time from the recording alone (never from these settings),
+  :func:`vjax.apprenticeship.align_session` pairs each command with the inputs the tutor reacted to,
+  and the tuning objective passes the RFDM's decisions through the estimated slider lag
+  (``smoothing`` of :func:`vjax.apprenticeship.tuning_objective`); what is left is then about the
+  motor noise plus how well the RFDM's rule base can shape this policy.
 * ``"tsk"`` (:class:`TSKTutor`): a hidden reference TSK (same rules, other parameters,
   :func:`vjax.fuzzy.rfdm.rfdm2_hidden_reference`) applied, noise-free and without delay, to the
   perceived inputs, so that parameter recovery can be measured exactly.
@@ -148,7 +156,9 @@ class HumanTutor:
     the slider's target; the slider follows it by first-order smoothing with factor ``smoothing``
     (= 1 - exp(-dt / tau)); the command is the slider plus Gaussian ``motor_noise``, clipped to [-1, 1].
     The slider starts at 0 (wait). ``info`` records ``noise_free`` (the slider without noise) and
-    ``intent`` (the personal policy on the current inputs).
+    ``intent`` (the personal policy on the current inputs). So ``command_k = F_a[intent]_(k - delay) +
+    noise`` with ``F_a`` the first-order lag of :func:`vjax.apprenticeship.first_order_lag`, the model that
+    :func:`vjax.apprenticeship.estimate_reaction_delay` fits to a recording to align it.
     """
 
     smoothing: float = 1.0

@@ -94,7 +94,7 @@ class MissionConfig:
     # layer 2 inputs
     force_max_n: float = 30.0
     beta: float = 10.0
-    movement_scale: float = 0.15
+    movement_scale: float = 0.3
     delay_scale: float = 3.0
     distance_scale: float = 1.0
     near_m: float = 0.25
@@ -106,7 +106,9 @@ class MissionConfig:
     outlier_probability: float = 0.01
     imu_std: float = 0.5
     ft_std_n: float = 0.3
-    jerk_psd: float = 1.0
+    jerk_psd: float = 10.0
+    ekf_imu_std: float = 2.0  # the filter's AHRS noise: 0.5 m/s^2 sensor + the finite-difference servo jitter
+    camera_gate: float = 50.0
     lost_s: float = 8.0
     collision_clearance_m: float = 0.05
     # randomisation
@@ -220,7 +222,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     handles = jnp.asarray(plant.valve_handles_ned(world), f32)
     valves = jnp.asarray(config.valves)
     n_valves = len(config.valves)
-    ekf_params = EKFParams(camera_std=config.camera_std_m, imu_std=config.imu_std, jerk_psd=config.jerk_psd, dt=dt)
+    ekf_params = EKFParams(camera_std=config.camera_std_m, imu_std=config.ekf_imu_std, jerk_psd=config.jerk_psd,
+                           camera_gate=config.camera_gate, dt=dt)
     folded = jnp.asarray(world.config.folded_arm, f32)
     m_eff = float(world.vehicle.mass_kg) + float(np.asarray(world.vehicle.added_mass)[0, 0])
     final_phase = jnp.exp(-model.alpha * model.duration)
@@ -241,7 +244,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, raw_p=mean0[:3], raw_v=jnp.zeros(3),
                  age=z0, move=z0, mode=i0, timer=z0, vidx=i0, retries=i0, evidence=i0, turned=i0, blocked=i0,
                  wrong=i0, status=i0, valve0=z0, roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
-                 done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key)
+                 deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key)
 
     def body(cr, step_index):
         s = cr["world"]
@@ -256,8 +259,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         acc = (vel - cr["prev_vel"]) / dt
         key, k_cam, k_imu, k_ft = jax.random.split(cr["key"], 4)
         # -- sensing
-        visible = sensing.camera_visible(tip, plant.gripper_axis_ned(ix, d), handle, config.camera_fov_deg,
-                                         config.camera_range_m)
+        forward = jnp.stack([jnp.cos(eta[5]), jnp.sin(eta[5]), 0.0])  # the vehicle's forward camera axis
+        visible = sensing.camera_visible(eta[:3], forward, handle, config.camera_fov_deg, config.camera_range_m)
         tick = (step_index % config.camera_period_steps) == 0
         z_cam, received = sensing.camera_sample(k_cam, p_true, visible, tick, config.camera_std_m, c.dropout,
                                                 config.outlier_probability)
@@ -265,7 +268,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         wrench = plant.ft_ned(ix, d, ft_site) + config.ft_std_n * jax.random.normal(k_ft, (6,))
         force = wrench[:3]
         torque = wrench[3:].at[0].add(cr["grasp"])
-        normal = -force[0]  # the push of the tip on the panel along +x (into the panel)
+        normal = force[0]  # the wrist pushes the gripper along +x (into the panel) against the contact
         gamma = (jnp.linalg.norm(force) + config.beta * jnp.linalg.norm(torque)) / config.force_max_n
         # -- estimation
         mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool))
@@ -277,8 +280,10 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         ref, ref_vel = cr["dmp"].position, cr["dmp"].velocity
         mode = cr["mode"]
         contact_mode = (mode == op.PUSH) | (mode == op.TURN)
-        v_ref = jnp.where(contact_mode, 0.0, ref_vel[4:7])
-        move = 0.8 * cr["move"] + 0.2 * jnp.linalg.norm(v_hat - v_ref) / config.movement_scale
+        # relative movement: the rate of the tip's deviation from the skill's reference (what was not asked)
+        deviation = p_hat - ref[4:7]
+        rate = jnp.linalg.norm(deviation - cr["deviation"]) / dt
+        move = 0.9 * cr["move"] + 0.1 * rate / config.movement_scale
         dist = jnp.linalg.norm(p_hat)
         near = (dist < config.near_m) | contact_mode
         inputs2 = layer2.rfdm2_inputs(move, age / config.delay_scale)
@@ -377,7 +382,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                    mode=jnp.where(all_done, op.DONE, new_mode).astype(jnp.int32), timer=timer, vidx=vidx,
                    retries=retries, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
                    valve0=valve0, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),
-                   done=done_now, time=cr["time"] + dt, prev_tip=tip, prev_vel=vel, grasp=tau, key=key)
+                   deviation=deviation, done=done_now, time=cr["time"] + dt, prev_tip=tip, prev_vel=vel, grasp=tau, key=key)
         del retries_valve_reset
         out = jax.tree.map(lambda a, b: jnp.where(cr["done"], a, b), cr, new)
         trace = None

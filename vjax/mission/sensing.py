@@ -3,10 +3,10 @@
 Per control step ``dt`` [s] (documented models, all in the valve frame: origin the handle centre, x into
 the panel):
 
-* **Camera** (the in-hand camera of the MJCF, 2012: +-0.005 m): every ``camera_period`` steps it measures
-  the tip position relative to the valve, ``z = p_tip - p_valve + w``, ``w ~ N(0, std^2 I)``, when the
-  handle is inside the camera's cone (half-angle ``fov/2`` about the gripper axis) and closer than
-  ``max_range``; each sample is lost with probability ``dropout`` (drop-outs) and is an outlier (a
+* **Camera** (2012: +-0.005 m): every ``camera_period`` steps it measures the tip position relative to
+  the valve, ``z = p_tip - p_valve + w``, ``w ~ N(0, std^2 I)``, when the handle is inside the camera's
+  cone (half-angle ``fov/2`` about the vehicle's forward axis: the Girona 500's front camera; the MJCF's
+  in-hand camera points down while the arm is folded) and closer than ``max_range``; each sample is lost with probability ``dropout`` (drop-outs) and is an outlier (a
   0.1 m-scale jump) with probability ``outlier``.
 * **AHRS/IMU** (2012: 0.5 m/s^2), every step: the tip's acceleration in the valve frame (the vehicle's
   AHRS acceleration plus the arm's known kinematics; :mod:`vjax.estimation.ekf` docstring) + noise,

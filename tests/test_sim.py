@@ -185,6 +185,67 @@ def test_grad_of_rollout_wrt_added_mass_matches_finite_differences(alone):
     np.testing.assert_allclose(grad, fd, rtol=1e-6)
 
 
+ORDER_T = 4.0  # [s]
+ORDER_HOLD = 1.0  # [s]
+ORDER_DTS = (8e-3, 4e-3, 2e-3)  # [s]
+ORDER_NU0 = jnp.array([0.3, -0.1, 0.1, 0.05, -0.05, 0.1])
+
+
+@pytest.fixture(scope="module")
+def convergence(alone):
+    """Final poses after ORDER_T of 3 random command sequences (held ORDER_HOLD), with current and reduced
+    health, at each dt of ORDER_DTS: MJX (World.physics_step with the MuJoCo time step a traced leaf of the
+    model, so one compile serves every dt), vjax.auv semi-implicit Euler at the same dt, and vjax.auv RK4 at
+    dt = 5e-4 (converged: its error is O(dt^4))."""
+    params = alone.default_params(current_ned=CURRENT, health=HEALTH)
+    commands = jnp.asarray(np.random.default_rng(5).uniform(-60.0, 60.0, (3, int(ORDER_T / ORDER_HOLD), 5)))
+    vehicle = hydro.vehicle_params(alone.vehicle, params)
+
+    def mjx_final(dt, n, hold, command):
+        model = alone.model.replace(opt=alone.model.opt.replace(timestep=dt))
+        constants = hydro.step_constants(model, alone.layout, alone.vehicle, params, dt)
+        body = lambda i, c: alone.physics_step(c[0], c[1], params, command[i // hold], None, constants)  # noqa: E731
+        return jax.lax.fori_loop(0, n, body, (alone.initial_data(nu=ORDER_NU0), jnp.zeros(5)))[0].qpos
+
+    def auv_final(dt, n, hold, command, step):
+        body = lambda i, s: step(vehicle, s, command[i // hold], HEALTH, dt, CURRENT)  # noqa: E731
+        return jax.lax.fori_loop(0, n, body, integrators.initial_state(nu=ORDER_NU0, dtype=F64)).eta
+
+    mjx_run = jax.jit(jax.vmap(mjx_final, in_axes=(None, None, None, 0)))
+    auv_run = jax.jit(jax.vmap(auv_final, in_axes=(None, None, None, 0, None)), static_argnums=4)
+    counts = lambda dt: (int(round(ORDER_T / dt)), int(round(ORDER_HOLD / dt)))  # noqa: E731
+    rk4 = auv_run(5e-4, *counts(5e-4), commands, integrators.rk4_step)
+    runs = [(mjx_run(dt, *counts(dt), commands), auv_run(dt, *counts(dt), commands, integrators.semi_implicit_euler_step))
+            for dt in ORDER_DTS]
+    # The traced time step is the World's own: at the compiled dt it gives World.rollout's result exactly.
+    state = start(alone, params, nu=ORDER_NU0)
+    _, trajectory = alone.rollout(state, jnp.tile(commands[0, 0], (3, 1)))
+    same = mjx_run(alone.config.timestep, 3, 3, commands[:1])[0]
+    return runs, rk4, float(jnp.max(jnp.abs(same - trajectory["qpos"][-1])))
+
+
+def _pose_errors(qpos, eta):
+    """(largest position [m], largest attitude [rad]) differences of MuJoCo poses and vjax.auv poses."""
+    position = jnp.max(jnp.linalg.norm(frames.vec_mj_to_ned(qpos[..., :3]) - eta[..., :3], axis=-1))
+    rotation = jax.vmap(frames.qpos_rotation_ned)(qpos)
+    reference = jax.vmap(lambda e: fossen.rotation_matrix(e[3], e[4], e[5]))(eta)
+    return float(position), float(jnp.max(rotation_angle(rotation, reference)))
+
+
+def test_difference_to_vjax_auv_shrinks_at_first_order_and_agrees_with_rk4(convergence):
+    """Both schemes are first order, so their difference halves with dt (measured order from 3 dts); the
+    MJX world's own error (against converged RK4) is first order too and small at the smallest dt."""
+    runs, rk4, same = convergence
+    assert same == 0.0
+    euler = np.array([_pose_errors(q, e) for q, e in runs])  # (dt, [position, angle])
+    against_rk4 = np.array([_pose_errors(q, rk4) for q, _ in runs])
+    for errors in (euler, against_rk4):
+        order = np.log2(errors[:-1] / errors[1:])  # (dt pairs, [position, angle])
+        assert np.all((0.7 < order) & (order < 1.4)), order
+    assert np.all(against_rk4[-1] < 1e-3), against_rk4[-1]  # the issue's 1e-3 m / 1e-3 rad at dt = 2e-3 s
+    assert float(jnp.max(jnp.linalg.norm(rk4[:, :3], axis=-1))) > 0.5  # the vehicles travel
+
+
 def _dot_precisions(jaxpr) -> list:
     found = []
     for equation in jaxpr.eqns:
@@ -500,3 +561,77 @@ def test_buoyancy_of_the_folded_vehicle_and_arm_link_drag(full):
     np.testing.assert_allclose(force, [0, 0, buoyancy], atol=1e-9)
     cb_world = c.xmat[full.layout.vehicle_body].reshape(3, 3) @ (frames.FLIP @ np.asarray(params.cob_m))
     np.testing.assert_allclose(moment, np.cross(cb_world, [0, 0, buoyancy]), atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The actuated arm on a free vehicle, hydrodynamics off (no added mass, damping or drag; buoyancy = weight)
+# ---------------------------------------------------------------------------------------------------
+ARM_STEPS = 500  # 1 s at dt = 2 ms
+ARM_OFFSET = np.array([0.4, -0.5, 0.5, 0.6])  # [rad] from the folded pose, away from its joint limits
+
+
+def _hydro_off(world):
+    return world.default_params(added_mass=jnp.zeros((6, 6)), linear_damping=jnp.zeros(6),
+                                quadratic_damping=jnp.zeros(6), arm_drag=jnp.zeros(6),
+                                buoyancy_n=world.vehicle.mass_kg * GRAVITY)
+
+
+@pytest.fixture(scope="module")
+def arm_swing(full):
+    """The folded arm driven to new position targets (thrusters off), ARM_STEPS MJX steps of the full
+    world from rest 1 m south of the start (far from the panel): states before each step."""
+    target = np.asarray(full.config.folded_arm) + ARM_OFFSET
+    action = jnp.concatenate([jnp.zeros(5), jnp.asarray(target)])
+    state = start(full, _hydro_off(full), eta=jnp.array([-1.0, 0, 0, 0, 0, 0]))
+    states = []
+    for _ in range(ARM_STEPS):
+        states.append(jax.device_get(state.data))
+        state = full.step(state, action)
+    return states, jax.device_get(state.data), target
+
+
+def test_position_servos_reach_their_targets_and_the_vehicle_recoils_about_a_fixed_centre_of_mass(full, arm_swing):
+    """Net external force zero (buoyancy = weight, no drag): the system's centre of mass stays where it was
+    while the arm swings; the vehicle moves the other way (the arm's reaction). The servos (kp = 200 N m/rad,
+    kv = 20 N m s/rad: time constants <= 0.1 s) settle on their targets within 1 s."""
+    states, final, target = arm_swing
+    np.testing.assert_allclose(final.qpos[full._arm_qpos], target, atol=1e-4)
+    assert np.max(np.abs(final.qvel[full._arm_dofs])) < 1e-3
+    vehicle = full.layout.vehicle_body
+    com_moved = np.linalg.norm(states[-1].subtree_com[vehicle] - states[1].subtree_com[vehicle])
+    recoil = np.linalg.norm(states[-1].qpos[:3] - states[0].qpos[:3])
+    # Without the reaction the centre of mass would move with the arm's: m_arm |dr_arm| / M, about the recoil.
+    m = full.mj_model
+    arm_mass = float(m.body_subtreemass[m.body("arm_base").id])
+    arm_com = lambda d: d.subtree_com[m.body("arm_base").id] - d.qpos[:3]  # noqa: E731
+    shift = arm_mass * np.linalg.norm(arm_com(states[-1]) - arm_com(states[1])) / float(m.body_subtreemass[vehicle])
+    assert recoil > 1e-3 and abs(recoil / shift - 1) < 0.2, (recoil, shift)
+    assert com_moved < 0.05 * recoil, (com_moved, recoil)  # semi-implicit Euler's O(dt) momentum error
+
+
+def test_arm_and_vehicle_step_as_mujoco_c_does(full, arm_swing):
+    """The first 100 steps of the swing against MuJoCo C's mj_step on the same model from the same state,
+    with the buoyancy of vjax.sim.hydro (hull share at its centre, each link's at its COM) computed here in
+    NumPy at every step: the coupled arm-vehicle dynamics (mass matrix, servo torques, joint-limit rows)
+    are MuJoCo's."""
+    states, _, target = arm_swing
+    m, layout = full.mj_model, full.layout
+    params = _hydro_off(full)
+    hull, centre = (np.asarray(x) for x in hydro.hull_buoyancy(layout, params))
+    lift = float(params.arm_buoyancy_ratio) * GRAVITY * m.body_mass[layout.arm_bodies]
+    c = mujoco.MjData(m)
+    c.qpos[:], c.qvel[:], c.ctrl[:] = states[0].qpos, states[0].qvel, target
+    v = layout.vehicle_body
+    worst = 0.0
+    for k in range(1, 101):
+        mujoco.mj_kinematics(m, c)
+        mujoco.mj_comPos(m, c)
+        c.xfrc_applied[:] = 0.0
+        point = c.xpos[v] + c.xmat[v].reshape(3, 3) @ centre
+        c.xfrc_applied[v] = np.concatenate([[0, 0, hull], np.cross(point - c.xipos[v], [0, 0, hull])])
+        c.xfrc_applied[layout.arm_bodies, 2] = lift
+        mujoco.mj_step(m, c)
+        worst = max(worst, np.max(np.abs(c.qpos - states[k].qpos)))
+    moved = np.max(np.abs(states[100].qpos - states[0].qpos))
+    assert moved > 0.05  # the joints travel
+    assert worst < 1e-6 * max(1.0, moved), worst

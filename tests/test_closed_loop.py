@@ -188,3 +188,26 @@ def test_arguments_are_checked(model):
     for bad in ((1.0, float("nan"), 0.1, 1.0, 0), (1.0, 2.0, float("nan"), 1.0, 0), (1.0, 2.0, 0.1, -1.0, 0)):
         with pytest.raises(ValueError, match="episodes"):
             cl.scripted_world(CALM, [bad])
+
+
+def test_the_world_force_model_reads_its_config():
+    config = dataclasses.replace(CALM, contact_force_n=10.0, contact_still_factor=1.0, contact_oscillation_gain=0.0,
+                                 contact_torque_arm_m=0.5)
+    force, torque = cl.contact_wrench(0.5 * config.contact_range_m, 0.05, 3.0, config)
+    # half contact: 10 N x 0.5 x 1 = 5 N along x plus the 3 N event; torque 0.5 m x 5 N about z
+    np.testing.assert_allclose(force, [8.0, 0.0, 0.0], rtol=1e-12)
+    np.testing.assert_allclose(torque, [0.0, 0.0, 2.5], rtol=1e-12)
+    gained = dataclasses.replace(config, contact_oscillation_gain=2.0)  # factor 1 + 2 x 0.05 / 0.1 = 2
+    np.testing.assert_allclose(cl.contact_wrench(0.0, 0.05, 0.0, gained)[0], [20.0, 0.0, 0.0], rtol=1e-12)
+    # collision pulses: start u 0.5 of 8 s = 4 s; the height and width are the ends of their ranges at u = 0, 1
+    events = dataclasses.replace(CALM, duration_s=8.0, force_events_per_minute=7.5, force_event_width_range_s=(1.5, 3.0))
+    t = jnp.array([4.0, 5.0])
+    for u in (0.0, 1.0):
+        pulse = cl._event_force((jnp.array([0.5]), jnp.array([u]), jnp.array([u])), t, events)
+        height = events.force_event_range_n[int(u)]
+        width = events.force_event_width_range_s[int(u)]
+        np.testing.assert_allclose(pulse, [height, height * np.exp(-1.0 / width**2)], rtol=1e-12)
+    with pytest.raises(ValueError, match="force_event_width_range_s"):
+        cl.WorldConfig(force_event_width_range_s=(0.0, 1.0))
+    with pytest.raises(ValueError, match="contact_force_n"):
+        cl.WorldConfig(contact_force_n=-1.0)

@@ -99,6 +99,14 @@ def test_force_level_is_eq3_and_differentiable_at_zero():
     assert np.all(np.isfinite(grad))
 
 
+def test_normalise_divides_by_the_full_scales_and_clips():
+    amplitude = jnp.array([0.25, 2.0, -1.0]) * CONFIG.max_amplitude_m
+    age = jnp.array([0.25, 2.0, -1.0]) * CONFIG.max_delay_s
+    distance = jnp.array([0.25, 2.0, -1.0]) * CONFIG.max_distance_m
+    for estimate in perception.normalise(CONFIG, amplitude, age, distance):
+        np.testing.assert_allclose(estimate, [0.25, 1.0, 0.0], rtol=1e-12)
+
+
 def test_streaming_equals_vmapped_and_jitted_sequences():
     valves = jnp.stack([jnp.asarray(sinusoid(a, 0.7, (0, 0, 1), steps=80)) for a in (0.02, 0.08)])
     received = jnp.asarray(np.random.default_rng(0).random((2, 80)) > 0.2)

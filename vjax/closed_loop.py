@@ -25,16 +25,20 @@ The world (valve frame: valve nominally at the origin, the arm approaches along 
 every ``dt_s`` from a PRNG key by :func:`sample_world`, or scripted by :func:`scripted_world`:
 
 * **valve**: ``episodes_per_minute`` oscillation episodes (they may overlap), each with a start, a
-  duration, an amplitude in [0, 1.3 ``max_amplitude_m``] (the movement estimate saturates), a frequency
+  duration, an amplitude in [0, ``episode_amplitude_factor`` (1.3) x ``max_amplitude_m``] (the movement
+  estimate saturates), a frequency
   in ``frequency_range_hz`` and one Cartesian axis, under a sin^2 envelope; the valve velocity is the
   exact time derivative (``jax.jvp``);
 * **sensor**: each sample lost with ``drop_probability``, ``dropouts_per_minute`` drop-outs of
   ``dropout_range_s`` (half of them start inside an oscillation episode), a latency per sample in
   ``latency_range_s`` (the sample shows the valve that much earlier) and ``sensor_noise_m`` Gaussian noise;
 * **force** (RFDM-3): touching the valve, contact = 1 - distance / ``contact_range_m`` (0.05 m, the
-  T-bar handle) clipped to [0, 1], gives a force of 30 N x contact x (0.2 + 4 amplitude /
-  max_amplitude) (pressing on a still valve, much more on an oscillating one) and a torque of 0.02 m x
-  that force; plus ``force_events_per_minute`` collisions with other objects (Gaussian pulses of 5-40 N).
+  T-bar handle) clipped to [0, 1], gives a force of ``contact_force_n`` (30 N) x contact x
+  (``contact_still_factor`` (0.2) + ``contact_oscillation_gain`` (4) x amplitude / ``max_amplitude_m``)
+  (pressing on a still valve, much more on an oscillating one) and a torque about z of
+  ``contact_torque_arm_m`` (0.02 m) x that force; plus ``force_events_per_minute`` collisions with other
+  objects: Gaussian pulses exp(-((t - start) / width)^2) of a height uniform in
+  ``force_event_range_n`` (5-40 N) and a width uniform in ``force_event_width_range_s`` (0.5-2 s).
 
 Each period the robot perceives (:func:`vjax.perception.perceive`), the policy decides r in [-1, 1],
 and the DMP integrates ``dmp_substeps`` semi-implicit Euler steps of ``dt_s / dmp_substeps`` under that
@@ -81,7 +85,20 @@ MODE_NAMES = ("approach", "hold", "retract")
 
 @dataclasses.dataclass(frozen=True)
 class WorldConfig:
-    """Static settings of the closed loop and its world (SI units; module docstring)."""
+    """Static settings of the closed loop and its world (SI units; module docstring).
+
+    The world's force model (RFDM-3; module docstring), all [GUESS]es of this reimplementation (the papers
+    give no numbers):
+
+    Attributes:
+      episode_amplitude_factor: episode amplitudes are uniform in [0, this x ``max_amplitude_m``] [-].
+      force_event_range_n: (low, high) height of a collision pulse with another object [N].
+      force_event_width_range_s: (low, high) width of a collision pulse [s].
+      contact_force_n: the wrist force at full contact with the valve, before the movement factor [N].
+      contact_still_factor: the movement factor on a still valve (pressing on it) [-].
+      contact_oscillation_gain: what the movement factor gains per unit amplitude / ``max_amplitude_m`` [-].
+      contact_torque_arm_m: the torque about z is this lever arm x the contact force [m].
+    """
 
     duration_s: float = 40.0
     dt_s: float = 0.05
@@ -108,6 +125,13 @@ class WorldConfig:
     moving_speed_mps: float = 0.1
     hold_s: float = 2.0
     repeat: bool = False
+    episode_amplitude_factor: float = 1.3
+    force_event_range_n: tuple[float, float] = (5.0, 40.0)
+    force_event_width_range_s: tuple[float, float] = (0.5, 2.0)
+    contact_force_n: float = 30.0
+    contact_still_factor: float = 0.2
+    contact_oscillation_gain: float = 4.0
+    contact_torque_arm_m: float = 0.02
 
     def __post_init__(self):
         if not (self.duration_s > 0 and self.dt_s > 0 and self.duration_s >= 10 * self.dt_s):
@@ -118,18 +142,21 @@ class WorldConfig:
             raise ValueError(f"num_inputs must be 2 (RFDM-2) or 3 (RFDM-3), got {self.num_inputs}")
         if not 0.0 <= self.drop_probability < 1.0:
             raise ValueError(f"drop_probability must be in [0, 1), got {self.drop_probability}")
-        for name in ("episode_duration_range_s", "frequency_range_hz", "dropout_range_s", "latency_range_s"):
+        for name in ("episode_duration_range_s", "frequency_range_hz", "dropout_range_s", "latency_range_s",
+                     "force_event_range_n", "force_event_width_range_s"):
             low, high = getattr(self, name)
             if not 0 <= low <= high:
                 raise ValueError(f"{name} must be a range 0 <= low <= high, got {getattr(self, name)}")
-        if self.episode_duration_range_s[0] <= 0:
-            raise ValueError(f"episode durations must be > 0, got {self.episode_duration_range_s}")
+        for name in ("episode_duration_range_s", "force_event_width_range_s"):
+            if getattr(self, name)[0] <= 0:
+                raise ValueError(f"{name}: expected durations > 0, got {getattr(self, name)}")
         for name in ("max_amplitude_m", "max_delay_s", "max_distance_m", "contact_range_m", "reach_tolerance_m",
                      "contact_radius_m", "moving_speed_mps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("episodes_per_minute", "dropouts_per_minute", "force_events_per_minute", "sensor_noise_m",
-                     "hold_s"):
+                     "hold_s", "episode_amplitude_factor", "contact_force_n", "contact_still_factor",
+                     "contact_oscillation_gain", "contact_torque_arm_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.latency_range_s[1] >= self.duration_s:
@@ -341,7 +368,7 @@ def _episodes_from_uniforms(u, config: WorldConfig) -> Episodes:
     u_start, u_duration, u_amplitude, u_frequency, u_axis = u
     low, high = config.episode_duration_range_s
     f_low, f_high = config.frequency_range_hz
-    amplitude = 1.3 * config.max_amplitude_m * u_amplitude
+    amplitude = config.episode_amplitude_factor * config.max_amplitude_m * u_amplitude
     if config.num_episodes == 0:
         amplitude = jnp.zeros_like(amplitude)
     return Episodes(start_s=config.duration_s * u_start, duration_s=low + (high - low) * u_duration,
@@ -400,7 +427,9 @@ def _event_force(u, t, config: WorldConfig):
     if not config.num_force_events:
         return jnp.zeros_like(t)
     u_start, u_height, u_width = u
-    starts, heights, widths = config.duration_s * u_start, 5.0 + 35.0 * u_height, 0.5 + 1.5 * u_width
+    (h_low, h_high), (w_low, w_high) = config.force_event_range_n, config.force_event_width_range_s
+    starts = config.duration_s * u_start
+    heights, widths = h_low + (h_high - h_low) * u_height, w_low + (w_high - w_low) * u_width
     return jnp.sum(heights * jnp.exp(-jnp.square((t[:, None] - starts) / widths)), axis=-1)
 
 
@@ -533,17 +562,19 @@ def contact_wrench(distance_m, amplitude_m, event_force_n, config: WorldConfig):
     """The wrist force and torque ``(3,)`` each: contact with the valve plus external events (module
     docstring)."""
     contact = jnp.clip(1.0 - distance_m / config.contact_range_m, 0.0, 1.0)
-    force = 30.0 * contact * (0.2 + 4.0 * amplitude_m / config.max_amplitude_m)
+    movement_factor = config.contact_still_factor + config.contact_oscillation_gain * amplitude_m / config.max_amplitude_m
+    force = config.contact_force_n * contact * movement_factor
     zero = jnp.zeros_like(force)
-    return jnp.stack([force + event_force_n, zero, zero]), jnp.stack([zero, zero, 0.02 * force])
+    return (jnp.stack([force + event_force_n, zero, zero]),
+            jnp.stack([zero, zero, config.contact_torque_arm_m * force]))
 
 
 def _true_inputs(config: WorldConfig, amplitude, age, distance, gamma):
-    movement = jnp.clip(amplitude / config.max_amplitude_m, 0.0, 1.0)
-    delay = jnp.clip(age / config.max_delay_s, 0.0, 1.0)
-    if config.num_inputs == 2:
-        return jnp.stack([movement, delay])
-    return jnp.stack([jnp.clip(distance / config.max_distance_m, 0.0, 1.0), movement, gamma])
+    """The RFDM inputs the robot would perceive with perfect knowledge (the true amplitude [m], the
+    sensor age [s], the true distance [m]), normalised by :func:`vjax.perception.normalise`."""
+    movement, delay, distance = perception.normalise(config.perception, amplitude, age, distance)
+    percept = perception.Percept(movement=movement, delay=delay, distance=distance, force_level=gamma, age_s=age)
+    return perception.rfdm_inputs(percept, config.num_inputs)
 
 
 def closed_loop_in_world(world: World, model: DMPModel, policy, config: WorldConfig, key) -> ClosedLoop:

@@ -158,6 +158,15 @@ def force_level(force_n, torque_nm, config: PerceptionConfig = PerceptionConfig(
     return jnp.clip(gamma, 0.0, 1.0)
 
 
+def normalise(config: PerceptionConfig, amplitude_m, age_s, distance_m):
+    """The normalised estimates ``(movement, delay, distance)``, each in [0, 1] and of the inputs' shape:
+    amplitude / ``max_amplitude_m``, sensor age / ``max_delay_s``, distance / ``max_distance_m``, clipped
+    (module docstring)."""
+    return (jnp.clip(amplitude_m / config.max_amplitude_m, 0.0, 1.0),
+            jnp.clip(age_s / config.max_delay_s, 0.0, 1.0),
+            jnp.clip(distance_m / config.max_distance_m, 0.0, 1.0))
+
+
 def init_perception(config: PerceptionConfig, valve_position_m, stamp_s=0.0) -> PerceptionState:
     """The filter at the start: the robot knows the valve ``(3,)`` [m] from a measurement stamped
     ``stamp_s`` [s] (the age counts from there); the movement window starts empty (estimate 0)."""
@@ -197,14 +206,14 @@ def perceive(state: PerceptionState, measurement: Measurement, config: Perceptio
     window = jnp.concatenate([state.window_m[1:], valve[None]], axis=0)
     mask = jnp.concatenate([state.window_mask[1:], received[None]], axis=0)
     amplitude, count = window_amplitude(window, mask)
-    estimate = jnp.clip(amplitude / config.max_amplitude_m, 0.0, 1.0)
-    movement = jnp.where(count >= config.min_samples, estimate, state.movement)
     valve_estimate = jnp.where(newer, valve, state.valve_estimate_m)
     distance = safe_norm(valve_estimate - jnp.asarray(m.end_effector_position_m, dtype))
+    estimate, delay, distance = normalise(config, amplitude, age, distance)
+    movement = jnp.where(count >= config.min_samples, estimate, state.movement)
     percept = Percept(
         movement=movement,
-        delay=jnp.clip(age / config.max_delay_s, 0.0, 1.0),
-        distance=jnp.clip(distance / config.max_distance_m, 0.0, 1.0),
+        delay=delay,
+        distance=distance,
         force_level=force_level(m.force_n, m.torque_nm, config).astype(dtype),
         age_s=age,
     )

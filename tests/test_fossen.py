@@ -186,3 +186,33 @@ def test_bad_input_is_rejected():
         FourierPolicy(order=-1)
     with pytest.raises(ValueError, match="gains"):
         controller.validate_gains(controller.PIDGains(kp=(1.0, -1.0, 1.0, 1.0)))
+
+
+def test_simulate_computes_the_stability_bound_once_per_parameter_values(monkeypatch):
+    """The dt check's eigen-bisection is memoised on the parameter values; params are validated once a call."""
+    from vjax.auv import params as params_lib
+
+    bisections, validations = [], []
+    bisect, validate = params_lib.bisect_stable_time_step, integrators.validate_params
+    monkeypatch.setattr(params_lib, "bisect_stable_time_step", lambda *a: bisections.append(a) or bisect(*a))
+    monkeypatch.setattr(integrators, "validate_params", lambda p: validations.append(p) or validate(p))
+    params_lib._memoised_stable_time_step.cache_clear()
+    config = integrators.SimulationConfig(num_steps=2)
+    command = integrators.constant_command(jnp.array([10.0, -5.0, 0.0, 0.0, 3.0], F64))
+
+    def run(params):
+        state = integrators.initial_state(dtype=F64)
+        return integrators.simulate(params, state, command, None, jnp.ones(5, F64), config)[0].nu
+
+    first = run(cola2_params(F64))
+    second = run(cola2_params(F64))  # equal values in new arrays: the memo is keyed on the values
+    assert len(bisections) == 1 and len(validations) == 2
+    np.testing.assert_array_equal(first, second)
+    bound = params_lib.stable_time_step(cola2_params(F64))  # the same key (idle vehicle: terminal speeds)
+    assert len(bisections) == 1
+    fresh = bisect(cola2_params(F64), "semi_implicit_euler", params_lib.terminal_speeds(cola2_params(F64)), True)
+    assert bound == fresh and np.isfinite(bound[0]) and bound[0] > config.dt
+    params_lib.stable_time_step(cola2_params(F64, mass_kg=200.0))  # other values: a new bisection
+    assert len(bisections) == 2
+    params_lib.stable_time_step(cola2_params(F64), "rk4")
+    assert len(bisections) == 3

@@ -18,7 +18,7 @@ import numpy as np
 from flax import struct
 
 from vjax.auv import fossen, thrusters
-from vjax.auv.params import VehicleParams, stable_time_step, terminal_speeds, validate_health, validate_params
+from vjax.auv.params import VehicleParams, stable_time_step_of_valid, terminal_speeds, validate_health, validate_params
 from vjax.numerics import matmul
 from vjax.validation import check_array, check_instance, check_shape, is_traced
 
@@ -118,7 +118,8 @@ def validate_simulation(params: VehicleParams, state: VehicleState, controller, 
     ``(5,)``, finite; ``health`` exactly ``(5,)`` in [0, 1] (a ``(1,)`` vector would broadcast to
     every thruster); ``current_ned`` ``(3,)`` finite; ``config.dt`` at most the integrator's stability
     bound :func:`vjax.auv.params.stable_time_step` (evaluated at the thrusters' terminal speeds, the
-    initial velocity and the current; skipped when ``params`` are traced); the controller's output,
+    initial velocity and the current; skipped when ``params`` are traced; memoised, so repeated calls
+    with the same parameter values do not redo the bisection); the controller's output,
     by ``jax.eval_shape`` of one call before the scan: ``(memory, command (5,))`` with ``memory`` of the
     structure, shapes and dtypes of ``controller_state``; the step keeps the state's dtype.
     """
@@ -141,7 +142,7 @@ def validate_simulation(params: VehicleParams, state: VehicleState, controller, 
             speeds = np.maximum(speeds, np.abs(np.asarray(state.nu, float)))
         if current_ned is not None and not is_traced(current_ned):
             speeds[:3] += float(np.linalg.norm(np.asarray(current_ned, float)))
-        bound, reason = stable_time_step(params, config.integrator, speeds, config.restoring)
+        bound, reason = stable_time_step_of_valid(params, config.integrator, speeds, config.restoring)  # memoised
         if config.dt > bound:
             raise ValueError(
                 f"config.dt: expected a step <= {bound:.4g} s, the stability bound of the {config.integrator!r} "

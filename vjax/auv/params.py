@@ -13,13 +13,15 @@ Thrusters, in COLA2's order: 1 surge port, 2 surge starboard, 3 heave bow, 4 hea
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
 from vjax.numerics import matmul
-from vjax.validation import check_array, check_instance, check_range, check_shape, concrete, is_traced
+from vjax.validation import check_array, check_choice, check_instance, check_range, check_shape, concrete, is_traced
 
 GRAVITY = 9.81  # [m/s^2]
 THRUSTER_NAMES = ("surge_port", "surge_starboard", "heave_bow", "heave_stern", "sway")
@@ -286,17 +288,56 @@ def stable_time_step(params: VehicleParams, integrator: str = "semi_implicit_eul
     commands and NaN at 1.5 x (pitch) to 2.5 x (yaw), and a full-thrust yaw spin already shows a
     0.16 rad/s roll/pitch ripple at 0.9 x (at 0.1 s, the experiments' step, none).
 
-    Returns ``(dt_max, reason)``; ``dt_max = inf`` when nothing limits the step.
+    Returns ``(dt_max, reason)``; ``dt_max = inf`` when nothing limits the step. The bisection (a few
+    dozen 12 x 12 eigen-decompositions on the host) runs once per distinct (parameter values,
+    integrator, speeds, restoring): the result is memoised (:func:`stable_time_step_of_valid`).
     """
-    if integrator not in ("rk4", "semi_implicit_euler"):
-        raise ValueError(f"integrator: expected 'rk4' or 'semi_implicit_euler', got {integrator!r}")
     validate_params(params)
     if is_traced(params):
         raise ValueError("params: stable_time_step needs concrete parameters (evaluate it outside jit)")
+    return stable_time_step_of_valid(params, integrator, speeds, restoring)
+
+
+class _ParamsKey:
+    """Concrete :class:`VehicleParams` hashed and compared by value (each field's dtype, shape and bytes),
+    so that equal parameters share one memo entry whatever array objects hold them."""
+
+    __slots__ = ("params", "digest")
+
+    def __init__(self, params: VehicleParams):
+        self.params = params
+        self.digest = tuple((str(a.dtype), a.shape, a.tobytes()) for a in map(np.asarray, jax.tree.leaves(params)))
+
+    def __hash__(self):
+        return hash(self.digest)
+
+    def __eq__(self, other):
+        return isinstance(other, _ParamsKey) and self.digest == other.digest
+
+
+def stable_time_step_of_valid(params: VehicleParams, integrator: str = "semi_implicit_euler", speeds=None,
+                              restoring: bool = True) -> tuple[float, str]:
+    """:func:`stable_time_step` for parameters already checked by :func:`validate_params` (concrete):
+    checks ``integrator`` and ``speeds`` and returns the memoised bound (the bisection runs once per
+    distinct argument values; the memo holds the last 256)."""
+    check_choice("integrator", integrator, ("rk4", "semi_implicit_euler"))
     speeds = terminal_speeds(params) if speeds is None else np.abs(np.asarray(speeds, float))
     check_shape("speeds", speeds, (6,), what="per-DoF speeds [m/s, rad/s]")
     if np.any(np.isnan(speeds)) or np.any(np.isinf(speeds) & (np.asarray(params.quadratic_damping) > 0)):
         raise ValueError(f"speeds: expected finite speeds (inf only where a DoF has no quadratic damping), got {speeds}")
+    key = _ParamsKey(params)
+    return _memoised_stable_time_step(key, integrator, tuple(float(v) for v in speeds), bool(restoring))
+
+
+@functools.lru_cache(maxsize=256)
+def _memoised_stable_time_step(key: _ParamsKey, integrator: str, speeds: tuple[float, ...],
+                               restoring: bool) -> tuple[float, str]:
+    return bisect_stable_time_step(key.params, integrator, np.asarray(speeds), restoring)
+
+
+def bisect_stable_time_step(params: VehicleParams, integrator: str, speeds: np.ndarray,
+                            restoring: bool) -> tuple[float, str]:
+    """The computation of :func:`stable_time_step` (no checks, no memo): ``speeds (6,)`` non-negative."""
     best, reason = np.inf, "nothing"
     if integrator == "rk4":
         tau = float(np.asarray(params.thruster_time_constant_s))

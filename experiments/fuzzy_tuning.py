@@ -198,7 +198,8 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
         initial = apprenticeship.random_initial_guesses(key_guess, untuned, restarts)
     keys = jax.random.split(key_opt, restarts)
     progress(f"RFDM-{num_inputs}, tutor {tutor_kind}: {session.inputs.shape[0]} samples, "
-             f"{rules.num_parameters} parameters, {restarts} restart(s); reaction delay {floors['reaction_delay_s']:.2f} s, "
+             f"{rules.num_parameters} parameters, {restarts} restart(s); reaction delay "
+             f"{floors['reaction_delay_s']:.2f} s, "
              f"smoothing {tau:.3f} s ({'estimated' if estimate is not None else 'given'}; simulated "
              f"{floors['true_reaction_delay_s']:.2f} s, {floors['true_smoothing_time_s']:.3f} s); floor vs Ref "
              f"(tutor's own policy) {floors['ref']:.4f}")
@@ -359,7 +360,8 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
     floors = outcome["floors"]
     lines = [f"RFDM-{rules.num_inputs}, tutor = {tutor_kind}; Ref = {summary['ref']}", format_table(header, body),
              f"reaction alignment: delay {floors['reaction_delay_s']:.2f} s, slider smoothing "
-             f"{floors['smoothing_time_s']:.3f} s ({'estimated from the recording' if floors['alignment']['estimated'] else 'given'}"
+             f"{floors['smoothing_time_s']:.3f} s "
+             f"({'estimated from the recording' if floors['alignment']['estimated'] else 'given'}"
              f"; the simulator's settings, as a check: {floors['true_reaction_delay_s']:.2f} s, "
              f"{floors['true_smoothing_time_s']:.3f} s)",
              f"tutor floors (the tutor's own policy used as an RFDM): vs Ref {floors['ref']:.4f}, vs the raw commands "
@@ -368,9 +370,9 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
              + (f"; inverting the slider lag on the commands instead would leave {floors['total_inverse']:.4f} "
                 f"(the inverse amplifies the motor noise)" if "total_inverse" in floors else "")]
     if floors.get("total_away_from_input_jumps") is not None and floors["total"] > 0:
-        lines.append(f"  of which: {100 * floors['periods_near_input_jumps']:.0f} % of the periods lie within "
-                     f"{AFTER_JUMP_S:g} s (+ the delay) after an input jump > {JUMP} (sensor-age resets, force pulses); "
-                     f"away from them the floor is {floors['total_away_from_input_jumps']:.4f}")
+        lines.append(f"  of the delay-aligned floor: {100 * floors['periods_near_input_jumps']:.0f} % of the periods "
+                     f"lie within {AFTER_JUMP_S:g} s (+ the delay) after an input jump > {JUMP} (sensor-age resets, "
+                     f"force pulses); away from them it is {floors['total_away_from_input_jumps']:.4f}")
     if tutor_kind == "human":
         for key, label, floor in (("rmse_vs_commands", "Ref", floors["ref"]),
                                   ("rmse_vs_commands_delay_aligned", "the delay-aligned commands", floors["total"]),

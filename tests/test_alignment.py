@@ -13,7 +13,7 @@ from vjax import apprenticeship, tutor
 from vjax.fuzzy import RFDM2_RULES, rfdm2_untuned, to_vector
 
 DT = 0.05
-SMOOTHING_TIMES = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)  # a short grid keeps the test fast; 0.025 s resolution is the default
+SMOOTHING_TIMES = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)  # a short grid keeps the test fast (the default: 0.025 s steps)
 
 
 def python_lag(x, a):

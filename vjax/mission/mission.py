@@ -280,9 +280,9 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         ref, ref_vel = cr["dmp"].position, cr["dmp"].velocity
         mode = cr["mode"]
         contact_mode = (mode == op.PUSH) | (mode == op.TURN)
-        # relative movement: the rate of the tip's deviation from the skill's reference (what was not asked)
+        # relative movement: the estimated tip velocity minus the skill's reference velocity (what was not asked)
         deviation = p_hat - ref[4:7]
-        rate = jnp.linalg.norm(deviation - cr["deviation"]) / dt
+        rate = jnp.linalg.norm(v_hat - jnp.where(contact_mode, 0.0, ref_vel[4:7]))
         move = 0.9 * cr["move"] + 0.1 * rate / config.movement_scale
         dist = jnp.linalg.norm(p_hat)
         near = (dist < config.near_m) | contact_mode

@@ -82,8 +82,11 @@ class Bench:
         return self.budget_s - (time.perf_counter() - self.start)
 
 
-def make_world(name: str, timestep: float, substeps: int = 1) -> World:
-    return World(config=mjcf.WorldConfig(timestep=timestep, **CONFIGS[name]), substeps=substeps)
+def make_world(name: str, timestep: float, substeps: int = 1, solver=None) -> World:
+    """The benchmark world ``name`` (CONFIGS); ``solver = (iterations, ls_iterations)`` caps MuJoCo's
+    constraint solver (default: MuJoCo's 100 and 50)."""
+    caps = {} if solver is None else dict(solver_iterations=solver[0], ls_iterations=solver[1])
+    return World(config=mjcf.WorldConfig(timestep=timestep, **CONFIGS[name], **caps), substeps=substeps)
 
 
 def contact_offset(world: World) -> np.ndarray:
@@ -190,7 +193,7 @@ def measure_c(bench: Bench, name: str, world: World, nstep: int) -> None:
 
 
 def measure_mjx(bench: Bench, name: str, world: World, mode: str, n: int) -> None:
-    runner = (hydro_runner if mode == "hydro" else stock_runner)(world, bench.steps)
+    runner = (stock_runner if mode == "stock" else hydro_runner)(world, bench.steps)
     args = world_inputs(world, n, seed=n)
     start = time.perf_counter()
     compiled = runner.lower(*args).compile()
@@ -201,12 +204,14 @@ def measure_mjx(bench: Bench, name: str, world: World, mode: str, n: int) -> Non
         kernels = ""
     seconds = time_call(compiled, *args, repeats=2, min_seconds=0.2)
     out = compiled(*args)
-    qpos = (out[0] if mode == "hydro" else out).qpos
+    qpos = (out if mode == "stock" else out[0]).qpos
     if not bool(jnp.all(jnp.isfinite(qpos))):
         raise FloatingPointError(f"{name} {mode} N={n}: non-finite state after {bench.steps} steps")
     rate = n * bench.steps / seconds
     one, every = bench.c_rates.get((name, "1"), float("nan")), bench.c_rates.get((name, "all"), float("nan"))
-    label = "hydro (World.physics_step)" if mode == "hydro" else "stock mjx.step"
+    caps = (world.config.solver_iterations, world.config.ls_iterations)
+    label = {"hydro": "hydro (World.physics_step)", "stock": "stock mjx.step",
+             "capped": f"hydro, solver <= {caps[0]} / line search <= {caps[1]} iterations"}[mode]
     add_row(bench.rows, [name, label, n, bench.steps, seconds, rate, rate / one, rate / every, compile_s, kernels])
 
 
@@ -240,15 +245,18 @@ def measure_generation(bench: Bench, name: str, timestep: float, episodes: int, 
                          world_steps / seconds / bench.c_rates.get((name, "all"), float("nan")), compile_s, ""])
 
 
-def plan(configs, sizes, stock_sizes) -> list:
+def plan(configs, sizes, stock_sizes, capped: bool) -> list:
     """The MJX measurements in order of priority: goal rows (hydro, N >= 16,384, the goal worlds), the
-    generation, the vehicle alone at those sizes, stock mjx.step there, then the smaller sizes."""
+    generation, the vehicle alone at those sizes, stock mjx.step there, the capped solver (worlds with
+    constraint rows) there, then the smaller sizes."""
     big = [n for n in sizes if n >= GOAL_N] or [max(sizes)]
     small = [n for n in sizes if n not in big]
     jobs = [(c, "hydro", n) for c in configs if c in GOALS for n in big]
     jobs.append(("generation", None, None))
     jobs += [(c, "hydro", n) for c in configs if c not in GOALS for n in big]
     jobs += [(c, "stock", n) for c in configs for n in big if n in stock_sizes]
+    if capped:
+        jobs += [(c, "capped", n) for c in configs if CONFIGS[c]["arm"] != "none" for n in big]
     jobs += [(c, "hydro", n) for c in configs for n in reversed(small)]
     jobs += [(c, "stock", n) for c in configs for n in reversed(small) if n in stock_sizes]
     return jobs
@@ -261,7 +269,9 @@ def notes(bench: Bench, quick: bool) -> str:
              "world-steps/s over MuJoCo C's on 1 thread / all cores of this host. MuJoCo step 2 ms; compile s: "
              "jit(...).lower(...).compile(); kernels/step: the launches of one scan iteration in the optimised HLO "
              "(an inner solver loop counts as one). vehicle+arm+panel: every end-effector pressed on a valve handle "
-             "(contact, valve friction and limit rows live: MJX's Newton solver runs every step)."]
+             "(contact, valve friction and limit rows live); vehicle+arm has the arm's joint-limit rows: MJX's Newton "
+             "solver runs every step in both, its while loop until the slowest world of the batch has converged "
+             "(MuJoCo's caps 100 / 50 iterations; the capped rows: mujoco_playground-like caps)."]
     for name, goal in GOALS.items():
         rows = [r for r in bench.rows if r[0] == name and r[1].startswith("hydro") and r[2] >= GOAL_N]
         if rows:
@@ -301,6 +311,9 @@ def main(argv=None) -> Bench:
                         help="the generation-equivalent timing (default 4096 60; --quick 4 0.3)")
     parser.add_argument("--generation-config", default="vehicle+arm", choices=tuple(CONFIGS))
     parser.add_argument("--timestep", type=float, default=0.002, help="MuJoCo time step [s]")
+    parser.add_argument("--capped-solver", type=int, nargs=2, default=(4, 8), metavar=("ITERATIONS", "LS"),
+                        help="also time the hydro step of the worlds with an arm with MuJoCo's solver capped at "
+                             "these iterations (mujoco_playground-like; default 4 8; 0 0: skip)")
     parser.add_argument("--budget-s", type=float, default=None,
                         help="stop starting MJX measurements after this many seconds (default 200; quick: none)")
     parser.add_argument("--out", type=Path, default=Path("results/benchmarks_mjx"))
@@ -312,12 +325,15 @@ def main(argv=None) -> Bench:
     budget = args.budget_s if args.budget_s is not None else (float("inf") if args.quick else 200.0)
     bench = Bench(steps=args.steps or (3 if args.quick else 50), budget_s=budget)
     worlds = {name: make_world(name, args.timestep) for name in args.configs}
+    capped = min(args.capped_solver) > 0
+    capped_worlds = {name: make_world(name, args.timestep, solver=args.capped_solver) for name in args.configs
+                     if capped and CONFIGS[name]["arm"] != "none"}
     for name, world in worlds.items():
         try:
             measure_c(bench, name, world, nstep=200 if args.quick else 2000)
         except Exception as error:  # noqa: BLE001 (a baseline that fails must not end the benchmark)
             report_failure(bench.failures, f"MuJoCo C {name}", error)
-    for name, mode, n in plan(args.configs, sizes, stock_sizes):
+    for name, mode, n in plan(args.configs, sizes, stock_sizes, capped):
         label = f"generation ({args.generation_config})" if name == "generation" else f"{name} {mode} N={n}"
         if bench.time_left() <= 0:
             bench.skipped.append(label)
@@ -327,7 +343,7 @@ def main(argv=None) -> Bench:
             if name == "generation":
                 measure_generation(bench, args.generation_config, args.timestep, episodes, duration)
             else:
-                measure_mjx(bench, name, worlds[name], mode, n)
+                measure_mjx(bench, name, (capped_worlds if mode == "capped" else worlds)[name], mode, n)
         except Exception as error:  # noqa: BLE001 (one failed row, e.g. out of memory, must not end the run)
             report_failure(bench.failures, label, error)
     order = {name: i for i, name in enumerate(CONFIGS)}

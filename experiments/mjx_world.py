@@ -16,21 +16,31 @@ Autonomy" §4) against the pure-JAX Fossen model (vjax.auv, eq. 6; Fossen 2011, 
   sqrt(W BG / (I + A)) (geometric set), and the rise speed of the buoyant vehicle (COLA2 set) vs the
   analytic terminal speed of d_l w + d_q w^2 = B - W.
 
-Writes OUT/summary.json. ``--quick`` (under 3 minutes on a 2-core CPU): the vehicle without its arm
+Writes OUT/summary.json. ``--render`` also draws the first command sequence's episode at the smallest dt
+(10 frames per simulated second, a camera tracking the vehicle; vjax.sim.render) to OUT/frames/*.png, to
+OUT/episode.mp4 when imageio with its ffmpeg plugin is installed (else PNG frames only, said in the summary
+and the progress lines), and the whole world (arm, panel) at its start pose to OUT/world.png. Rendering
+needs OpenGL: MUJOCO_GL=egl is set here when MUJOCO_GL is unset and there is no display; without a GL
+context the summary's ``render.error`` says why and the rest of the run is unaffected. ``--quick`` (under 3 minutes on a 2-core CPU): the vehicle without its arm
 (the same physics; the arm's bodies only make MJX compile longer), 10 s, 3 sequences, dt 2e-3 and
 1e-3 s. The full run: the locked arm, 20 s, 10 sequences, dt 2e-3, 1e-3 and 5e-4 s.
 
-    python -m experiments.mjx_world --quick
+    python -m experiments.mjx_world --quick [--render]
     python -m vjax.sim --out /tmp/iauv.xml && python -m mujoco.viewer --mjcf=/tmp/iauv.xml
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
+if "--render" in sys.argv[1:] and not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # MuJoCo reads it when first imported (below): headless OpenGL
+
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from experiments.common import Progress, base_parser, cli, float64, format_table, parse_args
@@ -112,7 +122,8 @@ def agreement(arm: str, dt: float, duration: float, sequences: int, seed: int, p
     return {"dt_s": dt, "max_position_error_m": pos_e, "max_angle_error_rad": ang_e,
             "max_position_error_vs_rk4_m": pos_r, "max_angle_error_vs_rk4_rad": ang_r,
             "distance_travelled_max_m": float(jnp.max(jnp.linalg.norm(euler[:, -1, :3], axis=-1))),
-            "attitude_max_rad": float(jnp.max(jnp.abs(euler[..., 3:5]))), "mjx_wall_s": mjx_s}
+            "attitude_max_rad": float(jnp.max(jnp.abs(euler[..., 3:5]))), "mjx_wall_s": mjx_s,
+            "_episode": (world.mj_model, np.asarray(qpos[0]))}
 
 
 def restoring(arm: str, dt: float, duration: float) -> dict:
@@ -146,8 +157,43 @@ def restoring(arm: str, dt: float, duration: float) -> dict:
             "rise_speed_relative_error": float(abs(speed / terminal - 1))}
 
 
+def render_outputs(out, model, qpos, dt: float, progress) -> dict:
+    """PNG frames (and an MP4 where imageio can write one) of an episode ``qpos (T, nq)`` at 10 frames per
+    simulated second, and a still of the whole world; ``{"error": ...}`` where no GL context exists."""
+    import matplotlib.image
+
+    from vjax.sim import render
+
+    stride = max(1, int(round(0.1 / dt)))
+    try:
+        frames = render.render_episode(model, qpos[stride - 1::stride])
+        whole = mujoco.MjModel.from_xml_string(mjcf.build_mjcf())
+        still = render.render_episode(whole, whole.qpos0[None], height=480, width=640)[0]
+    except render.RenderUnavailable as error:
+        progress(f"render: skipped ({error})")
+        return {"error": str(error)}
+    folder = out / "frames"
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, frame in enumerate(frames):
+        matplotlib.image.imsave(folder / f"frame_{k:04d}.png", frame)
+    matplotlib.image.imsave(out / "world.png", still)
+    result = {"frames": len(frames), "frame_folder": "frames", "frames_per_simulated_s": 1 / (stride * dt),
+              "world_still": "world.png", "mp4": None}
+    try:
+        import imageio.v2 as imageio
+
+        imageio.mimwrite(out / "episode.mp4", list(frames), fps=10)
+        result["mp4"] = "episode.mp4"
+    except Exception as error:  # noqa: BLE001 (no imageio, or no ffmpeg plugin: PNG frames only)
+        result["mp4_note"] = f"no MP4 (PNG frames only): {type(error).__name__}: {error}"
+    progress(f"render: {len(frames)} frames under {folder}" + ("" if result["mp4"] else f"; {result['mp4_note']}"))
+    return result
+
+
 def main(argv=None):
     parser = base_parser(__doc__, "results/mjx_world", quick="under 3 minutes on a 2-core CPU")
+    parser.add_argument("--render", action="store_true",
+                        help="also write PNG frames (and an MP4 with imageio) of one episode and a still of the world")
     args = parse_args(parser, argv)
     progress = Progress("mjx_world")
     arm, duration, sequences = ("none", 10.0, 3) if args.quick else ("locked", 20.0, 10)
@@ -160,6 +206,10 @@ def main(argv=None):
         by_dt = [agreement(arm, dt, duration, sequences, args.seed, progress) for dt in steps_dt]
         progress("restoring: roll oscillation and free rise")
         hydrostatics = restoring(arm, steps_dt[-1], duration)
+    model, episode = by_dt[-1]["_episode"]
+    for row in by_dt:
+        del row["_episode"]
+    rendering = render_outputs(args.out, model, episode, steps_dt[-1], progress) if args.render else None
     finest = by_dt[-1]
     summary = {
         "world": {"arm": arm, "panel": False, "duration_s": duration, "sequences": sequences,
@@ -175,6 +225,8 @@ def main(argv=None):
         "restoring": hydrostatics,
         "wall_s": time.perf_counter() - total,
     }
+    if rendering is not None:
+        summary["render"] = rendering
     write_json(args.out / "summary.json", summary)
     rows = [[f"{r['dt_s']:g}", r["max_position_error_m"], r["max_angle_error_rad"], r["max_position_error_vs_rk4_m"],
              r["max_angle_error_vs_rk4_rad"]] for r in by_dt]

@@ -71,6 +71,15 @@ def test_mjcf_composite_body_is_the_vehicle_and_thruster_sites_give_b(arm):
     np.testing.assert_allclose(b, np.asarray(params.configuration), atol=1e-9)
 
 
+def test_solver_caps_reach_mujoco_and_mjx_models():
+    default = mujoco.MjModel.from_xml_string(mjcf.build_mjcf(config=mjcf.WorldConfig(arm="none", panel=False)))
+    capped = World(config=mjcf.WorldConfig(arm="none", panel=False, solver_iterations=4, ls_iterations=8))
+    assert (default.opt.iterations, default.opt.ls_iterations) == (mujoco.MjModel.from_xml_string(
+        "<mujoco/>").opt.iterations, mujoco.MjModel.from_xml_string("<mujoco/>").opt.ls_iterations)  # MuJoCo's own
+    assert (capped.mj_model.opt.iterations, capped.mj_model.opt.ls_iterations) == (4, 8)
+    assert (capped.model.opt.iterations, capped.model.opt.ls_iterations) == (4, 8)
+
+
 def test_frames_round_trip_and_velocity_jacobian():
     rng = np.random.default_rng(1)
     for _ in range(5):
@@ -291,6 +300,10 @@ def test_bad_inputs_raise_value_errors(alone):
         mjcf.WorldConfig(arm="folded")
     with pytest.raises(ValueError, match="folded_arm"):
         mjcf.WorldConfig(folded_arm=(0.0, 3.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="solver_iterations"):
+        mjcf.WorldConfig(solver_iterations=0)
+    with pytest.raises(ValueError, match="ls_iterations"):
+        mjcf.WorldConfig(ls_iterations=2.5)
     state = start(alone, alone.default_params())
     with pytest.raises(ValueError, match="action"):
         alone.step(state, jnp.zeros(4))

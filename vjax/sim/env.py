@@ -293,30 +293,35 @@ class World:
         return hydro.step_constants(self.model, self.layout, self.vehicle, params, self.config.timestep)
 
     def physics_step(self, d: mjx.Data, thrust, params: WorldParams, action, qfrc_extra=None,
-                     constants: hydro.StepConstants | None = None):
+                     constants: hydro.StepConstants | None = None, sensors=True):
         """One MuJoCo step: hydrodynamic forward with the delivered thrust health * thrust, Euler, then
         the thrusters' exact lag (:func:`vjax.auv.thrusters.lag_step`), as vjax.auv's semi-implicit Euler.
         ``constants``: :meth:`step_constants` of ``params`` if already computed (the same numbers; saves
-        rebuilding the model and the vehicle's parameters in every MuJoCo step). Returns ``(data, thrust)``."""
+        rebuilding the model and the vehicle's parameters in every MuJoCo step). ``sensors``: evaluate the
+        force-torque sensor (:func:`vjax.sim.hydro.forward`; the dynamics do not depend on it).
+        Returns ``(data, thrust)``."""
         c = self.step_constants(params) if constants is None else constants
         if self.n_arm:
             d = d.replace(ctrl=action[5:])
         d = hydro.step(c.model, d, self.layout, c.vehicle, params, thrusters.delivered_thrust(thrust, params.health),
-                       qfrc_extra, c)
+                       qfrc_extra, c, sensors)
         return d, thrust + c.lag_blend * (thrusters.saturate(c.vehicle, action[:5]) - thrust)
 
     def _step(self, state: State, action, constants: hydro.StepConstants | None = None) -> State:
         action = jnp.asarray(action, state.data.qpos.dtype)
         constants = self.step_constants(state.params) if constants is None else constants
 
-        def body(carry, _):
+        def body(carry, k):
             d, thrust = carry
-            return self.physics_step(d, thrust, state.params, action, state.info["qfrc_external"], constants), None
+            # The force-torque sensor is observed after the last substep only: the others skip it.
+            sensors = True if k is None else k == self.substeps - 1
+            return self.physics_step(d, thrust, state.params, action, state.info["qfrc_external"], constants,
+                                     sensors), None
 
         if self.substeps == 1:
             d, thrust = body((state.data, state.info["thrust_n"]), None)[0]
         else:
-            (d, thrust), _ = jax.lax.scan(body, (state.data, state.info["thrust_n"]), None, length=self.substeps)
+            (d, thrust), _ = jax.lax.scan(body, (state.data, state.info["thrust_n"]), jnp.arange(self.substeps))
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(thrust))
         inside = jnp.all(jnp.abs(d.qpos[:3]) < BOX_HALF_SIZE_M)
         keep = state.done | ~finite

@@ -262,7 +262,7 @@ def model_with_params(m, layout: Layout, p: WorldParams):
 
 
 def forward(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delivered_n, qfrc_extra=None,
-            constants: StepConstants | None = None):
+            constants: StepConstants | None = None, sensors=True):
     """MJX's forward dynamics (``mjx.forward``'s stages, 3.17.0) with the hydrodynamics added.
 
     Args:
@@ -270,14 +270,17 @@ def forward(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delive
       vehicle: the vjax.auv parameters (:func:`vehicle_params`); delivered_n: ``(5,)`` [N].
       qfrc_extra: optional ``(nv,)`` further generalised force (tests, disturbances).
       constants: :func:`step_constants` of ``p`` if already computed (the buoyancy terms are read from it).
+      sensors: evaluate the acceleration-stage sensors (the force-torque site; ``mjx.sensor_acc``, which
+        runs ``rne_postconstraint``): True, False, or a traced boolean scalar (a ``lax.cond``). Nothing
+        in the step reads them, so a substep whose data no one observes may skip them.
     Returns:
       the data with ``qacc``, sensors, and ``qfrc_applied``/``xfrc_applied`` set to the forces used.
     """
     with jax.default_matmul_precision("highest"):  # MJX's own products too (TF32 on GPUs otherwise)
-        return _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants)
+        return _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants, sensors)
 
 
-def _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants=None):
+def _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants=None, sensors=True):
     d = mjx.kinematics(m, d)
     d = mjx.com_pos(m, d)
     d = mjx.camlight(m, d)
@@ -304,12 +307,14 @@ def _forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants=None):
         d = d.replace(qacc=d.qacc_smooth)
     else:
         d = mjx.solve(m, d)
-    return mjx.sensor_acc(m, d)
+    if isinstance(sensors, bool):
+        return mjx.sensor_acc(m, d) if sensors else d
+    return jax.lax.cond(sensors, lambda x: mjx.sensor_acc(m, x), lambda x: x, d)
 
 
 def step(m, d, layout: Layout, vehicle: VehicleParams, p: WorldParams, delivered_n, qfrc_extra=None,
-         constants: StepConstants | None = None):
+         constants: StepConstants | None = None, sensors=True):
     """One MuJoCo Euler step (semi-implicit in velocity) of :func:`forward`."""
-    d = forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants)
+    d = forward(m, d, layout, vehicle, p, delivered_n, qfrc_extra, constants, sensors)
     with jax.default_matmul_precision("highest"):
         return mjx.euler(m, d)

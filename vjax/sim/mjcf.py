@@ -100,6 +100,11 @@ class WorldConfig:
       valve_armature: rotor inertia of each valve [kg m^2] [EST].
       arm_drag_diameter, arm_drag_coefficient: link width [m] and drag coefficient of the arm drag
         model (:func:`arm_drag_defaults`).
+      solver_iterations, ls_iterations: the most iterations of MuJoCo's (and MJX's) Newton constraint
+        solver and of its line search per step (MuJoCo's defaults 100 and 50). The solver stops earlier
+        at its tolerance; under ``vmap`` MJX runs its loop until the slowest world has converged, so a
+        small cap (mujoco_playground's environments use 4-10 and 8-20) bounds the cost of a batch of
+        worlds with contacts or joint limits, at a looser constraint solution.
     """
 
     arm: str = "actuated"
@@ -113,6 +118,8 @@ class WorldConfig:
     valve_armature: float = 0.01
     arm_drag_diameter: float = 0.08
     arm_drag_coefficient: float = 1.0
+    solver_iterations: int = 100
+    ls_iterations: int = 50
 
     def __post_init__(self):
         if self.arm not in ARM_MODES:
@@ -129,6 +136,10 @@ class WorldConfig:
                 raise ValueError(f"folded_arm: {name} = {value} outside its limits {limits} [rad]")
         if np.asarray(self.panel_pos_ned, dtype=float).shape != (3,):
             raise ValueError(f"panel_pos_ned: expected 3 coordinates [m], got {self.panel_pos_ned!r}")
+        for name in ("solver_iterations", "ls_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
         for name in ("servo_kp", "servo_kv", "valve_armature", "arm_drag_diameter", "arm_drag_coefficient"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
@@ -207,7 +218,8 @@ def _build(params: VehicleParams, config: WorldConfig, hull: tuple | None) -> st
     root = ET.Element("mujoco", model="girona500_eca5e_micro_valve_panel")
     ET.SubElement(root, "compiler", angle="radian", inertiafromgeom="false", autolimits="true")
     ET.SubElement(root, "option", timestep=f"{config.timestep:.12g}", gravity=f"0 0 {-GRAVITY:.12g}", density="0",
-                  viscosity="0", integrator="Euler", jacobian=config.jacobian)
+                  viscosity="0", integrator="Euler", jacobian=config.jacobian,
+                  iterations=str(int(config.solver_iterations)), ls_iterations=str(int(config.ls_iterations)))
     ET.SubElement(ET.SubElement(root, "visual"), "global", offwidth="640", offheight="480")
     default = ET.SubElement(root, "default")
     ET.SubElement(default, "geom", contype="0", conaffinity="0", rgba="0.8 0.8 0.2 1")

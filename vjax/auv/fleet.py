@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vjax.auv.fossen import restoring_components
-from vjax.auv.params import VehicleParams, rigid_body_mass_matrix
+from vjax.auv.params import INTEGRATORS, VehicleParams, rigid_body_mass_matrix
 
 
 def _matvec(matrix: np.ndarray, vector):
@@ -95,9 +95,6 @@ def fleet_constants(params: VehicleParams) -> tuple[VehicleParams, np.ndarray, n
         m_rb = np.asarray(rigid_body_mass_matrix(jax.tree.map(jnp.asarray, params)), dtype=float)
     constants = jax.tree.map(lambda x: x.tolist(), arrays)
     return constants, m_rb, np.linalg.inv(m_rb + arrays.added_mass)
-
-
-INTEGRATORS = ("semi_implicit_euler", "rk4")
 
 
 def make_component_step(params: VehicleParams, dt: float, current_ned=None, integrator: str = "semi_implicit_euler"):

@@ -18,11 +18,11 @@ import numpy as np
 from flax import struct
 
 from vjax.auv import fossen, thrusters
-from vjax.auv.params import VehicleParams, stable_time_step_of_valid, terminal_speeds, validate_health, validate_params
+# INTEGRATORS is defined once, in vjax.auv.params; importing it here keeps integrators.INTEGRATORS for callers
+from vjax.auv.params import (INTEGRATORS, VehicleParams, stable_time_step_of_valid, terminal_speeds, validate_health,
+                              validate_params)
 from vjax.numerics import matmul
-from vjax.validation import check_array, check_instance, check_shape, is_traced
-
-INTEGRATORS = ("rk4", "semi_implicit_euler")
+from vjax.validation import check_array, check_choice, check_instance, check_real, check_shape, is_traced
 
 
 @struct.dataclass
@@ -42,12 +42,10 @@ class SimulationConfig:
     restoring: bool = True
 
     def __post_init__(self):
-        if not (np.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"dt must be a positive finite number of seconds, got {self.dt}")
+        check_real("config.dt", self.dt, 0.0, lo_open=True, what="the time step [s]")
         if int(self.num_steps) < 1:
-            raise ValueError(f"num_steps must be >= 1, got {self.num_steps}")
-        if self.integrator not in INTEGRATORS:
-            raise ValueError(f"unknown integrator {self.integrator!r}; expected one of {INTEGRATORS}")
+            raise ValueError(f"config.num_steps: expected an integer >= 1, got {self.num_steps}")
+        check_choice("config.integrator", self.integrator, INTEGRATORS)
 
 
 def initial_state(eta=None, nu=None, dtype=jnp.float32) -> VehicleState:

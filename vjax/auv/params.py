@@ -199,6 +199,9 @@ def validate_health(health, name: str = "health"):
     return np.asarray(health, dtype=float)
 
 
+#: the integrators of the matrix form (:mod:`vjax.auv.integrators`) and the component form (:mod:`vjax.auv.fleet`)
+INTEGRATORS = ("rk4", "semi_implicit_euler")
+
 RK4_REAL_AXIS_LIMIT = 2.785293563405282  # |R(z)| = 1 for RK4 at z = -2.7853 (real root of z^3/24 - z^2/6 + z/2 - 1)
 STABILITY_DOF_NAMES = ("surge", "sway", "heave", "roll", "pitch", "yaw")
 
@@ -320,7 +323,7 @@ def stable_time_step_of_valid(params: VehicleParams, integrator: str = "semi_imp
     """:func:`stable_time_step` for parameters already checked by :func:`validate_params` (concrete):
     checks ``integrator`` and ``speeds`` and returns the memoised bound (the bisection runs once per
     distinct argument values; the memo holds the last 256)."""
-    check_choice("integrator", integrator, ("rk4", "semi_implicit_euler"))
+    check_choice("integrator", integrator, INTEGRATORS)
     speeds = terminal_speeds(params) if speeds is None else np.abs(np.asarray(speeds, float))
     check_shape("speeds", speeds, (6,), what="per-DoF speeds [m/s, rad/s]")
     if np.any(np.isnan(speeds)) or np.any(np.isinf(speeds) & (np.asarray(params.quadratic_damping) > 0)):

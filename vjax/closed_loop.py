@@ -77,7 +77,7 @@ from vjax.dmp.rollout import step as dmp_step
 from vjax.fuzzy import rfdm as rfdm_lib
 from vjax.fuzzy.tsk import RuleBase, TSKParams, tsk_output
 from vjax.numerics import matmul
-from vjax.validation import check_shape
+from vjax.validation import check_choice, check_key, check_real, check_shape
 
 APPROACH, HOLD, RETRACT = 0, 1, 2
 MODE_NAMES = ("approach", "hold", "retract")
@@ -134,33 +134,30 @@ class WorldConfig:
     contact_torque_arm_m: float = 0.02
 
     def __post_init__(self):
-        if not (self.duration_s > 0 and self.dt_s > 0 and self.duration_s >= 10 * self.dt_s):
-            raise ValueError(f"need duration_s >= 10 dt_s > 0, got duration_s {self.duration_s}, dt_s {self.dt_s}")
+        check_real("dt_s", self.dt_s, 0.0, lo_open=True, what="the control period [s]")
+        check_real("duration_s", self.duration_s, 10 * self.dt_s, what="at least 10 periods dt_s [s]")
         if int(self.dmp_substeps) < 1:
-            raise ValueError(f"dmp_substeps must be >= 1, got {self.dmp_substeps}")
-        if self.num_inputs not in (2, 3):
-            raise ValueError(f"num_inputs must be 2 (RFDM-2) or 3 (RFDM-3), got {self.num_inputs}")
-        if not 0.0 <= self.drop_probability < 1.0:
-            raise ValueError(f"drop_probability must be in [0, 1), got {self.drop_probability}")
+            raise ValueError(f"dmp_substeps: expected an integer >= 1, got {self.dmp_substeps}")
+        check_choice("num_inputs", self.num_inputs, (2, 3), "RFDM-2 or RFDM-3")
+        check_real("drop_probability", self.drop_probability, 0.0, 1.0, hi_open=True)
         for name in ("episode_duration_range_s", "frequency_range_hz", "dropout_range_s", "latency_range_s",
                      "force_event_range_n", "force_event_width_range_s"):
+            check_shape(name, getattr(self, name), (2,), "a range (low, high)")
             low, high = getattr(self, name)
             if not 0 <= low <= high:
-                raise ValueError(f"{name} must be a range 0 <= low <= high, got {getattr(self, name)}")
+                raise ValueError(f"{name}: expected a range 0 <= low <= high, got {getattr(self, name)}")
         for name in ("episode_duration_range_s", "force_event_width_range_s"):
-            if getattr(self, name)[0] <= 0:
-                raise ValueError(f"{name}: expected durations > 0, got {getattr(self, name)}")
+            check_real(name, getattr(self, name)[0], 0.0, lo_open=True, what="the shortest duration [s]")
         for name in ("max_amplitude_m", "max_delay_s", "max_distance_m", "contact_range_m", "reach_tolerance_m",
                      "contact_radius_m", "moving_speed_mps"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+            check_real(name, getattr(self, name), 0.0, lo_open=True)
         for name in ("episodes_per_minute", "dropouts_per_minute", "force_events_per_minute", "sensor_noise_m",
                      "hold_s", "episode_amplitude_factor", "contact_force_n", "contact_still_factor",
                      "contact_oscillation_gain", "contact_torque_arm_m"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+            check_real(name, getattr(self, name), 0.0)
         if self.latency_range_s[1] >= self.duration_s:
-            raise ValueError(f"latency_range_s {self.latency_range_s} must be shorter than the duration")
+            raise ValueError(f"latency_range_s: expected latencies shorter than duration_s = {self.duration_s} s, got "
+                             f"{self.latency_range_s}")
         self.perception  # noqa: B018  (validates the window)
 
     @property
@@ -562,7 +559,8 @@ def contact_wrench(distance_m, amplitude_m, event_force_n, config: WorldConfig):
     """The wrist force and torque ``(3,)`` each: contact with the valve plus external events (module
     docstring)."""
     contact = jnp.clip(1.0 - distance_m / config.contact_range_m, 0.0, 1.0)
-    movement_factor = config.contact_still_factor + config.contact_oscillation_gain * amplitude_m / config.max_amplitude_m
+    gain = config.contact_oscillation_gain
+    movement_factor = config.contact_still_factor + gain * amplitude_m / config.max_amplitude_m
     force = config.contact_force_n * contact * movement_factor
     zero = jnp.zeros_like(force)
     return (jnp.stack([force + event_force_n, zero, zero]),
@@ -746,8 +744,7 @@ _sample_worlds_jit = jax.jit(jax.vmap(_sample_world, in_axes=(0, None)), static_
 def sample_worlds(keys, config: WorldConfig) -> World:
     """:func:`sample_world` for a batch of keys ``(B,)`` (one jitted call): every leaf gets a leading B."""
     _check_config(config)
-    if jnp.ndim(keys) != 1:
-        raise ValueError(f"keys must be a 1-D batch of PRNG keys, got shape {jnp.shape(keys)}")
+    check_key("keys", keys, batch_ndim=1)
     return _sample_worlds_jit(keys, config)
 
 
@@ -779,6 +776,5 @@ def batch_metrics(keys, model: DMPModel, policy, config: WorldConfig = WorldConf
     type compiles once (an :class:`RFDMPolicy`'s parameters are traced, so every tuned RFDM reuses it)."""
     _check_config(config)
     _check_model(model)
-    if jnp.ndim(keys) != 1:
-        raise ValueError(f"keys must be a 1-D batch of PRNG keys, got shape {jnp.shape(keys)}")
+    check_key("keys", keys, batch_ndim=1)
     return _batch_metrics_jit(keys, model, as_policy(policy, config.num_inputs), config)

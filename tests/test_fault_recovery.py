@@ -75,6 +75,43 @@ def test_gradient_through_the_episode_matches_finite_differences():
         jax.config.update("jax_enable_x64", False)
 
 
+def test_recovery_objective_compiles_once_per_configuration(monkeypatch):
+    """recovery_objective's objective is traced once per static configuration and shape of thetas:
+    calling it again, or building another objective of the same configuration (another health vector:
+    an argument, not a constant), does not retrace (the episode's builder runs only while tracing; it
+    is counted here). Other vehicle numbers or another P trace again. Values equal direct calls."""
+    from vjax.policy import recovery_fleet
+
+    traces = []
+
+    def counted(*args, **kwargs):
+        traces.append(1)
+        return recovery_fleet.fleet_episodes(*args, **kwargs)
+
+    monkeypatch.setattr(recovery, "fleet_episodes", counted)
+    params = cola2_params()
+    task = recovery.RecoveryTask(horizon_s=0.7, failure_time_s=0.2)  # a configuration no other test uses
+    policy = FourierPolicy(kind="constant", num_outputs=2)
+    thetas = jnp.array([[-0.8, 0.3], [0.2, -0.5], [0.0, 0.0]])
+    objective = recovery.recovery_objective(params, BROKEN, policy, (0, 4), task, engine="fleet")
+    first = objective(thetas)
+    second = objective(thetas + 0.1)
+    assert len(traces) == 1
+    np.testing.assert_allclose(first, recovery_fleet.fleet_episodes(params, BROKEN, policy, thetas, (0, 4), task,
+                                                                    engine="fleet").cost, rtol=1e-6)
+    assert float(jnp.max(jnp.abs(second - first))) > 1e-3
+    partial = (0.5, 0.0, 1.0, 1.0, 0.8)
+    other = recovery.recovery_objective(cola2_params(), partial, policy, (0, 4), task, engine="fleet")(thetas)
+    assert len(traces) == 1  # same configuration (equal numbers, a new params object), another health
+    np.testing.assert_allclose(other, recovery_fleet.fleet_episodes(params, partial, policy, thetas, (0, 4), task,
+                                                                    engine="fleet").cost, rtol=1e-6)
+    assert float(jnp.max(jnp.abs(other - first))) > 1e-3
+    recovery.recovery_objective(cola2_params(mass_kg=190.0), BROKEN, policy, (0, 4), task, engine="fleet")(thetas)
+    assert len(traces) == 2  # other vehicle numbers: another configuration
+    objective(thetas[:2])
+    assert len(traces) == 3  # another P: another shape
+
+
 SHARDING_SCRIPT = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np
     assert jax.device_count() == 8, jax.devices()

@@ -109,9 +109,6 @@ def test_fleet_episode_bad_input(params):
         fleet_episodes(params, BROKEN, policy, jnp.zeros((3, 2)), (0, 4), task, engine="gpu")
     with pytest.raises(ValueError, match=r"thetas must be \(P, 2\)"):
         fleet_episodes(params, BROKEN, policy, jnp.zeros((3, 5)), (0, 4), task)
-    with pytest.raises(ValueError, match="semi_implicit_euler"):
-        fleet_episodes(params, BROKEN, policy, jnp.zeros((3, 2)), (0, 4),
-                       recovery.RecoveryTask(horizon_s=1.0, integrator="rk4"))
     with pytest.raises(ValueError, match="outputs"):
         fleet_episodes(params, BROKEN, policy, jnp.zeros((3, 2)), (0, 1, 4), task)
     with pytest.raises(ValueError, match="power of two"):

@@ -104,11 +104,13 @@ def test_adjoint_matches_central_differences(gradients, params):
                                    err_msg=f"{kind}, lane {lane}")
 
 
-@pytest.mark.parametrize("every", [1, 3, 7])
-def test_generic_adjoint_equals_grad_of_the_loop(every):
+@pytest.mark.parametrize("every, passive, prefetch", [(1, (), True), (3, (2,), True), (7, (2,), False),
+                                                     (1, (2,), False)])
+def test_generic_adjoint_equals_grad_of_the_loop(every, passive, prefetch):
     """A damped oscillator with a stop mask (the carry freezes once x < 0.2) and a running cost: the
-    adjoint over 7 steps with segments of 1, 3 (ragged: 3 + 3 + 1) and 7 steps equals jax.grad of the
-    plain loop in both inputs (stiffness and damping, per lane)."""
+    adjoint over 7 steps with segments of 1, 3 (ragged: 3 + 3 + 1) and 7 steps, the running cost stored
+    or not (``passive``), the next state loaded ahead or not, equals jax.grad of the plain loop in both
+    inputs (stiffness and damping, per lane)."""
     steps = 7
 
     def init(inputs):
@@ -133,7 +135,8 @@ def test_generic_adjoint_equals_grad_of_the_loop(every):
         return finish(carry, inputs)
 
     inputs = (jnp.linspace(0.1, 1.5, 5), jnp.linspace(0.0, 1.0, 5))  # lanes stop at steps -, 6, 5, 4, 3
-    rollout = adjoint_rollout(init, advance, finish, steps, 3, every, block_size=8, interpret=True)
+    rollout = adjoint_rollout(init, advance, finish, steps, 3, every, block_size=8, interpret=True, passive=passive,
+                              prefetch=prefetch)
     weights = jnp.linspace(1.0, 2.0, 5)
 
     def loss(fn):

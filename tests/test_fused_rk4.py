@@ -1,7 +1,10 @@
 """RK4 in component form (vjax.auv.fleet.make_component_step(integrator="rk4")) equals the matrix form's
 RK4 (vjax.auv.integrators.rk4_step) to rounding, with and without a current; the fused (Pallas,
-interpreted) RK4 rollout equals the XLA one; its hand-written adjoint (vjax.auv.fused_adjoint) equals
-jax.grad of the XLA rollout; the Euler path is unchanged; the RK4 kernel lowers to Triton."""
+interpreted) RK4 rollout equals the XLA one; its hand-written adjoint (vjax.auv.fused_adjoint) matches
+central differences (CI) and equals jax.grad of the XLA rollout (VJAX_SLOW_TESTS=1); the Euler path is
+unchanged; the RK4 kernel lowers to Triton. The recovery episode with task.integrator = "rk4" runs in
+every engine and agrees with the matrix form's; its fused adjoint equals jax.grad through the fleet
+engine (VJAX_SLOW_TESTS=1: it compiles two RK4 episode gradients)."""
 
 import os
 
@@ -111,6 +114,45 @@ def test_fused_rk4_adjoint_equals_grad_of_the_xla_rollout(params, fleet):
         np.testing.assert_allclose(g, e, rtol=1e-9, atol=1e-12 * scale)
 
 
+def test_fused_rk4_adjoint_matches_central_differences(params, fleet):
+    """The CI-sized RK4 adjoint check (float64, interpreted, a few tens of CPU seconds, mostly
+    compiling): d(final pose and velocity terms)/d(command) through 2 RK4 steps of 2 vehicles, every
+    state stored (k = 1) and only the commands differentiated (the other inputs carry no tangent),
+    equals central differences of the plain XLA loop (h = 1e-4 N on commands of tens of N)."""
+    eta, nu, thrust, command, health = (x[:, :2] for x in fleet)
+    step = make_component_step(params, DT, integrator="rk4")
+    steps = 2
+
+    def init(inputs):
+        return list(inputs[10:])
+
+    def advance(k, carry, inputs):
+        e, v, f = step(carry[:6], carry[6:12], carry[12:], inputs[:5], inputs[5:10])
+        return e + v + f
+
+    def finish(carry, inputs):
+        return [carry[0] + 2 * carry[1] + carry[5], carry[6] * carry[7] + 1e-3 * carry[12]]
+
+    def plain(inputs):
+        return finish(jax.lax.fori_loop(0, steps, lambda k, c: advance(k, c, inputs), init(inputs)), inputs)
+
+    rollout = adjoint_rollout(init, advance, finish, steps, 2, checkpoint_every=1, block_size=2, interpret=True)
+    rest = tuple(health) + tuple(eta) + tuple(nu) + tuple(thrust)
+    weights = jnp.array([[1.0], [3.0]])
+
+    def loss(fn):
+        return lambda c: jnp.sum(jnp.stack(fn(tuple(c) + rest)) * weights)
+
+    got = jax.jit(jax.grad(loss(rollout)))(command)
+    h = 1e-4
+    bumps = jnp.stack([command.at[i].add(sign * h) for i in range(5) for sign in (1.0, -1.0)])
+    per_vehicle = jax.jit(jax.vmap(lambda c: jnp.stack(plain(tuple(c) + rest)) * weights))(bumps).sum(1)  # (10, 2)
+    expected = (per_vehicle[0::2] - per_vehicle[1::2]) / (2 * h)  # (5 commands, 2 vehicles)
+    scale = float(jnp.max(jnp.abs(expected)))
+    assert scale > 1e-4 and float(jnp.min(jnp.max(jnp.abs(expected), axis=1))) > 0  # every command matters
+    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-7 * scale)
+
+
 def test_unknown_integrator_is_refused(params):
     with pytest.raises(ValueError, match="integrator"):
         make_component_step(params, DT, integrator="euler")
@@ -141,3 +183,81 @@ def test_rk4_adjoint_kernels_lower_to_triton_for_a_gpu():
     inputs = tuple(jnp.ones(40) for _ in range(27))
     text = grad.trace(inputs).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("custom_call @__gpu$xla.gpu.triton") == 2
+
+
+# ------------------------------------------------------------------ the recovery episode with RK4 (issue 13)
+
+RK4_HEALTH = (0.8, 0.0, 0.9, 1.0, 0.6)
+
+
+@pytest.fixture(scope="module")
+def rk4_task():
+    """1 s (10 RK4 steps), a failure at 0.3 s, p_d close enough that the strong lane stops inside it."""
+    from vjax.policy.task import RecoveryTask
+
+    return RecoveryTask(horizon_s=1.0, target_xy=(0.25, 0.0), failure_time_s=0.3, integrator="rk4")
+
+
+@pytest.fixture(scope="module")
+def rk4_policy():
+    from vjax.policy.fourier import FourierPolicy
+
+    return FourierPolicy(kind="time", num_outputs=2, horizon_s=1.0)
+
+
+RK4_THETAS = np.array([[-1.0, 0.2, -0.1, 0.05, -0.9, -0.3, 0.1, 0.0],   # strong forward: stops
+                       [-0.2, 0.1, 0.05, 0.0, 0.3, 0.2, -0.1, 0.05]])  # weak: does not
+
+
+def test_rk4_recovery_episode_in_every_engine(rk4_task, rk4_policy):
+    """The fleet (XLA) and fused (Pallas) recovery episodes with task.integrator = "rk4" equal the matrix
+    form's RK4 episode (vjax.auv.integrators.rk4_step) to rounding, one lane stopping inside the horizon
+    and one not, and differ from the Euler episode."""
+    import dataclasses
+
+    from vjax.policy.recovery_fleet import fleet_episodes
+
+    params = cola2_params(jnp.float64)
+    thetas = jnp.asarray(RK4_THETAS)
+    run = {engine: fleet_episodes(params, RK4_HEALTH, rk4_policy, thetas, (0, 4), rk4_task, engine=engine,
+                                  block_size=2) for engine in ("matrix", "fleet", "fused")}
+    reached = np.asarray(run["matrix"].reached)
+    assert reached.tolist() == [True, False]
+    for engine in ("fleet", "fused"):
+        for field in ("cost", "final_distance", "end_time"):
+            np.testing.assert_allclose(getattr(run[engine], field), getattr(run["matrix"], field), rtol=1e-11,
+                                       err_msg=f"{engine}: {field}")
+        np.testing.assert_array_equal(run[engine].reached, reached)
+    euler = fleet_episodes(params, RK4_HEALTH, rk4_policy, thetas, (0, 4),
+                           dataclasses.replace(rk4_task, integrator="semi_implicit_euler"), engine="fleet")
+    assert float(jnp.max(jnp.abs(euler.final_distance - run["matrix"].final_distance))) > 1e-5
+
+
+@pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",
+                    reason="about 2 CPU minutes per case (compiling the RK4 episode's gradients); "
+                           "VJAX_SLOW_TESTS=1 runs it")
+@pytest.mark.parametrize("every", [1, 4])
+def test_rk4_recovery_adjoint_equals_the_fleet_gradient(rk4_task, rk4_policy, every):
+    """The fused RK4 episode's hand-written adjoint (every state stored, k = 1; or segments of 4 steps,
+    ragged 4 + 4 + 2) equals jax.grad through the XLA fleet RK4 episode in the policy, the health and
+    the target, over 2 lanes (one stops inside the horizon). Passed on the CPU (float64, interpreted)."""
+    from vjax.policy.recovery_fleet import fleet_episodes
+
+    params = cola2_params(jnp.float64)
+    weights = jnp.array([1.0, 2.5])
+
+    def value(engine):
+        def fn(thetas, health, target):
+            result = fleet_episodes(params, health, rk4_policy, thetas, (0, 4), rk4_task, target, engine=engine,
+                                    block_size=2, checkpoint_every=every)
+            return jnp.sum(weights * (result.cost + result.final_distance))
+
+        return jax.jit(jax.grad(fn, argnums=(0, 1, 2)))
+
+    args = (jnp.asarray(RK4_THETAS), jnp.broadcast_to(jnp.asarray(RK4_HEALTH), (2, 5)),
+            jnp.broadcast_to(jnp.asarray(rk4_task.target_xy), (2, 2)))
+    fleet, fused = value("fleet")(*args), value("fused")(*args)
+    for name, a, b in zip(("thetas", "health", "target"), fused, fleet):
+        scale = float(jnp.max(jnp.abs(b)))
+        assert scale > 1e-3, f"d/d{name} is trivially zero"
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * scale, err_msg=name)

@@ -151,10 +151,7 @@ def test_task_of_the_wrong_type(name):
 
 
 @pytest.mark.parametrize("engine", ["fleet", "fused"])
-def test_component_engines_refuse_rk4_and_traced_params(engine):
-    with pytest.raises(ValueError, match="semi_implicit_euler"):
-        recovery.recovery_objective(PARAMS, BROKEN, POLICY, (0, 4), recovery.RecoveryTask(integrator="rk4"),
-                                    engine=engine)
+def test_component_engines_refuse_traced_params(engine):  # RK4 they run (tests/test_fused_rk4.py)
     with pytest.raises(ValueError, match="params must be concrete"):
         jax.vmap(lambda m: fleet_episodes(PARAMS.replace(mass_kg=m), BROKEN, POLICY, THETAS, (0, 4), TASK,
                                           engine=engine).cost)(jnp.array([170.0, 180.0]))

@@ -51,6 +51,10 @@ from vjax.validation import is_traced
 Lanes = list  # a list of arrays of one common shape (one per component)
 Step = Callable[[Lanes, Lanes, Lanes, Lanes, Lanes], tuple[Lanes, Lanes, Lanes]]
 OUTPUTS = ("cost", "final_distance", "reached", "end_time", "finite")
+# the carry's leaves (jax.tree.leaves order: state 0-16, integral 17-20, cost 21, done 22, end_vx 23,
+# end_vy 24, end_time 25) whose values reach no other leaf and no derivative of a step: the running
+# cost and the values latched at the stop (a hand-written adjoint need not store them per step)
+PASSIVE_LEAVES = (21, 23, 24, 25)
 
 
 class EpisodeParts(NamedTuple):

@@ -22,7 +22,11 @@ controller (:func:`original_controller_episode`). Every entry point checks its i
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from vjax.auv.params import VehicleParams, validate_health
 from vjax.policy import episode as lane
@@ -30,7 +34,7 @@ from vjax.policy.fourier import FourierPolicy
 from vjax.policy.recovery_fleet import check_engine, fleet_episodes
 from vjax.policy.task import (HORIZONTAL_THRUSTERS, EpisodeResult, RecoveryTask, check_controlled, check_health,
                               check_target, check_task)
-from vjax.validation import shape_of
+from vjax.validation import is_traced, shape_of
 
 __all__ = ["HORIZONTAL_THRUSTERS", "EpisodeResult", "RecoveryTask", "original_controller_episode", "policy_episode",
            "recovery_objective", "working_thrusters"]
@@ -107,15 +111,60 @@ def recovery_objective(params: VehicleParams, health, policy: FourierPolicy, con
 
     ``engine``: ``"matrix"`` (``vmap`` of one-vehicle episodes in matrix form, the reference), or
     ``"fleet"`` / ``"fused"`` (the same episode over lanes in component form: same costs to rounding,
-    much faster; ``"fused"`` is one Pallas kernel per evaluation, not differentiable; both need a
-    concrete ``params``). See :mod:`vjax.policy.recovery_fleet`."""
+    much faster; ``"fused"`` is one Pallas kernel per evaluation, differentiable through its
+    hand-written adjoint; both need a concrete ``params``). See :mod:`vjax.policy.recovery_fleet`.
+
+    The inputs are checked once, here. With concrete ``params`` the objective is a ``jax.jit`` function
+    of ``(thetas, health, target)`` shared by every objective of the same static configuration (the
+    vehicle's numbers, policy, ``controlled``, task and engine; :func:`_compiled_episodes`): an eager
+    call traces and compiles once per shape of ``thetas``, not on every call, and ``health`` and
+    ``target_xy`` are arguments (another health vector needs no new compilation)."""
     check_task(task)
     check_engine(engine, params, task)
     _check_policy(policy)
     check_health(health, _rows("health", health))
     check_target(target_xy, _rows("target_xy", target_xy))
     controlled = check_controlled(controlled, policy.num_outputs)
-    return lambda thetas: fleet_episodes(params, health, policy, thetas, controlled, task, target_xy, engine).cost
+    if is_traced(params):  # the matrix engine under a trace of the vehicle's parameters: nothing to cache
+        return lambda thetas: fleet_episodes(params, health, policy, thetas, controlled, task, target_xy, engine).cost
+    episodes = _compiled_episodes(params, policy, controlled, task, engine)
+    health, target = _argument(health), _argument(task.target_xy if target_xy is None else target_xy)
+    return lambda thetas: episodes(thetas, health, target)
+
+
+def _argument(x):
+    """A jit argument: Python sequences become one NumPy array (not a pytree of scalars)."""
+    return np.asarray(x) if isinstance(x, (tuple, list)) else x
+
+
+_CACHE_SIZE = 64
+_compiled: OrderedDict = OrderedDict()  # static configuration -> jitted costs, least recently used first
+
+
+def _params_key(params: VehicleParams) -> tuple:
+    """A hashable fingerprint of concrete ``params``: each leaf's dtype, shape and bytes."""
+    leaves, tree = jax.tree.flatten(params)
+    return (tree, *((str(np.asarray(x).dtype), np.shape(x), np.asarray(x).tobytes()) for x in leaves))
+
+
+def _compiled_episodes(params: VehicleParams, policy: FourierPolicy, controlled: tuple[int, ...],
+                       task: RecoveryTask, engine: str):
+    """``costs(thetas (P, D), health (5,)|(P, 5), target (2,)|(P, 2)) -> (P,)``, a ``jax.jit`` function
+    cached on the static configuration (``params``' numbers, ``policy``, ``controlled``, ``task``,
+    ``engine``; the last :data:`_CACHE_SIZE` configurations are kept)."""
+    key = (_params_key(params), policy, tuple(controlled), task, engine)
+    if key in _compiled:
+        _compiled.move_to_end(key)
+        return _compiled[key]
+
+    @jax.jit
+    def costs(thetas, health, target):
+        return fleet_episodes(params, health, policy, thetas, controlled, task, target, engine).cost
+
+    _compiled[key] = costs
+    while len(_compiled) > _CACHE_SIZE:
+        _compiled.popitem(last=False)
+    return costs
 
 
 def original_controller_episode(params: VehicleParams, health, task: RecoveryTask,

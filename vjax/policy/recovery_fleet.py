@@ -14,8 +14,9 @@ Persistent Autonomy" §4): P policies at once, all running the one lane episode 
   Differentiable through a hand-written adjoint (:mod:`vjax.auv.fused_adjoint`: a second kernel runs
   the discrete adjoint in reverse from checkpoints), so gradient descent runs at kernel speed too.
 
-The three agree to rounding, and so do their gradients (tests/test_fused.py, tests/test_fused_adjoint.py). The component engines need concrete parameters and
-semi-implicit Euler; none models a current.
+The three agree to rounding, and so do their gradients (tests/test_fused.py, tests/test_fused_adjoint.py),
+with either integrator of the task (semi-implicit Euler or RK4: tests/test_fused_rk4.py). The component
+engines need concrete parameters; none models a current.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import jax.numpy as jnp
 
 from vjax.auv import controller as original
 from vjax.auv.fleet import make_component_step
-from vjax.auv.fused_adjoint import adjoint_rollout
+from vjax.auv.fused_adjoint import adjoint_rollout, check_checkpoint_every
 from vjax.auv.params import VehicleParams, validate_params
 from vjax.policy import episode as lane
 from vjax.policy.fourier import FourierPolicy
@@ -47,8 +48,8 @@ def choose_engine(requested: str = "auto", differentiable: bool = False) -> str:
 
 
 def check_engine(engine: str, params: VehicleParams, task: RecoveryTask) -> str:
-    """``engine`` must be one of :data:`ENGINES`; the component engines need concrete ``params`` and
-    semi-implicit Euler. Concrete ``params`` are validated."""
+    """``engine`` must be one of :data:`ENGINES`; the component engines need concrete ``params`` (every
+    engine runs the task's integrator, semi-implicit Euler or RK4). Concrete ``params`` are validated."""
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; expected one of {ENGINES}")
     if not isinstance(params, VehicleParams):
@@ -62,9 +63,6 @@ def check_engine(engine: str, params: VehicleParams, task: RecoveryTask) -> str:
             validate_params(params)
         except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
             pass  # called inside a vmap/jit trace: validate_params's jnp mass matrix is traced there
-    if engine != "matrix" and task.integrator != "semi_implicit_euler":
-        raise ValueError(f"the {engine} recovery episode integrates with semi_implicit_euler, got "
-                         f"{task.integrator!r} (use engine='matrix')")
     return engine
 
 
@@ -77,12 +75,13 @@ def make_episode(params: VehicleParams, policy: FourierPolicy, controlled: tuple
     check_task(task)
     check_engine("fleet", params, task)
     controlled = check_controlled(controlled, policy.num_outputs)
-    episode = lane.make_episode(make_component_step(params, task.dt), lane.lane_constants(params), task, policy,
-                                controlled, gains, unroll=unroll)
+    episode = lane.make_episode(make_component_step(params, task.dt, integrator=task.integrator),
+                                lane.lane_constants(params), task, policy, controlled, gains, unroll=unroll)
     return lambda theta, health, target: episode(theta, health, target)[0]
 
 
-def _fused_rollout(parts: lane.EpisodeParts, d: int, num_steps: int, block_size, interpret, checkpoint_every):
+def _fused_rollout(parts: lane.EpisodeParts, d: int, num_steps: int, block_size, interpret, checkpoint_every,
+                   prefetch: bool = True):
     """The lane episode as one differentiable Pallas rollout over ``(theta d, health 5, target 2)`` lanes."""
 
     def init(values):
@@ -95,7 +94,7 @@ def _fused_rollout(parts: lane.EpisodeParts, d: int, num_steps: int, block_size,
         return parts.finish(carry, values[d + 5:])
 
     return adjoint_rollout(init, advance, finish, num_steps, len(lane.OUTPUTS), checkpoint_every, block_size,
-                           interpret)
+                           interpret, passive=lane.PASSIVE_LEAVES, prefetch=prefetch)
 
 
 def _check_thetas(thetas, policy: FourierPolicy):
@@ -108,23 +107,22 @@ def _check_thetas(thetas, policy: FourierPolicy):
 def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas, controlled: tuple[int, ...],
                    task: RecoveryTask, target_xy=None, engine: str = "fleet", unroll: int = 1,
                    block_size: int | None = None, interpret: bool | None = None,
-                   checkpoint_every: int | None = None) -> EpisodeResult:
+                   checkpoint_every: int | None = None, prefetch: bool = True) -> EpisodeResult:
     """Episodes of P policies ``thetas (P, D)`` on one vehicle model; ``health (5,)`` or ``(P, 5)`` (the
     health from ``task.failure_time_s`` on), ``target_xy (2,)`` or ``(P, 2)`` (default: the task's).
     Returns an :class:`EpisodeResult` of ``(P,)`` arrays (no trajectories: use
     :func:`vjax.policy.fault_recovery.policy_episode` with ``record=True`` for those).
 
     ``unroll``: the fleet engine's ``fori_loop`` unroll; ``block_size``/``interpret``: the fused engine's
-    Pallas settings (:func:`vjax.auv.fused.elementwise_rollout`); ``checkpoint_every``: the fused engine's
-    adjoint segment length (:func:`vjax.auv.fused_adjoint.adjoint_rollout`; default about sqrt(T) steps).
+    Pallas settings (:func:`vjax.auv.fused.elementwise_rollout`); ``checkpoint_every``, ``prefetch``: the
+    fused engine's adjoint segment length and one-step-ahead loads
+    (:func:`vjax.auv.fused_adjoint.adjoint_rollout`; default: every state stored while that takes at
+    most 256 MiB, else about sqrt(T) steps). ``task.integrator`` may be either integrator in every engine.
     Every engine is differentiable in ``thetas``, ``health`` and ``target_xy``: the fused one through its
     hand-written adjoint (a second kernel), the others through XLA."""
     check_task(task)
     engine = check_engine(engine, params, task)
-    if checkpoint_every is not None and (isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int)
-                                         or checkpoint_every < 1):
-        raise ValueError(f"checkpoint_every must be None or an integer >= 1 (steps per adjoint segment), "
-                         f"got {checkpoint_every!r}")
+    check_checkpoint_every(checkpoint_every)
     if not isinstance(policy, FourierPolicy):
         raise TypeError(f"policy must be a FourierPolicy, got {type(policy).__name__}")
     _check_thetas(thetas, policy)
@@ -143,7 +141,7 @@ def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas,
     if engine == "matrix":
         step, unroll = lane.matrix_step(params, task), 1
     else:
-        step = make_component_step(params, task.dt)
+        step = make_component_step(params, task.dt, integrator=task.integrator)
     episode = lane.make_episode(step, lane.lane_constants(params), task, policy, controlled,
                                 unroll=unroll if engine == "fleet" else 1)
 
@@ -155,7 +153,7 @@ def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas,
     elif engine == "fleet":
         out = body([*thetas.T, *health.T, *target.T])
     else:
-        out = _fused_rollout(episode.parts, d, task.num_steps, block_size, interpret, checkpoint_every)(
+        out = _fused_rollout(episode.parts, d, task.num_steps, block_size, interpret, checkpoint_every, prefetch)(
             (*thetas.T, *health.T, *target.T))
     return EpisodeResult(cost=out[0], final_distance=out[1], reached=out[2].astype(bool), end_time=out[3],
                          finite=out[4].astype(bool))

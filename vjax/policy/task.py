@@ -54,7 +54,7 @@ class RecoveryTask:
       dt: the step [s].
       stop_radius_m: reaching within this distance of p_d ends the episode [m].
       depth_m: the depth the original controller holds [m].
-      integrator: ``"semi_implicit_euler"`` (every engine) or ``"rk4"`` (matrix engine only).
+      integrator: ``"semi_implicit_euler"`` or ``"rk4"`` (every engine).
       failure_time_s: t_f [s], when the health vector starts to apply: every step that starts at
         ``k dt >= t_f`` uses it, every earlier step has all five thrusters at health 1. 0: broken from
         the start; ``horizon_s``: never during the episode. The controller is the same throughout.

@@ -243,7 +243,8 @@ def main(argv=None):
                 f"run_{name}_{method}", run, engine=name, method=method, iterations=iterations, repeats=repeats,
                 optimiser=repr(optimiser), device=device, xla=options, arm=args.arm, substeps=args.substeps)
             progress(f"{name:8s} {method:6s}: best cost median {np.median(part['best_value']):.2f}, "
-                     f"{part['evaluations']} evaluations, {part['wall_s']:.1f} s (+ {part['compile_s']:.1f} s compiling)")
+                     f"{part['evaluations']} evaluations, {part['wall_s']:.1f} s "
+                     f"(+ {part['compile_s']:.1f} s compiling)")
 
     # replay every best policy in both worlds (its own success and the transfer)
     keys = list(runs)
@@ -309,14 +310,16 @@ def table(summary, records, task, repeats) -> str:
              f"policies replayed in the other engine; chapter (Fig. 13): '{FIG13_CLAIM}' (holds here if success >= "
              f"{TOLERANCES['success_rate_min']:g}; SA is in experiments/fault_recovery.py)"]
     for name, t in summary["generation_timing"].items():
-        lines.append(f"one generation, {name}: {t['population']} episodes of {task.horizon_s:g} s in {t['wall_s']:.3f} s "
+        lines.append(f"one generation, {name}: {t['population']} episodes of {task.horizon_s:g} s in "
+                     f"{t['wall_s']:.3f} s "
                      f"({t['world_steps_per_s']:.3g} world-steps/s), compile {t['compile_s']:.1f} s "
                      f"(goal on one H100: < 5 s at 4,096)")
     for name, by_method in records.items():
         for method in ("CMA-ES", "OpenES"):
             r = by_method.get(method)
             if r:
-                lines.append(f"{method}, {name}: {r['wall_s'] / r['iterations']:.3f} s per generation of {r['population']} "
+                lines.append(f"{method}, {name}: {r['wall_s'] / r['iterations']:.3f} s per generation of "
+                             f"{r['population']} "
                              f"x {repeats} repeats = {r['parallel_worlds']} parallel episodes of {task.horizon_s:g} s")
     lines.append(f"process: {summary['process_wall_s']:.0f} s wall, {summary['process_cpu_s']:.0f} s CPU; CPU load "
                  f"(1, 5, 15 min) at start {summary['cpu_load_start']}, end {summary['cpu_load_end']}")
@@ -349,7 +352,8 @@ def plot(out, task, keys, offsets, replayed, runs):
         low, high = min(float(eta[..., 2].min()), 0.0), max(float(eta[..., 2].max()), 0.0)
         ax.plot([task.target_xy[0]] * 2, [task.target_xy[1]] * 2, [low, high], color="k", ls=":", lw=1.5)
         handles += [Line2D([], [], color="k", marker="o", ls="", label="start"),
-                    Line2D([], [], color="k", ls=":", label=f"target {task.target_xy} m (eq. 8 is horizontal: any depth)")]
+                    Line2D([], [], color="k", ls=":",
+                           label=f"target {task.target_xy} m (eq. 8 is horizontal: any depth)")]
         ax.set_xlabel("north x [m]")
         ax.set_ylabel("east y [m]")
         ax.set_zlabel("depth z [m]")

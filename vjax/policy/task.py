@@ -21,25 +21,18 @@ from flax import struct
 
 from vjax.auv import integrators
 from vjax.auv.params import NUM_THRUSTERS, validate_health
-from vjax.validation import is_traced, shape_of
+from vjax.validation import (check_choice, check_instance, check_real, check_real_array, check_shape, check_shape_in,
+                             is_traced)
 
 HORIZONTAL_THRUSTERS = (0, 1, 4)  # surge port, surge starboard, sway
 
 
 def _pair(name: str, value) -> tuple[float, float]:
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be two numbers (x, y), got {value!r}") from None
-    if array.shape != (2,) or not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be two finite numbers (x, y), got {value!r}")
+    """Two finite numbers (x, y) as a tuple of floats (hashable: the task is a jit static argument)."""
+    check_shape(name, value, (2,), what="x, y")
+    check_real_array(name, value)
+    array = np.asarray(value, dtype=float)
     return float(array[0]), float(array[1])
-
-
-def _number(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {value!r}")
-    return float(value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,21 +67,14 @@ class RecoveryTask:
         for name in ("target_xy", "target_velocity"):
             object.__setattr__(self, name, _pair(name, getattr(self, name)))
         for name in ("velocity_weight", "horizon_s", "dt", "stop_radius_m", "depth_m", "failure_time_s"):
-            value = _number(name, getattr(self, name))
-            if not math.isfinite(value):
-                raise ValueError(f"{name} must be a finite number, got {value}")
-        if not self.dt > 0:
-            raise ValueError(f"dt must be a positive finite number of seconds, got {self.dt}")
-        if not self.horizon_s >= self.dt:
-            raise ValueError(f"horizon_s must be >= dt, got {self.horizon_s}")
-        if self.stop_radius_m < 0 or self.velocity_weight < 0:
-            raise ValueError(f"stop_radius_m and velocity_weight must be >= 0, got {self.stop_radius_m} and "
-                             f"{self.velocity_weight}")
-        if not 0.0 <= self.failure_time_s <= self.horizon_s:
-            raise ValueError(f"failure_time_s must lie in [0, horizon_s = {self.horizon_s}] s, got "
-                             f"{self.failure_time_s}")
-        if self.integrator not in integrators.INTEGRATORS:
-            raise ValueError(f"unknown integrator {self.integrator!r}; expected one of {integrators.INTEGRATORS}")
+            check_real(name, getattr(self, name))
+        check_real("dt", self.dt, 0.0, lo_open=True, what="the step [s]")
+        check_real("horizon_s", self.horizon_s, self.dt, what="the episode length [s], at least one step dt")
+        check_real("stop_radius_m", self.stop_radius_m, 0.0, what="[m]")
+        check_real("velocity_weight", self.velocity_weight, 0.0, what="w of eq. 8 [s]")
+        check_real("failure_time_s", self.failure_time_s, 0.0, self.horizon_s,
+                   what="the failure time [s]: 0 broken from the start, horizon_s never")
+        check_choice("integrator", self.integrator, integrators.INTEGRATORS)
 
     @property
     def num_steps(self) -> int:
@@ -124,8 +110,7 @@ class EpisodeResult:
 
 def check_task(task) -> RecoveryTask:
     """``task`` must be a :class:`RecoveryTask` (its fields are checked when it is built)."""
-    if not isinstance(task, RecoveryTask):
-        raise TypeError(f"task must be a RecoveryTask, got {type(task).__name__}")
+    check_instance("task", task, RecoveryTask)
     return task
 
 
@@ -133,11 +118,8 @@ def check_health(health, batch: int | None = None):
     """``health`` ``(5,)`` (or ``(P, 5)`` / ``(5,)`` where ``batch`` = P) in [0, 1], no NaN; the values
     are checked where they are concrete (under ``vmap``/``jit`` only the shape is: :mod:`vjax.validation`).
     Returns it."""
-    shape = shape_of("health", health)
     allowed = [(NUM_THRUSTERS,)] + ([(batch, NUM_THRUSTERS)] if batch is not None else [])
-    if shape not in allowed:
-        expected = " or ".join(str(s) for s in allowed)
-        raise ValueError(f"health must have shape {expected} (one coefficient per thruster), got shape {shape}")
+    check_shape_in("health", health, allowed, "one coefficient per thruster")
     if not is_traced(health):
         validate_health(health)
     return health
@@ -148,13 +130,9 @@ def check_target(target_xy, batch: int | None = None):
     where concrete."""
     if target_xy is None:
         return None
-    shape = shape_of("target_xy", target_xy)
     allowed = [(2,)] + ([(batch, 2)] if batch is not None else [])
-    if shape not in allowed:
-        expected = " or ".join(str(s) for s in allowed)
-        raise ValueError(f"target_xy must have shape {expected} (x, y [m]), got shape {shape}")
-    if not is_traced(target_xy) and not np.all(np.isfinite(np.asarray(target_xy, dtype=float))):
-        raise ValueError(f"target_xy must be finite, got {np.asarray(target_xy).tolist()}")
+    check_shape_in("target_xy", target_xy, allowed, "x, y [m]")
+    check_real_array("target_xy", target_xy)
     return target_xy
 
 
@@ -164,16 +142,18 @@ def check_controlled(controlled, num_outputs: int) -> tuple[int, ...]:
     try:
         items = tuple(controlled)
     except TypeError:
-        raise TypeError(f"controlled must be a sequence of thruster indices, got {controlled!r}") from None
+        raise TypeError(f"controlled: expected a sequence of thruster indices, got {type(controlled).__name__} "
+                        f"{controlled!r}") from None
     if any(isinstance(i, bool) or not isinstance(i, numbers.Integral) for i in items):
-        raise TypeError(f"controlled must hold integer thruster indices, got {controlled!r}")
+        raise TypeError(f"controlled: expected integer thruster indices, got {controlled!r}")
     items = tuple(int(i) for i in items)
-    if any(i not in HORIZONTAL_THRUSTERS for i in items):
-        raise ValueError(f"controlled must name horizontal thrusters {HORIZONTAL_THRUSTERS} (surge port, surge "
-                         f"starboard, sway; heave stays with the depth controller), got {items}")
+    for i in items:
+        check_choice("controlled", i, HORIZONTAL_THRUSTERS,
+                     "the horizontal thrusters: surge port, surge starboard, sway; heave stays with the depth "
+                     "controller")
     if len(set(items)) != len(items):
-        raise ValueError(f"controlled must not repeat a thruster, got {items}")
+        raise ValueError(f"controlled: expected distinct thrusters (no repeat), got {items}")
     if len(items) != num_outputs:
-        raise ValueError(f"the policy has {num_outputs} outputs but {len(items)} thrusters are controlled "
-                         f"(controlled = {items})")
+        raise ValueError(f"controlled: expected {num_outputs} thrusters (the policy has {num_outputs} outputs, one "
+                         f"per thruster), got {len(items)} (controlled = {items})")
     return items

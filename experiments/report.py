@@ -259,6 +259,30 @@ def chapter(s: dict, out: Path) -> Section:
     return sec
 
 
+def gradient_comparison(s: dict, out: Path) -> Section:
+    """Issue 13: GD-BPTT beside the derivative-free methods on one engine (fault_recovery's ``comparison``)."""
+    comp = get(s["fault_recovery"], "comparison") or {}
+    sec = Section("Beyond the chapter: gradient descent through the dynamics vs derivative-free search (Fig. 13 task)",
+                  "vjax (experiments/fault_recovery.py)")
+    sec.setting = comp.get("counting", "")
+    kinds = comp.get("kinds") or {}
+    if not kinds:
+        sec.rows.append(Row("GD-BPTT vs Price, SA, DE, CMA-ES", "-", NOT_RUN, NOT_RUN, "fault_recovery has no comparison"))
+    for kind, block in kinds.items():
+        for name, m in (block.get("methods") or {}).items():
+            vjax = (f"success {fmt(number(m.get('success_rate')))}, final distance median "
+                    f"{fmt(number(m.get('final_distance_median')))} m; {fmt(number(m.get('wall_s')))} s, "
+                    f"{m.get('evaluations')} evaluations ({fmt(number(m.get('gradient_evaluations')))} gradients, "
+                    f"{fmt(number(m.get('episodes_simulated')))} episodes simulated), engine {m.get('engine')}; "
+                    f"success at equal wall time ({fmt(number(block.get('equal_wall_s')))} s) "
+                    f"{fmt(number(m.get('success_rate_at_equal_wall')))}, at equal episodes "
+                    f"({fmt(number(block.get('equal_episodes')))}) {fmt(number(m.get('success_rate_at_equal_episodes')))}")
+            sec.rows.append(Row(f"{kind} policy, {name}", "-", vjax, "vjax only", "not in the chapter"))
+    sec.figures.append(figure(out, "success and final distance vs wall time and episodes",
+                              "fault_recovery/fig_gradient_vs_derivative_free.png"))
+    return sec
+
+
 def iauv2014(s: dict, out: Path) -> Section:
     reach = s["dmp_reaching"]
     sec = Section("IAUV 2014: an I-AUV learns valve turning (8 DoF, four valves, Fig. 7-12)", P.PAPERS["IAUV2014"])
@@ -407,7 +431,7 @@ def device_description() -> str:
 
 def build_sections(out_dir: Path) -> list:
     summaries = load_summaries(out_dir)
-    return [f(summaries, Path(out_dir)) for f in (icra2013, chapter, iauv2014, carrera2012, beyond)]
+    return [f(summaries, Path(out_dir)) for f in (icra2013, chapter, gradient_comparison, iauv2014, carrera2012, beyond)]
 
 
 def write_report(out_dir, *, setting: str | None = None, device: str | None = None, html_too: bool = True) -> Path:

@@ -215,11 +215,18 @@ def measure_mjx(bench: Bench, name: str, world: World, mode: str, n: int) -> Non
     add_row(bench.rows, [name, label, n, bench.steps, seconds, rate, rate / one, rate / every, compile_s, kernels])
 
 
-def measure_generation(bench: Bench, name: str, timestep: float, episodes: int, duration_s: float) -> None:
-    """One generation: ``episodes`` rollouts of ``duration_s`` at 10 Hz (CONTROL_DT) in one jit(vmap)."""
+def measure_generation(bench: Bench, name: str, timestep: float, episodes: int, duration_s: float,
+                       longest_s: float = 30.0) -> None:
+    """One generation: ``episodes`` rollouts of ``duration_s`` at 10 Hz (CONTROL_DT) in one jit(vmap),
+    timed on its first call after compiling. Where the hydro rate measured before (same world, N >= the
+    episodes) predicts more than ``longest_s``, shorter episodes are run and the wall time scaled to the
+    full duration (said in the row and the notes: the rollout's cost is linear in its length)."""
     substeps = max(1, int(round(CONTROL_DT / timestep)))
     world = make_world(name, timestep, substeps)
-    actions_n = int(round(duration_s / CONTROL_DT))
+    full_n = max(1, int(round(duration_s / CONTROL_DT)))
+    measured = [r[5] for r in bench.rows if r[0] == name and r[1].startswith("hydro (") and r[2] >= episodes]
+    predicted = episodes * full_n * substeps / max(measured) if measured else 0.0
+    actions_n = full_n if predicted <= longest_s else max(1, int(full_n * longest_s / predicted))
     d, _, params, action = world_inputs(world, episodes, seed=1)
     states = jax.vmap(world.reset)(jax.random.split(jax.random.PRNGKey(0), episodes), params)
     states = states.replace(data=d)
@@ -230,17 +237,18 @@ def measure_generation(bench: Bench, name: str, timestep: float, episodes: int, 
     start = time.perf_counter()
     compiled = run.lower(states, actions).compile()
     compile_s = time.perf_counter() - start
-    jax.block_until_ready(compiled(states, actions))
     start = time.perf_counter()
     qpos = jax.block_until_ready(compiled(states, actions))
     seconds = time.perf_counter() - start
     world_steps = episodes * actions_n * substeps
+    scale = full_n / actions_n
     bench.generation = dict(world=name, episodes=episodes, duration_s=duration_s, control_dt_s=CONTROL_DT,
-                            substeps=substeps, timestep_s=timestep, world_steps=world_steps, wall_s=seconds,
-                            compile_s=compile_s, rate=world_steps / seconds,
-                            finite=bool(jnp.all(jnp.isfinite(qpos))))
-    add_row(bench.rows, [name, f"generation: {episodes} episodes x {duration_s:g} s, World.rollout", episodes,
-                         actions_n * substeps, seconds, world_steps / seconds,
+                            substeps=substeps, timestep_s=timestep, world_steps=episodes * full_n * substeps,
+                            wall_s=seconds * scale, compile_s=compile_s, rate=world_steps / seconds,
+                            measured_duration_s=actions_n * CONTROL_DT, finite=bool(jnp.all(jnp.isfinite(qpos))))
+    what = "" if scale == 1 else f" (scaled from {actions_n * CONTROL_DT:g} s episodes)"
+    add_row(bench.rows, [name, f"generation: {episodes} episodes x {duration_s:g} s, World.rollout{what}", episodes,
+                         full_n * substeps, seconds * scale, world_steps / seconds,
                          world_steps / seconds / bench.c_rates.get((name, "1"), float("nan")),
                          world_steps / seconds / bench.c_rates.get((name, "all"), float("nan")), compile_s, ""])
 
@@ -288,7 +296,9 @@ def notes(bench: Bench, quick: bool) -> str:
         lines.append(f"Generation ({g['world']}): {g['episodes']} episodes x {g['duration_s']:g} s at "
                      f"{1 / g['control_dt_s']:g} Hz ({g['substeps']} MuJoCo steps of {g['timestep_s'] * 1e3:g} ms per "
                      f"action, {g['world_steps']:.3g} world-steps): {g['wall_s']:.3g} s run + {g['compile_s']:.3g} s "
-                     f"compile (goal < {GENERATION_GOAL_S:g} s: {verdict}).")
+                     f"compile (goal < {GENERATION_GOAL_S:g} s: {verdict})"
+                     + ("." if g["measured_duration_s"] >= g["duration_s"] - 1e-9 else
+                        f"; measured on {g['measured_duration_s']:g} s episodes and scaled (cost linear in length)."))
     if bench.skipped:
         lines.append("Skipped when the time budget ran out: " + ", ".join(bench.skipped) + ".")
     lines += list(bench.failures.values())
@@ -315,14 +325,14 @@ def main(argv=None) -> Bench:
                         help="also time the hydro step of the worlds with an arm with MuJoCo's solver capped at "
                              "these iterations (mujoco_playground-like; default 4 8; 0 0: skip)")
     parser.add_argument("--budget-s", type=float, default=None,
-                        help="stop starting MJX measurements after this many seconds (default 200; quick: none)")
+                        help="stop starting MJX measurements after this many seconds (default 180; quick: none)")
     parser.add_argument("--out", type=Path, default=Path("results/benchmarks_mjx"))
     args = parser.parse_args(argv)
     sizes = args.sizes or ([2] if args.quick else [1, 1024, 16_384, 32_768])
     big = [n for n in sizes if n >= GOAL_N] or [max(sizes)]
     stock_sizes = set(args.stock_sizes or (sizes if args.quick else big))
     episodes, duration = args.generation or ((4, 0.3) if args.quick else (4096, 60.0))
-    budget = args.budget_s if args.budget_s is not None else (float("inf") if args.quick else 200.0)
+    budget = args.budget_s if args.budget_s is not None else (float("inf") if args.quick else 180.0)
     bench = Bench(steps=args.steps or (3 if args.quick else 50), budget_s=budget)
     worlds = {name: make_world(name, args.timestep) for name in args.configs}
     capped = min(args.capped_solver) > 0

@@ -168,7 +168,12 @@ def render_outputs(out, model, qpos, dt: float, progress) -> dict:
     try:
         frames = render.render_episode(model, qpos[stride - 1::stride])
         whole = mujoco.MjModel.from_xml_string(mjcf.build_mjcf())
-        still = render.render_episode(whole, whole.qpos0[None], height=480, width=640)[0]
+        pose = whole.qpos0.copy()
+        for name, angle in zip(mjcf.JOINT_NAMES, mjcf.WorldConfig().folded_arm):
+            pose[whole.jnt_qposadr[whole.joint(name).id]] = angle
+        camera = render.tracking_camera(whole, distance=4.5, azimuth=150.0, elevation=-15.0)
+        camera.type, camera.lookat[:] = mujoco.mjtCamera.mjCAMERA_FREE, (1.0, 0.0, -0.3)  # vehicle and panel
+        still = render.render_episode(whole, pose[None], height=480, width=640, camera=camera)[0]
     except render.RenderUnavailable as error:
         progress(f"render: skipped ({error})")
         return {"error": str(error)}

@@ -9,7 +9,12 @@ does, and gives the time per iteration: this is what bounds the Fig. 13 experime
 the backpropagation-through-time gradient of 50 policies (GD-BPTT's iteration) on every engine: the
 fleet one at several loop unroll factors, the fused one through its hand-written adjoint (GPU only).
 
+The fused adjoint's settings can be swept (``--checkpoint-every``: steps per adjoint segment, ``auto``
+the library's default plan; ``--prefetch``: the reverse sweep loading its next state one step ahead,
+or not, or both): one row each, so a GPU run picks the fastest.
+
     python -m benchmarks.fault_recovery [--quick] [--no-report] [--unrolls 1 2]
+    python -m benchmarks.fault_recovery --tables gradient --checkpoint-every auto 2 5 25 --prefetch both
 """
 
 from __future__ import annotations
@@ -50,6 +55,13 @@ def main(argv=None) -> dict:
                         help="the two Modified Price run lengths whose difference gives ms/iteration")
     parser.add_argument("--tables", nargs="+", choices=TABLES, default=TABLES,
                         help="which tables to measure (a time-limited GPU call can pick the one it needs)")
+    parser.add_argument("--checkpoint-every", nargs="+", type=checkpoint_setting, default=[None],
+                        metavar="K|auto", help="the fused adjoint's segment lengths to time (auto: the default "
+                                               "plan, every state stored while it fits 256 MiB)")
+    parser.add_argument("--prefetch", choices=("on", "off", "both"), default="on",
+                        help="the fused adjoint's one-step-ahead loads in the reverse sweep")
+    parser.add_argument("--gradient-engines", nargs="+", choices=("matrix", "fleet", "fused"),
+                        default=("matrix", "fleet", "fused"), help="engines of the gradient table")
     args = parser.parse_args(argv)
     sizes = args.sizes or ([1, 64, 1024] if args.quick else [1, 64, 1024, 16_384, 131_072])
     params, task = cola2_params(), recovery.RecoveryTask()
@@ -117,12 +129,28 @@ def main(argv=None) -> dict:
                              "time is the sequential latency of an episode.",
                              write=not args.no_report)
         print(text)
-    gradient_rows = (gradient_table(params, task, policy, repeats, args.unrolls, args.no_report)
+    prefetch = {"on": (True,), "off": (False,), "both": (True, False)}[args.prefetch]
+    gradient_rows = (gradient_table(params, task, policy, repeats, args.unrolls, args.no_report,
+                                    args.checkpoint_every, prefetch, args.gradient_engines)
                      if "gradient" in args.tables else [])
     return {"episodes": episode_rows, "price": price_rows, "gradient": gradient_rows}
 
 
-def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool) -> list:
+def checkpoint_setting(text: str) -> int | None:
+    """``--checkpoint-every`` values: ``auto`` (None, the default plan) or an integer >= 1."""
+    if text == "auto":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or an integer >= 1, got {text!r}")
+    return value
+
+
+def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool, checkpoints=(None,),
+                   prefetch=(True,), engines_=("matrix", "fleet", "fused")) -> list:
     """The gradient of the summed eq. 8 cost of ``repeats`` policies through the 600-step episode
     (backpropagation through time, what GD-BPTT pays per iteration): the matrix engine, the fleet engine
     at several ``fori_loop`` unroll factors and, on a GPU, the fused kernel's hand-written adjoint
@@ -131,32 +159,40 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool)
     optimisers' evaluation), are what a fair gradient-vs-derivative-free comparison needs."""
     thetas = 0.3 * jax.random.normal(jax.random.key(1), (repeats, policy.num_parameters))
 
-    def cost(engine, unroll=1):
+    def cost(engine, unroll=1, every=None, ahead=True):
         return lambda th: fleet_episodes(params, BROKEN, policy, th, CONTROLLED, task, engine=engine,
-                                         unroll=unroll).cost.sum()
+                                         unroll=unroll, checkpoint_every=every, prefetch=ahead).cost.sum()
 
-    variants = {"matrix": cost("matrix")}
-    for unroll in unrolls:
+    variants = {"matrix": cost("matrix")} if "matrix" in engines_ else {}
+    for unroll in unrolls if "fleet" in engines_ else ():
         variants[f"fleet, unroll {unroll}"] = cost("fleet", unroll)
-    if "fused" in engines():
-        variants["fused adjoint"] = cost("fused")
+    if "fused" in engines() and "fused" in engines_:
+        for every in checkpoints:
+            for ahead in prefetch:
+                name = f"fused adjoint, k={'auto' if every is None else every}{'' if ahead else ', no prefetch'}"
+                variants[name] = cost("fused", every=every, ahead=ahead)
     rows, baseline, reference, failures, fused_forward = [], None, None, {}, None
     timed = []
     for name, objective in variants.items():
+        fused = name.startswith("fused adjoint")
         fn, forward = jax.jit(jax.value_and_grad(objective)), jax.jit(objective)
         try:
             start = time.perf_counter()
             _, gradient = jax.block_until_ready(fn(thetas))
             first = time.perf_counter() - start
-            jax.block_until_ready(forward(thetas))
+            if not (fused and fused_forward is not None):
+                jax.block_until_ready(forward(thetas))
         except Exception as error:  # a toolchain whose Pallas lowering rejects a kernel
             report_failure(failures, name, error)
             continue
         reference = gradient if reference is None else reference
         difference = float(jnp.max(jnp.abs(gradient - reference)) / jnp.max(jnp.abs(reference)))
         seconds = time_call(fn, thetas, repeats=2, min_seconds=0.1)
-        forward_seconds = time_call(forward, thetas, repeats=2, min_seconds=0.1)
-        if name == "fused adjoint":
+        if fused and fused_forward is not None:  # the same primal kernel for every adjoint setting
+            forward_seconds = fused_forward
+        else:
+            forward_seconds = time_call(forward, thetas, repeats=2, min_seconds=0.1)
+        if fused:
             fused_forward = forward_seconds
         baseline = baseline or seconds
         timed.append((name, first, seconds, forward_seconds, difference))
@@ -164,16 +200,18 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool)
         versus_fused = float("nan") if fused_forward is None else seconds / fused_forward
         add_row(rows, [name, repeats, task.num_steps, first, 1e3 * seconds, 1e3 * forward_seconds,
                        seconds / forward_seconds, versus_fused, baseline / seconds, difference])
-    text = append_report("fault_recovery: BPTT gradient of the eq. 8 cost (600 steps, state policy)",
+    text = append_report("fault_recovery: BPTT gradient of the eq. 8 cost (600 steps, state policy)"
+                         + ("" if "matrix" in variants else " [reference: the first engine timed]"),
                          ["engine", "policies", "steps", "first call s", "ms/gradient", "ms/forward", "grad/forward",
                           "grad/fused forward", "vs matrix", "grad rel. diff"],
                          rows, "ms/gradient: one value_and_grad of the summed cost of all policies (GD-BPTT's "
                          "iteration, its repeats vmapped); ms/forward: the costs alone on the same engine; "
                          "grad/fused forward: the gradient's time over the fused kernel's forward (GPU only, else "
-                         "nan); fused adjoint: the forward kernel storing the lane state at every step while that "
-                         "buffer stays under 256 MiB (else every ~sqrt(T) steps) and the "
-                         "reverse kernel (vjax.auv.fused_adjoint); grad rel. diff: the largest difference from the "
-                         "matrix engine's gradient relative to its largest entry."
+                         "nan); fused adjoint, k=K: the forward kernel storing the lane state every K steps (auto: "
+                         "every step while that buffer stays under 256 MiB, else every ~sqrt(T) steps) and the "
+                         "reverse kernel recomputing each segment (vjax.auv.fused_adjoint), its next state loaded "
+                         "one step ahead unless 'no prefetch'; grad rel. diff: the largest difference from the "
+                         "first engine's gradient (the matrix engine's) relative to its largest entry."
                          + "".join(f" {f}" for f in failures.values()), write=not no_report)
     print(text)
     return rows

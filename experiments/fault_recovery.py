@@ -8,13 +8,19 @@ The right (starboard) surge thruster is broken and the vehicle must move 3 m in 
 * ``fig13_policies.png``: trajectories and velocity profiles of the time- and state-dependent
   policies found by every optimiser over all repeats;
 * ``fig14_trajectories.png``: healthy original controller, broken original controller, learned policy;
+* ``fig_gradient_vs_derivative_free.png``: GD-BPTT beside Price, SA, DE and CMA-ES, per policy kind:
+  success rate and median final distance of the best-so-far policies against wall time and against
+  episodes simulated (every search on the same engine: the fused kernels on a GPU, GD-BPTT through
+  their hand-written adjoint);
 * ``summary.json``: per policy x optimiser ``success_rate`` (final distance < 0.2 m),
   ``final_distance_mean``/``_std``/``_median``, ``cost_median`` (eq. 8), ``path_length_median_m``,
   ``time_to_target_median_s``, ``evaluations_to_first_success_median`` (when the best-so-far policy
   first succeeds, from 20 checkpoints per run), ``evaluations``, ``wall_s``, ``compile_s`` (plus
   diverged runs and the optimiser's status when not clean), and the original controller's final
   error with and without the failure. Where every method succeeds (quick mode), cost, path length,
-  time to target and evaluations to first success are what separate them.
+  time to target and evaluations to first success are what separate them. Each record also has
+  ``gradient_evaluations`` and ``episodes_simulated`` (see :data:`COUNTING`) and its progress
+  ``curve``; ``comparison`` holds the gradient-vs-derivative-free table (:func:`comparison`).
 
 Policies: constant (2 parameters), time-dependent (8), state-dependent (32) Fourier policies on the two
 working horizontal thrusters; optimisers: Modified Price's, simulated annealing and differential
@@ -135,9 +141,10 @@ def path_length(positions) -> np.ndarray:
     return np.linalg.norm(np.diff(np.asarray(positions), axis=-2), axis=-1).sum(-1)
 
 
-def describe(kind: str, part: dict, task, dim: int, replay=best_episodes) -> tuple[dict, object]:
+def describe(kind: str, part: dict, task, dim: int, replay=best_episodes, gradient: bool = False) -> tuple[dict, object]:
     """Replay a stored run's checkpoints and final policies (with ``replay``, see :func:`episode_replay`);
-    returns the summary record and the final episodes (with trajectories)."""
+    returns the summary record and the final episodes (with trajectories). ``gradient``: the run is
+    GD-BPTT's (its evaluations are gradients, see :func:`progress_curve`)."""
     best_x = np.asarray(part["best_x"], float)  # (R, D)
     path_x = np.asarray(part["checkpoint_x"], float)  # (R, C, D)
     repeats = best_x.shape[0]
@@ -153,6 +160,10 @@ def describe(kind: str, part: dict, task, dim: int, replay=best_episodes) -> tup
     first = np.where(reached_path.any(1), evaluations_path[np.arange(repeats), np.argmax(reached_path, 1)], np.nan)
     lengths = path_length(np.asarray(episodes.positions)[..., :2])
     best_value = np.asarray(part["best_value"], dtype=float)
+    curve = progress_curve(part, np.asarray(replay.finite), np.asarray(replay.final_distance), task.stop_radius_m,
+                           gradient)
+    wall_path = np.asarray(curve["wall_s"][:-1])
+    first_wall = np.where(reached_path.any(1), wall_path[np.argmax(reached_path, 1)], np.nan)
 
     def stat(values, fn):
         values = np.asarray(values, float)[finite]
@@ -170,7 +181,11 @@ def describe(kind: str, part: dict, task, dim: int, replay=best_episodes) -> tup
         "time_to_target_median_s": (float(np.median(np.asarray(episodes.end_time)[success]))
                                     if success.any() else None),
         "evaluations_to_first_success_median": (float(np.nanmedian(first)) if np.isfinite(first).any() else None),
+        "wall_s_to_first_success_median": (float(np.nanmedian(first_wall)) if np.isfinite(first_wall).any()
+                                           else None),
         "evaluations": part["evaluations"],
+        "gradient_evaluations": curve["gradient_evaluations"][-1],
+        "episodes_simulated": curve["episodes_simulated"][-1],
         "iterations": part["iterations"],
         "wall_s": part["wall_s"],
         "compile_s": part["compile_s"],
@@ -179,7 +194,37 @@ def describe(kind: str, part: dict, task, dim: int, replay=best_episodes) -> tup
     }
     if part.get("status"):
         record["status"] = part["status"]
+    record["curve"] = curve
     return record, episodes
+
+
+def progress_curve(part: dict, finite, final_distance, radius: float, gradient: bool = False) -> dict:
+    """The search's progress at its ``CHECKPOINTS`` checkpoints and at its end, from the replayed
+    best-so-far policies (``finite``, ``final_distance``: ``(R, C + 1)``): per point the success rate
+    and the median final distance over repeats, against the evaluations, the episodes simulated and the
+    wall time.
+
+    Counting: ``evaluations`` is the optimiser's count (an objective call for the derivative-free
+    methods; for GD-BPTT one value-and-gradient, its ``gradient_evaluations``). ``episodes_simulated``
+    counts passes through the 600-step dynamics: one per derivative-free evaluation; two per gradient
+    (the forward episode and the reverse adjoint sweep over the same steps) plus one for GD's last
+    point, which is only evaluated. The wall time at a checkpoint is the run's wall time times the
+    fraction of its iterations done (a run is one compiled call; its iterations cost about the same,
+    the initial population of Price and DE falling in the first)."""
+    index = checkpoint_index(part["iterations"])
+    evaluations = np.median(np.asarray(part["checkpoint_evaluations"], float), axis=0)
+    evaluations = np.append(evaluations, float(part["evaluations"]))
+    gradients = evaluations if gradient else np.zeros_like(evaluations)
+    episodes = 2 * evaluations if gradient else evaluations
+    if gradient:
+        episodes[-1] = 2 * (evaluations[-1] - 1) + 1  # the last point: a value only
+    wall = np.append(part["wall_s"] * (index + 1) / part["iterations"], part["wall_s"])
+    success = np.asarray(finite) & (np.asarray(final_distance) < radius + 1e-6)
+    distance = np.where(np.asarray(finite), np.asarray(final_distance), np.nan)
+    medians = [float(np.nanmedian(col)) if np.isfinite(col).any() else None for col in distance.T]
+    return {"evaluations": evaluations.tolist(), "gradient_evaluations": gradients.tolist(),
+            "episodes_simulated": episodes.tolist(), "wall_s": wall.tolist(),
+            "success_rate": success.mean(0).tolist(), "final_distance_median": medians}
 
 
 def main(argv=None):
@@ -242,7 +287,7 @@ def main(argv=None):
                              repeats=repeats, engine=choose_engine(args.engine, name == "GD-BPTT"),
                              device=jax.devices()[0].device_kind, task=repr(task), optimiser_settings=repr(optimiser),
                              xla=options)
-            record, episodes = describe(kind, part, task, dim, replay)
+            record, episodes = describe(kind, part, task, dim, replay, gradient=name == "GD-BPTT")
             summary["policies"].setdefault(kind, {})[name] = record
             traces[(kind, name)] = episodes
             if record.get("status"):
@@ -255,9 +300,11 @@ def main(argv=None):
                 if n in summary["policies"].get(k, {})]
     summary["figure13_wall_s"] = float(sum(r["wall_s"] for r in figure13))  # the searches themselves
     summary["figure13_compile_s"] = float(sum(r["compile_s"] for r in figure13))
+    summary["comparison"] = comparison(summary["policies"])
     summary["total_wall_s"] = time.perf_counter() - total_start
     write_json(args.out / "summary.json", summary)
     plot(args.out, healthy, broken, traces, task)
+    plot_comparison(args.out, summary["policies"], repeats, task.stop_radius_m)
     rows = [[k, n, r["parameters"], f"{r['success_rate']:.2f}", fmt(r["final_distance_median"]),
              fmt(r["cost_median"], "{:.2f}"), fmt(r["path_length_median_m"], "{:.2f}"),
              fmt(r["time_to_target_median_s"], "{:.1f}"), fmt(r["evaluations_to_first_success_median"], "{:.0f}"),
@@ -276,7 +323,72 @@ def main(argv=None):
           + f"\nFig. 13 (3 policies x Price/SA/DE x {repeats} repeats): {summary['figure13_wall_s']:.1f} s searching "
             f"+ {summary['figure13_compile_s']:.1f} s compiling (goal for the whole experiment: < 60 s on one H100)"
           + "".join(f"\nnote: {n}" for n in notes), flush=True)
+    print(comparison_table(summary["comparison"]), flush=True)
     return summary
+
+
+COUNTING = ("evaluations: the optimiser's objective calls (GD-BPTT: value-and-gradient calls, its gradient "
+            "evaluations); episodes simulated: passes through the episode's dynamics, one per derivative-free "
+            "evaluation, two per gradient (the forward episode and the reverse adjoint sweep) plus GD's final "
+            "value; GD-BPTT's budget charges a gradient 4 episodes (iterations = evaluations / 4)")
+
+
+def _at(curve: dict, axis: str, limit: float, field: str):
+    """The value of ``curve[field]`` at its last point with ``curve[axis] <= limit`` (None before the first)."""
+    xs, ys = curve[axis], curve[field]
+    inside = [y for x, y in zip(xs, ys) if x <= limit * (1 + 1e-9)]
+    return inside[-1] if inside else None
+
+
+def comparison(policies: dict) -> dict:
+    """GD-BPTT beside the derivative-free methods, per policy kind: each method's success rate and median
+    final distance at its end, at the wall time of the fastest method of the kind (``equal_wall_s``)
+    and at the episodes simulated of the most frugal one (``equal_episodes``), read off the runs'
+    progress curves (:func:`progress_curve`), with the counts of :data:`COUNTING` and the engine."""
+    out = {"counting": COUNTING, "kinds": {}}
+    for kind, records in policies.items():
+        curves = {n: r["curve"] for n, r in records.items() if r.get("curve")}
+        if not curves:
+            continue
+        equal_wall = min(c["wall_s"][-1] for c in curves.values())
+        equal_episodes = min(c["episodes_simulated"][-1] for c in curves.values())
+        methods = {}
+        for name, curve in curves.items():
+            r = records[name]
+            methods[name] = {
+                "engine": r.get("engine"), "evaluations": r["evaluations"],
+                "gradient_evaluations": r.get("gradient_evaluations"), "episodes_simulated": r.get("episodes_simulated"),
+                "wall_s": r["wall_s"], "ms_per_evaluation": 1e3 * r["wall_s"] / max(1, r["evaluations"]),
+                "success_rate": r["success_rate"], "final_distance_median": r["final_distance_median"],
+                "wall_s_to_first_success_median": r.get("wall_s_to_first_success_median"),
+                "success_rate_at_equal_wall": _at(curve, "wall_s", equal_wall, "success_rate"),
+                "final_distance_median_at_equal_wall": _at(curve, "wall_s", equal_wall, "final_distance_median"),
+                "success_rate_at_equal_episodes": _at(curve, "episodes_simulated", equal_episodes, "success_rate"),
+            }
+        out["kinds"][kind] = {"equal_wall_s": equal_wall, "equal_episodes": equal_episodes, "methods": methods}
+    return out
+
+
+def comparison_table(result: dict) -> str:
+    """The gradient-vs-derivative-free table (plain text) of :func:`comparison`'s result."""
+    rows = []
+    for kind, block in result["kinds"].items():
+        for name, m in block["methods"].items():
+            rows.append([kind, name, m["engine"], m["evaluations"], fmt(m["gradient_evaluations"], "{:.0f}"),
+                         fmt(m["episodes_simulated"], "{:.0f}"), f"{m['wall_s']:.2f}", f"{m['ms_per_evaluation']:.2f}",
+                         f"{m['success_rate']:.2f}", fmt(m["final_distance_median"]),
+                         fmt(m["wall_s_to_first_success_median"], "{:.2f}"),
+                         fmt(m["success_rate_at_equal_wall"], "{:.2f}"),
+                         fmt(m["success_rate_at_equal_episodes"], "{:.2f}")])
+    equal = ", ".join(f"{k} {b['equal_wall_s']:.2f} s / {b['equal_episodes']:.0f} episodes"
+                      for k, b in result["kinds"].items())
+    return ("GD-BPTT beside the derivative-free methods (one engine per run, named; success: final distance < "
+            "0.2 m)\n"
+            + format_table(["policy", "optimiser", "engine", "evals", "grad evals", "episodes sim.", "wall s",
+                            "ms/eval", "success", "final dist m", "wall s to 1st success", "success @ equal wall",
+                            "success @ equal episodes"], rows)
+            + f"\nequal wall / equal episodes: the fastest / most frugal method of each kind ({equal}); "
+            + result["counting"])
 
 
 def fmt(value, pattern: str = "{:.3f}") -> str:
@@ -354,6 +466,55 @@ def plot(out, healthy, broken, traces, task):
     ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, out / "fig14_trajectories.png", dpi=90)
+    plt.close(fig)
+
+
+def plot_comparison(out, policies: dict, repeats: int, radius: float):
+    """``fig_gradient_vs_derivative_free.png``: success rate and median final distance of the best-so-far
+    policies against wall time and against episodes simulated, one line per method, one column per
+    policy kind (from the records' ``curve``, :func:`progress_curve`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kinds = [k for k in POLICY_KINDS if any(r.get("curve") for r in policies.get(k, {}).values())]
+    if not kinds:
+        return
+    colors = {"Price": "tab:blue", "SA": "tab:orange", "DE": "tab:green", "CMA-ES": "tab:purple",
+              "GD-BPTT": "tab:brown"}
+    panels = (("wall_s", "success_rate", "wall time [s]", "success rate"),
+              ("episodes_simulated", "success_rate", "episodes simulated", "success rate"),
+              ("wall_s", "final_distance_median", "wall time [s]", "median final distance [m]"),
+              ("episodes_simulated", "final_distance_median", "episodes simulated", "median final distance [m]"))
+    from matplotlib.ticker import NullFormatter
+
+    fig, axes = plt.subplots(len(panels), len(kinds), figsize=(max(7.0, 4.2 * len(kinds)), 12.5), squeeze=False)
+    for col, kind in enumerate(kinds):
+        for row, (x, y, xlabel, ylabel) in enumerate(panels):
+            ax = axes[row, col]
+            for name, record in policies[kind].items():
+                curve = record.get("curve")
+                if not curve:
+                    continue
+                ys = np.array([np.nan if v is None else v for v in curve[y]], float)
+                ax.plot(curve[x], ys, marker=".", ms=3, lw=1.2, color=colors.get(name),
+                        label=f"{name} ({record.get('engine')})")
+            if y == "final_distance_median":
+                ax.axhline(radius, color="k", lw=0.6, ls=":", label=f"stop radius {radius:g} m")
+                ax.set_yscale("log")
+                ax.yaxis.set_minor_formatter(NullFormatter())
+            ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+            ax.set_title(f"{kind}-dependent policy" if kind != "constant" else "constant policy", fontsize=9)
+            ax.grid(alpha=0.3)
+        axes[0, col].legend(fontsize=7)
+    fig.suptitle(f"GD through the dynamics (GD-BPTT) vs derivative-free search, {repeats} repeats,\n"
+                 "best-so-far policies (episodes simulated: 2 per gradient, forward + adjoint sweep)", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, out / "fig_gradient_vs_derivative_free.png", dpi=90)
     plt.close(fig)
 
 

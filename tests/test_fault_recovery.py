@@ -112,6 +112,43 @@ def test_recovery_objective_compiles_once_per_configuration(monkeypatch):
     assert len(traces) == 3  # another P: another shape
 
 
+def test_progress_curves_and_the_gradient_comparison():
+    """experiments.fault_recovery's counting and comparison on synthetic runs: a gradient is two episodes
+    simulated (forward + adjoint sweep), GD's last point one; the wall time at a checkpoint is the run's
+    times the fraction of iterations done; the success at equal wall time is read off each curve."""
+    from experiments import fault_recovery as fr
+
+    iterations, repeats = 40, 2
+    index = fr.checkpoint_index(iterations)
+    part = {"iterations": iterations, "evaluations": iterations + 1, "wall_s": 4.0,
+            "checkpoint_evaluations": [list(index + 1)] * repeats}
+    c = fr.CHECKPOINTS
+    final = np.full((repeats, c + 1), 1.0)
+    final[0, c // 2:] = 0.1  # repeat 0 succeeds from the middle checkpoint on, repeat 1 never
+    finite = np.ones((repeats, c + 1), bool)
+    gd = fr.progress_curve(part, finite, final, 0.2, gradient=True)
+    free = fr.progress_curve(dict(part, wall_s=1.0), finite, final, 0.2, gradient=False)
+    np.testing.assert_allclose(gd["episodes_simulated"][:-1], 2 * (index + 1))
+    assert gd["episodes_simulated"][-1] == 2 * iterations + 1 and gd["gradient_evaluations"][-1] == iterations + 1
+    assert free["episodes_simulated"] == free["evaluations"] and not any(free["gradient_evaluations"])
+    np.testing.assert_allclose(gd["wall_s"][:-1], 4.0 * (index + 1) / iterations)
+    assert gd["wall_s"][-1] == 4.0
+    assert gd["success_rate"][0] == 0.0 and gd["success_rate"][-1] == 0.5
+    assert gd["final_distance_median"][-1] == pytest.approx(0.55)
+    records = {name: {"curve": curve, "engine": "fleet", "evaluations": part["evaluations"],
+                      "wall_s": curve["wall_s"][-1], "success_rate": curve["success_rate"][-1],
+                      "final_distance_median": curve["final_distance_median"][-1],
+                      "gradient_evaluations": curve["gradient_evaluations"][-1],
+                      "episodes_simulated": curve["episodes_simulated"][-1]}
+               for name, curve in (("GD-BPTT", gd), ("DE", free))}
+    result = fr.comparison({"time": records})["kinds"]["time"]
+    assert result["equal_wall_s"] == 1.0 and result["equal_episodes"] == iterations + 1
+    # at DE's 1 s, GD has done a quarter of its iterations: before repeat 0's success at the middle
+    assert result["methods"]["GD-BPTT"]["success_rate_at_equal_wall"] == 0.0
+    assert result["methods"]["DE"]["success_rate_at_equal_wall"] == 0.5
+    assert "GD-BPTT" in fr.comparison_table(fr.comparison({"time": records}))
+
+
 SHARDING_SCRIPT = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np
     assert jax.device_count() == 8, jax.devices()

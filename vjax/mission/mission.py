@@ -69,7 +69,7 @@ class MissionConfig:
     """Static mission settings (units: s, m, rad, N). See the module docstring for the meaning."""
 
     valves: tuple = (1,)
-    horizon_s: float = 60.0
+    horizon_s: float = 90.0
     timestep: float = 0.01
     substeps: int = 5
     # operational
@@ -79,6 +79,7 @@ class MissionConfig:
     push_s: float = 1.5
     push_timeout_s: float = 6.0
     push_depth_m: float = 0.05
+    end_tolerance_m: float = 0.01  # [m] the skill has arrived when its tip reference is this close to its goal
     turn_angle_rad: float = float(np.pi / 2)
     roll_rate: float = 0.6
     turn_timeout_s: float = 8.0
@@ -86,17 +87,20 @@ class MissionConfig:
     # grasp model
     capture_radius_m: float = 0.035
     grasp_stiffness: float = 20.0
-    grasp_torque_max_nm: float = 4.0
+    grasp_torque_max_nm: float = 3.0
     # tactical
     max_retries: int = 1
     blocked_fraction: float = 0.2
     abort_threshold: float = -0.6
+    abort_hold_s: float = 0.5  # [s] how long r must stay below abort_threshold in contact to abort
     # layer 2 inputs
     force_max_n: float = 30.0
     beta: float = 10.0
-    movement_scale: float = 0.3
+    movement_scale: float = 0.1  # [m/s] the valve speed read as relative movement 1
+    movement_smoothing: float = 0.05  # [-] the movement input's first-order low-pass weight per step (~1 s)
+    nav_std_mps: float = 0.01  # [m/s] the navigation's (DVL + AHRS + arm kinematics) tip-velocity noise
     delay_scale: float = 3.0
-    distance_scale: float = 1.0
+    distance_scale: float = 0.5  # [m] the distance read as 1 (RFDM-3)
     near_m: float = 0.25
     # sensors
     camera_period_steps: int = 4
@@ -105,10 +109,12 @@ class MissionConfig:
     camera_range_m: float = 3.0
     outlier_probability: float = 0.01
     imu_std: float = 0.5
-    ft_std_n: float = 0.3
-    jerk_psd: float = 10.0
-    ekf_imu_std: float = 2.0  # the filter's AHRS noise: 0.5 m/s^2 sensor + the finite-difference servo jitter
-    camera_gate: float = 50.0
+    ft_std_n: float = 0.3  # [N] F/T force noise per axis
+    ft_smoothing: float = 0.2  # [-] the F/T low-pass weight per step for gamma (~0.2 s at 0.05 s steps)
+    ft_torque_std_nm: float = 0.01  # [N m] F/T torque noise per axis (an ATI-class sensor)
+    jerk_psd: float = 0.1  # [m^2/s^5] the EKF's constant-acceleration process noise (tuned on a calm approach)
+    ekf_imu_std: float = 1.0  # [m/s^2] the filter's AHRS noise (the 0.5 m/s^2 sensor, inflated 2x for robustness)
+    camera_gate: float = 16.3  # chi^2(3) 99.9 % (outliers rejected)
     lost_s: float = 8.0
     collision_clearance_m: float = 0.05
     # randomisation
@@ -118,7 +124,7 @@ class MissionConfig:
     oscillation_hz: tuple = (0.05, 0.25)
     current_max_mps: float = 0.1
     dropout_max: float = 0.2
-    friction_range_nm: tuple = (0.5, 2.0)
+    friction_range_nm: tuple = (0.2, 1.0)
     blocked_probability: float = 0.1
     # ablations
     use_rfdm: bool = True
@@ -151,6 +157,35 @@ class MissionConfig:
     @property
     def num_steps(self) -> int:
         return int(round(self.horizon_s / self.dt))
+
+
+STATIC_FIELDS = ("valves", "horizon_s", "timestep", "substeps", "camera_period_steps", "use_rfdm", "tutor", "use_ekf",
+                 "use_force_control", "broken_thruster", "recovery", "record")
+"""The fields that shape the compiled program; every other (numeric) field is a traced input, so configs that
+differ only in numbers share one compilation (:func:`missions`)."""
+
+
+def split_config(config: MissionConfig):
+    """``(static, numbers)``: ``config`` with its numeric fields at their defaults (the jit cache key) and a
+    dict of those fields as float32 / int32 arrays (traced)."""
+    numbers, defaults = {}, {}
+    for f in dataclasses.fields(MissionConfig):
+        if f.name in STATIC_FIELDS:
+            continue
+        value = getattr(config, f.name)
+        dtype = jnp.int32 if isinstance(f.default, int) else jnp.float32
+        numbers[f.name] = jax.tree.map(lambda v: jnp.asarray(v, dtype), value)
+        defaults[f.name] = f.default
+    return dataclasses.replace(config, **defaults), numbers
+
+
+class _Traced:
+    """A config view: the static fields of ``static`` and the (traced) ``numbers``."""
+
+    def __init__(self, static: MissionConfig, numbers: dict):
+        for f in dataclasses.fields(MissionConfig):
+            setattr(self, f.name, numbers[f.name] if f.name in numbers else getattr(static, f.name))
+        self.dt, self.num_steps = static.dt, static.num_steps
 
 
 class Conditions(NamedTuple):
@@ -225,16 +260,24 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     ekf_params = EKFParams(camera_std=config.camera_std_m, imu_std=config.ekf_imu_std, jerk_psd=config.jerk_psd,
                            camera_gate=config.camera_gate, dt=dt)
     folded = jnp.asarray(world.config.folded_arm, f32)
-    m_eff = float(world.vehicle.mass_kg) + float(np.asarray(world.vehicle.added_mass)[0, 0])
+    m_eff = jnp.asarray(float(world.vehicle.mass_kg) + np.diag(np.asarray(world.vehicle.added_mass))[:3], f32)
+    w_osc = 2 * np.pi * c.oscillation_hz
+    osc_dir = jnp.stack([jnp.ones(()), 0.5 * jnp.cos(c.oscillation_phase), jnp.zeros(())]).astype(f32)
+    s_params = _world_params(world, c)
+    constants = world.step_constants(s_params)  # the parameters are fixed over a mission: built once
+
+    def step_world(state, action):
+        return world._step(state, action, constants)
+
     final_phase = jnp.exp(-model.alpha * model.duration)
     home_phase = jnp.exp(-model.alpha * model.duration * (1.0 - config.home_fraction))
     free_valves = 1.0 - c.locked
 
     key, k_reset = jax.random.split(key)
-    s = world.reset(k_reset, _world_params(world, c))
+    s = world.reset(k_reset, s_params)
     d0 = world.initial_data(eta=c.start_eta.astype(f32))
     s = s.replace(data=jax.tree.map(lambda a, b: jnp.asarray(b, a.dtype), s.data, d0))
-    s = world.step(s, jnp.concatenate([jnp.zeros(5), folded]))
+    s = step_world(s, jnp.concatenate([jnp.zeros(5), folded]))
     frame0 = TargetFrame(position=handles[valves[0]], yaw=jnp.zeros((), f32))
     pose0 = layer1.observe_pose8(ix, world, s, frame0)
     tip0 = plant.tip_ned(ix, s.data)
@@ -242,7 +285,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     z0 = jnp.zeros((), f32)
     i0 = jnp.zeros((), jnp.int32)
     carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, raw_p=mean0[:3], raw_v=jnp.zeros(3),
-                 age=z0, move=z0, mode=i0, timer=z0, vidx=i0, retries=i0, evidence=i0, turned=i0, blocked=i0,
+                 age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, mode=i0, timer=z0, vidx=i0, retries=i0, evidence=i0, turned=i0, blocked=i0,
                  wrong=i0, status=i0, valve0=z0, roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
                  deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key)
 
@@ -257,7 +300,9 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         p_true = tip - handle
         vel = (tip - cr["prev_tip"]) / dt
         acc = (vel - cr["prev_vel"]) / dt
-        key, k_cam, k_imu, k_ft = jax.random.split(cr["key"], 4)
+        key, k_cam, k_imu, k_ft, k_nav = jax.random.split(cr["key"], 5)
+        phase_t = w_osc * cr["time"] + c.oscillation_phase
+        osc_vel = c.oscillation_m * w_osc * jnp.cos(phase_t) * osc_dir  # the panel's velocity (ocean frame, NED)
         # -- sensing
         forward = jnp.stack([jnp.cos(eta[5]), jnp.sin(eta[5]), 0.0])  # the vehicle's forward camera axis
         visible = sensing.camera_visible(eta[:3], forward, handle, config.camera_fov_deg, config.camera_range_m)
@@ -265,11 +310,15 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         z_cam, received = sensing.camera_sample(k_cam, p_true, visible, tick, config.camera_std_m, c.dropout,
                                                 config.outlier_probability)
         z_imu = acc + config.imu_std * jax.random.normal(k_imu, (3,))
-        wrench = plant.ft_ned(ix, d, ft_site) + config.ft_std_n * jax.random.normal(k_ft, (6,))
+        ft_noise = jnp.concatenate([jnp.full(3, config.ft_std_n), jnp.full(3, config.ft_torque_std_nm)])
+        wrench = plant.ft_ned(ix, d, ft_site) + ft_noise * jax.random.normal(k_ft, (6,))
         force = wrench[:3]
         torque = wrench[3:].at[0].add(cr["grasp"])
         normal = force[0]  # the wrist pushes the gripper along +x (into the panel) against the contact
-        gamma = (jnp.linalg.norm(force) + config.beta * jnp.linalg.norm(torque)) / config.force_max_n
+        # gamma (chapter eq. 3) on the F/T reading low-passed (the sensor's filter, ~0.2 s): an impact spike
+        # of one or two steps is not a sustained force
+        wrench_f = (1 - config.ft_smoothing) * cr["wrench_f"] + config.ft_smoothing * jnp.concatenate([force, torque])
+        gamma = (jnp.linalg.norm(wrench_f[:3]) + config.beta * jnp.linalg.norm(wrench_f[3:])) / config.force_max_n
         # -- estimation
         mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool))
         raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])
@@ -277,13 +326,16 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         age = jnp.where(received, 0.0, cr["age"] + dt)
         p_hat, v_hat = (mean[:3], mean[3:6]) if config.use_ekf else (raw_p, raw_v)
         # -- layer 2
-        ref, ref_vel = cr["dmp"].position, cr["dmp"].velocity
+        ref = cr["dmp"].position
         mode = cr["mode"]
         contact_mode = (mode == op.PUSH) | (mode == op.TURN)
-        # relative movement: the estimated tip velocity minus the skill's reference velocity (what was not asked)
+        # relative movement (2013): the valve's velocity as the robot sees it = its own tip velocity from
+        # navigation (ocean frame: the panel frame's velocity + the panel's, module docstring) minus the
+        # estimated relative velocity v_hat = d(tip - valve)/dt; ~0 for a calm panel
         deviation = p_hat - ref[4:7]
-        rate = jnp.linalg.norm(v_hat - jnp.where(contact_mode, 0.0, ref_vel[4:7]))
-        move = 0.9 * cr["move"] + 0.1 * rate / config.movement_scale
+        tip_nav_vel = vel + osc_vel + config.nav_std_mps * jax.random.normal(k_nav, (3,))
+        valve_vel = (1 - config.movement_smoothing) * cr["valve_vel"] + config.movement_smoothing * (tip_nav_vel - v_hat)
+        move = jnp.linalg.norm(valve_vel) / config.movement_scale
         dist = jnp.linalg.norm(p_hat)
         near = (dist < config.near_m) | contact_mode
         inputs2 = layer2.rfdm2_inputs(move, age / config.delay_scale)
@@ -295,12 +347,15 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         # -- operational events
         contact = op.contact_detected(normal, config.contact_threshold_n)
         timer = cr["timer"] + dt
-        at_end = cr["dmp"].phase <= final_phase * 1.001
+        at_end = (cr["dmp"].phase <= final_phase * 1.001) | (
+            jnp.linalg.norm(cr["dmp"].position[4:7] - model.attractors[-1, 4:7]) < config.end_tolerance_m)
         lateral = jnp.linalg.norm(p_true[1:])
         grasped = (mode == op.TURN) & contact & (lateral < config.capture_radius_m)
         progress = valve_angles[valve] - cr["valve0"]
         turned = progress >= 0.95 * config.turn_angle_rad
-        abort_rfdm = (r < config.abort_threshold) if config.use_rfdm else jnp.zeros((), bool)
+        # layer 2's retract request in contact: r below the threshold for abort_hold_s (debounced)
+        low = jnp.where(r < config.abort_threshold, cr["low"] + dt, 0.0)
+        abort_rfdm = (low >= config.abort_hold_s) if config.use_rfdm else jnp.zeros((), bool)
         abort = ((mode == op.TURN) & (abort_rfdm | (timer > config.turn_timeout_s))) | (
             (mode == op.PUSH) & (abort_rfdm | (timer > config.push_timeout_s)))
         pushed = contact & (timer >= config.push_s)
@@ -364,12 +419,12 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         twist = (q[3] - roll0) - (valve_angles[valve] - valve0)
         tau = jnp.where(grasped, jnp.clip(config.grasp_stiffness * twist, -config.grasp_torque_max_nm,
                                           config.grasp_torque_max_nm), 0.0)
-        w_osc = 2 * np.pi * c.oscillation_hz
-        push_osc = m_eff * c.oscillation_m * w_osc ** 2 * jnp.sin(w_osc * cr["time"] + c.oscillation_phase)
-        qfrc = jnp.zeros(ix.nv, f32).at[0].set(push_osc).at[1].set(-0.5 * push_osc * jnp.cos(c.oscillation_phase))
+        # the panel frame accelerates with the panel: the fictitious force -m o''(t) on the vehicle (NED -> MuJoCo)
+        push_ned = m_eff * c.oscillation_m * w_osc ** 2 * jnp.sin(phase_t) * osc_dir
+        qfrc = jnp.zeros(ix.nv, f32).at[:3].set(plant.to_ned(push_ned))
         qfrc = qfrc.at[jnp.asarray(ix.valve_dofs)[valve]].add(tau).at[ix.roll_dof].add(-tau)
         s_new = s.replace(info=dict(s.info, qfrc_external=qfrc))
-        s_new = world.step(s_new, jnp.concatenate([thrust, joints]).astype(s.observation.dtype))
+        s_new = step_world(s_new, jnp.concatenate([thrust, joints]).astype(s.observation.dtype))
         # -- failures
         bow = eta[0] + BOW_M * jnp.cos(eta[5])
         cause = jnp.where(bow > ix.panel_north - config.collision_clearance_m, COLLISION, NONE)
@@ -378,7 +433,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         cause = jnp.where(s_new.done, DIVERGED, cause)
         failed = cause != NONE
         done_now = failed | all_done
-        new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move,
+        new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move, valve_vel=valve_vel, wrench_f=wrench_f, low=low,
                    mode=jnp.where(all_done, op.DONE, new_mode).astype(jnp.int32), timer=timer, vidx=vidx,
                    retries=retries, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
                    valve0=valve0, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),
@@ -391,7 +446,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                          p_hat=p_hat, camera=z_cam, received=received, normal_force=normal, gamma=gamma,
                          valve_angle=valve_angles[valve], phase=cr["dmp"].phase, reference=cr["dmp"].position,
                          pose=layer1.observe_pose8(ix, world, s, TargetFrame(position=handle, yaw=jnp.zeros((), f32))),
-                         movement=move, torque=tau, inputs2=inputs2, inputs3=inputs3, near=near,
+                         movement=move, valve_vel=valve_vel, force=force, ft_torque=torque, wrench_f=wrench_f, tip_vel=vel, v_hat=v_hat, torque=tau, inputs2=inputs2, inputs3=inputs3, near=near,
                          active=(~cr["done"]) & (mode != op.RETRACT))
         return out, trace
 
@@ -434,14 +489,20 @@ def mission(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3
 
 def missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
              conditions: Conditions | None = None) -> Outcome:
-    """``len(keys)`` missions in one vmapped, jitted call (``keys (N, 2)``; ``conditions`` batched or None)."""
+    """``len(keys)`` missions in one vmapped, jitted call (``keys (N, 2)``; ``conditions`` batched or None).
+
+    The program is compiled once per :func:`split_config` static part (and batch shape): configs that differ
+    only in numeric fields (forces, thresholds, noise levels, randomisation ranges) reuse it."""
     validation.check_key("keys", keys, batch_ndim=1)
     _check(config, model, rfdm2, rfdm3)
     plant.make_world(config.timestep, config.substeps)  # built (and cached) outside the trace
-    return _missions_jit(keys, config, model, rfdm2, rfdm3, conditions)
+    static, numbers = split_config(config)
+    return _missions_jit(keys, static, numbers, model, rfdm2, rfdm3, conditions)
 
 
-def _missions(keys, config, model, rfdm2, rfdm3, conditions):
+def _missions(keys, static, numbers, model, rfdm2, rfdm3, conditions):
+    config = _Traced(static, numbers)
+
     def one(key, cond):
         k_cond, k_run = jax.random.split(key)
         c = sample_conditions(k_cond, config) if cond is None else cond

@@ -109,7 +109,7 @@ def replay_function(world, config, options):
     return replay
 
 
-def describe(episodes, best_value) -> dict:
+def describe(episodes, best_value, force_limit_n: float) -> dict:
     """Summary of one method's test episodes ``(R, W)`` and the repeats' best training costs ``(R,)``."""
     finite = np.asarray(episodes.finite)
 
@@ -121,7 +121,7 @@ def describe(episodes, best_value) -> dict:
     return {"success_rate": float(success.mean()),
             "success_rate_per_repeat": np.asarray(success.mean(axis=1), float).tolist(),
             "contact_rate": float(np.asarray(episodes.contact).mean()),
-            "force_limited_rate": float((np.asarray(episodes.max_ft_force_n) < 30.0).mean()),
+            "force_limited_rate": float((np.asarray(episodes.max_ft_force_n) < force_limit_n).mean()),
             "final_tip_distance_median_m": median("final_tip_distance_m"),
             "max_ft_force_median_n": median("max_ft_force_n"),
             "max_contact_force_median_n": median("max_contact_force_n"),
@@ -139,14 +139,15 @@ def main(argv=None):
                         help="population of CMA-ES and DE, Price's initial set (default 1024, quick 8)")
     parser.add_argument("--generations", type=positive_int, default=None,
                         help="generations of CMA-ES (DE: one fewer, its first is the initial population) "
-                             "(default 12, quick 3)")
+                             "(default 10, quick 3)")
     parser.add_argument("--price-iterations", type=positive_int, default=None,
                         help="Modified Price trials after its initial set (sequential: 1-2 episodes each) "
-                             "(default 24, quick 3)")
+                             "(default 16, quick 3)")
     parser.add_argument("--repeats", type=positive_int, default=None, help="repeats (seeds) per method "
                                                                            "(default 20, quick 2)")
     parser.add_argument("--train-worlds", type=positive_int, default=None,
-                        help="worlds every policy is scored in during the search (valves cycled; default 4, quick 1)")
+                        help="worlds every policy is scored in during the search (1: valve 3, top middle, where the 2014 "
+                             "demonstrations were made; more: all 4 valves cycled) (default 1)")
     parser.add_argument("--test-worlds", type=positive_int, default=None,
                         help="unseen worlds each repeat's best policy is tested in (default 16, quick 2)")
     parser.add_argument("--horizon", type=positive_float, default=None,
@@ -172,10 +173,10 @@ def main(argv=None):
     load_start = os.getloadavg()
     quick = args.quick
     population = args.population or (8 if quick else 1024)
-    generations = args.generations or (3 if quick else 12)
-    price_iterations = args.price_iterations or (3 if quick else 24)
+    generations = args.generations or (3 if quick else 10)
+    price_iterations = args.price_iterations or (3 if quick else 16)
     repeats = args.repeats or (2 if quick else 20)
-    train_worlds = args.train_worlds or (1 if quick else 4)
+    train_worlds = args.train_worlds or 1
     test_worlds = args.test_worlds or (2 if quick else 16)
     horizon = args.horizon or (4.0 if quick else 8.0)
     start_north = args.start_north if args.start_north is not None else (0.25 if quick else 0.0)
@@ -266,7 +267,7 @@ def main(argv=None):
     for i, name in enumerate(names):
         episodes = rows(tested, 1 + i * repeats, 1 + (i + 1) * repeats)
         part = results[name]
-        record = describe(episodes, part["best_value"])
+        record = describe(episodes, part["best_value"], config.force_limit_n)
         record["success_rate_calm_healthy"] = float(rows(calm, 1 + i * repeats, 1 + (i + 1) * repeats).success.mean())
         record.update(evaluations=part["evaluations"], iterations=part["iterations"], wall_s=part["wall_s"],
                       compile_s=part["compile_s"])

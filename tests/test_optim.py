@@ -16,6 +16,7 @@ from vjax.optim import (
     SimulatedAnnealing,
     status_summary,
 )
+from vjax.optim.base import padded_objective
 from vjax.optim.cma_restarts import strategy_parameters
 from vjax.optim.price import halton_points, quadratic_point
 from vjax.optim.test_functions import TEST_FUNCTIONS
@@ -478,3 +479,38 @@ def test_restart_cmaes_matches_pycma_on_an_ellipsoid(x64):
             es.tell(xs, [float(np.sum(scales**2 * np.asarray(x) ** 2)) for x in xs])
         theirs.append(es.result.evaluations)
     assert 0.75 < np.median(ours) / np.median(theirs) < 1.33
+
+
+def test_padded_objective_is_traced_once_for_price_and_de_and_changes_no_result():
+    """Modified Price calls its objective on (m, D), (1, D) and (1, D), DE on (N, D) twice: through
+    padded_objective a jitted objective is traced once, at (rows, D), for both; Price ends where it ends
+    with the plain objective; the padded values are the row values (blocks and a tail included)."""
+    centre = jnp.array([0.3, -0.2, 0.5])
+    traces = []
+
+    @jax.jit
+    def sphere(x):
+        traces.append(x.shape)
+        return jnp.sum((x - centre) ** 2, axis=-1)
+
+    padded = padded_objective(sphere, 4)
+    bounds = (-jnp.ones(3), jnp.ones(3))
+    key = jax.random.key(1)
+    price = ModifiedPrice(population_size=10)
+    result = jax.jit(lambda k: price.run(k, padded, jnp.zeros(3), 10, bounds))(key)
+    jax.jit(lambda k: DifferentialEvolution(population_size=6).run(k, padded, jnp.zeros(3), 2, bounds))(key)
+    assert traces == [(4, 3)]
+    plain = jax.jit(lambda k: price.run(k, lambda x: jnp.sum((x - centre) ** 2, -1), jnp.zeros(3), 10, bounds))(key)
+    np.testing.assert_array_equal(result.history.best_value, plain.history.best_value)
+    np.testing.assert_array_equal(result.best_x, plain.best_x)
+    assert int(result.evaluations) == int(plain.evaluations)
+    points = jax.random.uniform(jax.random.key(2), (9, 3), minval=-1.0, maxval=1.0)
+    expected = np.sum((np.asarray(points, np.float64) - np.asarray(centre, np.float64)) ** 2, axis=-1)
+    for size in (1, 4, 9):  # padded to one block, exactly one block, three blocks with a tail of 3
+        np.testing.assert_allclose(padded(points[:size]), expected[:size], rtol=1e-6)
+    # one more trace here at most: outside the optimisers' full-precision context (part of jit's cache key)
+    assert set(traces) == {(4, 3)} and len(traces) <= 2
+    with pytest.raises(ValueError, match="thetas"):
+        padded(points[0])
+    with pytest.raises(ValueError, match="rows"):
+        padded_objective(sphere, 0)

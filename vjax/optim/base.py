@@ -244,6 +244,49 @@ def all_finite(*arrays) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in arrays]))
 
 
+def padded_objective(objective: Objective, rows: int) -> Objective:
+    """``objective`` called on batches of exactly ``rows`` points, whatever batch the optimiser passes.
+
+    A batch ``(P, D)`` is padded to ``ceil(P / rows) * rows`` rows (the extra rows repeat the first
+    row), evaluated as one call ``objective((rows, D))`` when ``P <= rows`` or as a ``lax.map`` of
+    such calls over the ``ceil(P / rows)`` blocks, and the padding's values are dropped: the result
+    is ``(P,)``, row by row the values of ``objective`` (for an objective that evaluates its rows
+    independently, as every objective of this interface does). So a ``jax.jit`` objective is traced
+    once, at ``(rows, D)``, for every batch size of every optimiser that calls it (Modified Price's
+    initial set and single trials, a population), instead of once per size. The padded rows are
+    computed, so ``rows`` is the trade: 1 on a CPU (no wasted work; a population becomes a loop of
+    single evaluations), a population size on an accelerator, where the extra rows run in parallel.
+
+    Note that inside one jitted program XLA still compiles each *call site* of the objective (an
+    optimiser that evaluates in two places, as Modified Price does, holds two copies); the padding
+    saves the tracing of a new shape, not that.
+
+    Args:
+      objective: ``(P, D) -> (P,)``.
+      rows: the one batch size ``objective`` sees, an int >= 1.
+    Returns the wrapped ``(P, D) -> (P,)`` objective (raises ``ValueError`` for a batch that is not 2-D).
+    """
+    check_callable("objective (padded_objective)", objective, "(P, D) -> (P,)")
+    check_int("rows (padded_objective)", rows, 1)
+
+    def padded(thetas):
+        shape = shape_of("thetas (padded_objective)", thetas)
+        if len(shape) != 2:
+            raise ValueError(f"thetas (padded_objective): expected a batch (P, D), got shape {shape}")
+        size, blocks = shape[0], max(1, -(-shape[0] // rows))
+        thetas = jnp.asarray(thetas)
+        if size == rows:
+            return objective(thetas)
+        filler = jnp.broadcast_to(thetas[:1], (blocks * rows - size, shape[1]))
+        full = jnp.concatenate([thetas, filler]) if blocks * rows > size else thetas
+        if blocks == 1:
+            return objective(full)[:size]
+        values = jax.lax.map(objective, full.reshape(blocks, rows, shape[1]))
+        return values.reshape(blocks * rows)[:size]
+
+    return padded
+
+
 # ----------------------------------------------------------------------------------------------------
 # validation: the optimisers' own vocabulary on top of :mod:`vjax.validation` (one message format,
 # ``<argument>: expected ..., got ...``). A setting is named ``<optimiser>.<field>`` (``CEM.initial_std``),

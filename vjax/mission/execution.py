@@ -91,12 +91,13 @@ def hybrid_push(desired_n, measured_n, force_gain):
 
 
 def arm_targets(gains: Gains, q, tip_body, tip_target_body, ee_velocity_body, roll_rate, dt: float,
-                axis_mask=None):
+                axis_mask=None, kp=None):
     """Eq. 11 with limits: joint targets ``(4,)`` for the position servos. ``q (4,)`` joint angles, ``tip_body``
     and ``tip_target_body (3,)`` the tip and its reference in the body frame (FRD) [m], ``ee_velocity_body
     (3,)`` the skill's tip velocity relative to the vehicle [m/s], ``roll_rate`` [rad/s]; ``axis_mask (3,)``
-    zeroes the Cartesian command on force-controlled axes. Returns ``(targets (4,), qdot (4,))``."""
-    xdot = ee_velocity_body + gains.arm_kp * (tip_target_body - tip_body)
+    zeroes the Cartesian command on force-controlled axes; ``kp`` [1/s] overrides ``gains.arm_kp`` (1/dt: the
+    servos' target is the tip target itself, the contact hold). Returns ``(targets (4,), qdot (4,))``."""
+    xdot = ee_velocity_body + (gains.arm_kp if kp is None else kp) * (tip_target_body - tip_body)
     if axis_mask is not None:
         xdot = xdot * axis_mask
     qd = arm._solve(q, xdot, roll_rate, dt, float(arm.GRIPPER_LENGTH), jnp.asarray(arm.LOWER, q.dtype),

@@ -79,6 +79,7 @@ class MissionConfig:
     push_s: float = 1.5
     push_timeout_s: float = 6.0
     push_depth_m: float = 0.05
+    contact_arm_kp: float = 20.0  # [1/s] the arm's tip gain in contact (1/dt: a stiff lateral hold)
     end_tolerance_m: float = 0.01  # [m] the skill has arrived when its tip reference is this close to its goal
     turn_angle_rad: float = float(np.pi / 2)
     roll_rate: float = 0.6
@@ -86,6 +87,10 @@ class MissionConfig:
     home_fraction: float = 0.5
     # grasp model
     capture_radius_m: float = 0.035
+    grip_stiffness_npm: float = 1000.0  # [N/m] the closed jaws' lateral hold on the bar
+    grip_damping_nspm: float = 60.0  # [N s/m]
+    grip_force_max_n: float = 30.0  # [N] the jaws slip above it
+    push_damping_nspm: float = 100.0  # [N s/m] surge damping of the push (free-space approach speed ~F/d)
     grasp_stiffness: float = 20.0
     grasp_torque_max_nm: float = 3.0
     # tactical
@@ -285,7 +290,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     z0 = jnp.zeros((), f32)
     i0 = jnp.zeros((), jnp.int32)
     carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, raw_p=mean0[:3], raw_v=jnp.zeros(3),
-                 age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, mode=i0, timer=z0, vidx=i0, retries=i0, evidence=i0, turned=i0, blocked=i0,
+                 age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, grip=jnp.zeros((), bool), mode=i0, timer=z0, vidx=i0, retries=i0, evidence=i0, turned=i0, blocked=i0,
                  wrong=i0, status=i0, valve0=z0, roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
                  deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key)
 
@@ -350,7 +355,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         at_end = (cr["dmp"].phase <= final_phase * 1.001) | (
             jnp.linalg.norm(cr["dmp"].position[4:7] - model.attractors[-1, 4:7]) < config.end_tolerance_m)
         lateral = jnp.linalg.norm(p_true[1:])
-        grasped = (mode == op.TURN) & contact & (lateral < config.capture_radius_m)
+        grasped = (mode == op.TURN) & cr["grip"]
         progress = valve_angles[valve] - cr["valve0"]
         turned = progress >= 0.95 * config.turn_angle_rad
         # layer 2's retract request in contact: r below the threshold for abort_hold_s (debounced)
@@ -395,7 +400,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         in_contact = (new_mode == op.PUSH) | (new_mode == op.TURN)
         surge = None
         if config.use_force_control:
-            push = execution.hybrid_push(config.desired_force_n, normal, gains.force_gain)
+            push = execution.hybrid_push(config.desired_force_n, normal, gains.force_gain) - config.push_damping_nspm * nu[0]
             surge_cmd = push * jnp.cos(eta[5])
         else:
             target = target.at[0].add(jnp.where(in_contact, config.push_depth_m, 0.0))
@@ -406,11 +411,15 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         thrust = execution.allocate(world.vehicle.configuration, w, c.health, config.recovery)
         yaw_r = execution.yaw_matrix(eta[5])
         tip_body = jax.lax.stop_gradient(plant.arm_tip_body(q))
-        tip_target_body = yaw_r.T @ (ref[4:7] + valve_hat - eta[:3])
+        # in contact the arm holds the tip on the handle's axis (lateral target 0 in the valve frame, from the
+        # estimate) stiffly (kp = contact_arm_kp: the servo target is the tip target itself)
+        tip_ref = jnp.where(in_contact, ref[4:7] * jnp.array([1.0, 0.0, 0.0]), ref[4:7])
+        tip_target_body = yaw_r.T @ (tip_ref + valve_hat - eta[:3])
         ee_vel_body = yaw_r.T @ (dmp.velocity[4:7] - dmp.velocity[0:3]) * jnp.where(in_contact, 0.0, 1.0)
         mask = jnp.where(in_contact & config.use_force_control, jnp.array([0.0, 1.0, 1.0]), jnp.ones(3))
         roll = jnp.where(new_mode == op.TURN, cr["roll"] + config.roll_rate * dt, jnp.where(in_contact, cr["roll"], 0.0))
-        joints, _ = execution.arm_targets(gains, q, tip_body, tip_target_body, ee_vel_body, 0.0, dt, mask)
+        joints, _ = execution.arm_targets(gains, q, tip_body, tip_target_body, ee_vel_body, 0.0, dt, mask,
+                                          kp=jnp.where(in_contact, config.contact_arm_kp, gains.arm_kp))
         joints = joints.at[3].set(ref[7] + roll)
         # grasp torque (module docstring)
         start_turn = (new_mode == op.TURN) & (mode != op.TURN)
@@ -423,6 +432,15 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         push_ned = m_eff * c.oscillation_m * w_osc ** 2 * jnp.sin(phase_t) * osc_dir
         qfrc = jnp.zeros(ix.nv, f32).at[:3].set(plant.to_ned(push_ned))
         qfrc = qfrc.at[jnp.asarray(ix.valve_dofs)[valve]].add(tau).at[ix.roll_dof].add(-tau)
+        # the gripper closed on the bar (module docstring): latched at a contact within capture_radius_m of
+        # the valve axis while pushing / turning; the jaws hold the tip on the axis laterally (a damped
+        # spring on the tip's y, z offset, saturated at grip_force_max_n), released on the retract
+        grip = in_contact & (cr["grip"] | (contact & (lateral < config.capture_radius_m)))
+        f_lat = -config.grip_stiffness_npm * p_true - config.grip_damping_nspm * vel
+        f_lat = f_lat * jnp.array([0.0, 1.0, 1.0])
+        f_lat = f_lat * jnp.minimum(1.0, config.grip_force_max_n / (jnp.linalg.norm(f_lat) + 1e-9))
+        f_lat = jnp.where(grip, f_lat, 0.0)
+        qfrc = qfrc + plant.tip_jacobian(constants.model, ix, d) @ plant.to_ned(f_lat).astype(f32)
         s_new = s.replace(info=dict(s.info, qfrc_external=qfrc))
         s_new = step_world(s_new, jnp.concatenate([thrust, joints]).astype(s.observation.dtype))
         # -- failures
@@ -433,7 +451,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         cause = jnp.where(s_new.done, DIVERGED, cause)
         failed = cause != NONE
         done_now = failed | all_done
-        new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move, valve_vel=valve_vel, wrench_f=wrench_f, low=low,
+        new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move, valve_vel=valve_vel, wrench_f=wrench_f, low=low, grip=grip,
                    mode=jnp.where(all_done, op.DONE, new_mode).astype(jnp.int32), timer=timer, vidx=vidx,
                    retries=retries, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
                    valve0=valve0, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),
@@ -446,7 +464,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                          p_hat=p_hat, camera=z_cam, received=received, normal_force=normal, gamma=gamma,
                          valve_angle=valve_angles[valve], phase=cr["dmp"].phase, reference=cr["dmp"].position,
                          pose=layer1.observe_pose8(ix, world, s, TargetFrame(position=handle, yaw=jnp.zeros((), f32))),
-                         movement=move, valve_vel=valve_vel, force=force, ft_torque=torque, wrench_f=wrench_f, tip_vel=vel, v_hat=v_hat, torque=tau, inputs2=inputs2, inputs3=inputs3, near=near,
+                         movement=move, grip=grip, valve_vel=valve_vel, force=force, ft_torque=torque, wrench_f=wrench_f, tip_vel=vel, v_hat=v_hat, torque=tau, inputs2=inputs2, inputs3=inputs3, near=near,
                          active=(~cr["done"]) & (mode != op.RETRACT))
         return out, trace
 

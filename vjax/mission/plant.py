@@ -36,6 +36,7 @@ class Indices:
     def __init__(self, world: World):
         m = world.mj_model
         self.tip = m.site("ee_tip").id
+        self.gripper = m.body("gripper").id
         self.ft = m.site("ft").id
         self.handles = np.array([m.geom(f"handle{i + 1}").id for i in range(world.n_valves)])
         self.valve_dofs = np.asarray(world.layout.valve_dofs)
@@ -50,6 +51,13 @@ def to_ned(v_mj):
 
 def tip_ned(ix: Indices, d: mjx.Data):
     return to_ned(d.site_xpos[ix.tip])
+
+
+def tip_jacobian(model, ix: Indices, d: mjx.Data):
+    """``(nv, 3)`` the translational Jacobian of the tip (MuJoCo world frame): a force F [N] at the tip is the
+    generalised force ``J @ F``."""
+    from mujoco.mjx._src import support
+    return support.jac(model, d, d.site_xpos[ix.tip], jnp.asarray(ix.gripper))[0]
 
 
 def gripper_axis_ned(ix: Indices, d: mjx.Data):

@@ -9,7 +9,10 @@ by CMA-ES and OpenAI-ES (evosax; population 4,096 by default: one generation is 
 4,096 MJX episodes of 60 s) and by Modified Price's and differential evolution with the budgets of
 experiments/fault_recovery.py (the chapter's optimisers); every method is repeated over seeds (50, the
 chapter's count) in one vmapped call, so ``parallel_worlds`` = population x repeats worlds step at once.
-The same searches, with the same seeds and settings, run on the pure-JAX engine
+Quick mode (a CPU smoke run) keeps the task (the broken thruster, the 3 m target, the 0.2 m stop rule)
+with episodes of 30 s instead of 60 (the best policies stop within about 10 s) and smaller budgets, and
+evaluates every batch as blocks of one policy (``--pad-rows``): each engine's episode is then traced
+once for all the searches. The same searches, with the same seeds and settings, run on the pure-JAX engine
 (vjax.policy.recovery_fleet: fused on a GPU, fleet elsewhere). The best policies of both are then
 replayed in both worlds (each engine's own success and the transfer to the other).
 
@@ -39,14 +42,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import (Parts, Progress, base_parser, cli, compiler_options, format_table, parse_args,
-                                positive_int, status_note)
+from experiments.common import (Parts, Progress, base_parser, bounded, cli, compiler_options, format_table,
+                                parse_args, positive_float, positive_int, status_note)
 from experiments.fault_recovery import BROKEN, fmt, make_optimisers
 from experiments.paper_numbers import FIG13_CLAIM, RECOVERY_REPEATS, TOLERANCES
 from vjax.auv.params import cola2_params
 from vjax.io import save_figure, write_json
-from vjax.optim import CMAES
-from vjax.optim.evosax_backed import OpenES
+from vjax.optim import CMAES, OpenES
+from vjax.optim.base import padded_objective
 from vjax.policy import episode as lane
 from vjax.policy import fault_recovery as recovery
 from vjax.policy.fourier import FourierPolicy
@@ -56,8 +59,12 @@ from vjax.sim import recovery as mjx_recovery
 METHODS = ("CMA-ES", "OpenES", "Price", "DE")
 CHAPTER_METHODS = ("Price", "DE")  # of the chapter's three (Price, SA, DE)
 ENGINES = ("mjx", "pure_jax")
-QUICK_TIME = ("population 64, 2 repeats, 6 generations, 160 episodes for Price/DE, arm 'none', no separate "
-              "generation timing; about 200 CPU seconds on 2 cores, mostly compiling the MJX episode 8 times")
+QUICK_TIME = ("population 32, 2 repeats, 4 generations, 100 episodes for Price/DE, episodes of 30 s, arm 'none', "
+              "no separate generation timing; QUICK_CPU_S, mostly compiling the MJX episode (once per place an "
+              "optimiser evaluates it: 7 copies, and the replay)")
+
+
+non_negative_int = bounded(int, 0)
 
 
 def methods(dim: int, population: int, generations: int, evaluations: int) -> dict:
@@ -152,11 +159,11 @@ def cpu_load() -> list[float] | None:
 def main(argv=None):
     parser = base_parser(__doc__, "results/mjx_fault_recovery", quick=QUICK_TIME, resumable=True)
     parser.add_argument("--population", type=positive_int, default=None,
-                        help="CMA-ES / OpenES population, one vmapped batch of MJX episodes (default 4096, quick 64)")
+                        help="CMA-ES / OpenES population, one vmapped batch of MJX episodes (default 4096, quick 32)")
     parser.add_argument("--generations", type=positive_int, default=None,
-                        help="CMA-ES / OpenES generations (default 12, quick 6)")
+                        help="CMA-ES / OpenES generations (default 12, quick 4)")
     parser.add_argument("--evaluations", type=positive_int, default=None,
-                        help="Price / DE episode budget (default 3000 as experiments/fault_recovery.py, quick 160)")
+                        help="Price / DE episode budget (default 3000 as experiments/fault_recovery.py, quick 100)")
     parser.add_argument("--repeats", type=positive_int, default=None,
                         help=f"repeats (seeds) per method, vmapped (default {RECOVERY_REPEATS}, quick 2)")
     parser.add_argument("--methods", nargs="+", default=None, choices=METHODS, help="run only these methods")
@@ -167,18 +174,27 @@ def main(argv=None):
                         help="'locked': the folded arm welded to the vehicle (the task's I-AUV; default); 'none': no "
                              "arm bodies, the same physics with the arm drag at 0 (default in quick mode: XLA's "
                              "optimisation level 0 on a CPU runs the locked arm's 7 bodies 20x slower)")
+    parser.add_argument("--horizon", type=positive_float, default=None,
+                        help="episode length T of eq. 8 [s] (default the chapter's 60; quick 30: the best policies "
+                             "reach the 3 m target in about 10 s)")
+    parser.add_argument("--pad-rows", type=non_negative_int, default=None,
+                        help="evaluate every batch of policies as blocks of this many rows (vjax.optim.padded_objective), "
+                             "so each engine's episode is traced once for all optimisers and batch sizes; 0: no "
+                             "padding (default 1 on a CPU, where the padded rows would cost their full time; 0 on an "
+                             "accelerator, where tracing is a small part of the time)")
     parser.add_argument("--timing-only", action="store_true",
                         help="only time one generation of --population episodes in each engine, then stop")
     args = parse_args(parser, argv)
     progress = Progress("mjx_fault_recovery")
     parts = Parts(args, __file__, progress)
     options = compiler_options(args.quick)
-    population = args.population or (64 if args.quick else 4096)
-    generations = args.generations or (6 if args.quick else 12)
-    evaluations = args.evaluations or (160 if args.quick else 3000)
+    population = args.population or (32 if args.quick else 4096)
+    generations = args.generations or (4 if args.quick else 12)
+    evaluations = args.evaluations or (100 if args.quick else 3000)
     repeats = args.repeats or (2 if args.quick else RECOVERY_REPEATS)
     selected = [m for m in METHODS if not args.methods or m in args.methods]
-    task = recovery.RecoveryTask()
+    task = recovery.RecoveryTask(horizon_s=args.horizon or (30.0 if args.quick else 60.0))
+    pad_rows = (1 if jax.default_backend() == "cpu" else 0) if args.pad_rows is None else args.pad_rows
     params = cola2_params()
     controlled = recovery.working_thrusters(BROKEN)
     policy = FourierPolicy(kind="state", num_outputs=len(controlled))
@@ -191,6 +207,8 @@ def main(argv=None):
         "mjx": mjx_recovery.mjx_recovery_objective(world, task, policy, world_params, controlled),
         "pure_jax": recovery.recovery_objective(params, BROKEN, policy, controlled, task, engine=engine),
     }
+    if pad_rows:  # one trace of each engine's episode, at (pad_rows, D), for every search
+        objectives = {name: padded_objective(f, pad_rows) for name, f in objectives.items()}
     device = jax.devices()[0].device_kind
     summary = {
         "task": {"target_xy_m": list(task.target_xy), "horizon_s": task.horizon_s, "dt_s": task.dt,
@@ -199,7 +217,8 @@ def main(argv=None):
         "world": {"arm": args.arm, "panel": False, "mujoco_timestep_s": world.config.timestep,
                   "substeps": args.substeps, "arm_drag": "0 (the vjax.auv vehicle has none)"},
         "population": population, "parallel_worlds": population * repeats, "repeats": repeats,
-        "device": device, "pure_jax_engine": engine, "quick": bool(args.quick), "cpu_load_start": cpu_load(),
+        "device": device, "pure_jax_engine": engine, "quick": bool(args.quick), "pad_rows": pad_rows,
+        "cpu_load_start": cpu_load(),
     }
     progress(f"{device}: state policy D={dim}, population {population}, {repeats} repeats, engines {args.engines}")
 

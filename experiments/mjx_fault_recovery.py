@@ -60,7 +60,8 @@ METHODS = ("CMA-ES", "OpenES", "Price", "DE")
 CHAPTER_METHODS = ("Price", "DE")  # of the chapter's three (Price, SA, DE)
 ENGINES = ("mjx", "pure_jax")
 QUICK_TIME = ("population 32, 2 repeats, 4 generations, 100 episodes for Price/DE, episodes of 30 s, arm 'none', "
-              "no separate generation timing; QUICK_CPU_S, mostly compiling the MJX episode (once per place an "
+              "no separate generation timing; about 120 CPU seconds with a cold compilation cache (175 s wall on 2 "
+              "cores shared at load 5), mostly compiling the MJX episode (once per place an "
               "optimiser evaluates it: 7 copies, and the replay)")
 
 
@@ -113,7 +114,12 @@ def generation_timing(objective, population: int, dim: int, steps_per_episode: i
             "world_steps_per_s": population * steps_per_episode / wall, "steps_per_episode": steps_per_episode}
 
 
-def replay_pure_jax(params, policy, controlled, task, thetas):
+def compiled_run(fn, x, options):
+    """``jit(fn)(x)`` compiled with the experiment's XLA ``options`` (quick mode on a CPU: level 0)."""
+    return jax.jit(fn).lower(x).compile(compiler_options=options)(x)
+
+
+def replay_pure_jax(params, policy, controlled, task, thetas, options=None):
     """The matrix engine's recorded episodes of ``thetas (N, D)`` with their NED poses (N, T, 6)."""
     episode = lane.make_episode(lane.matrix_step(params, task), lane.lane_constants(params), task, policy, controlled)
     health = list(jnp.asarray(BROKEN))
@@ -122,13 +128,13 @@ def replay_pure_jax(params, policy, controlled, task, thetas):
     def one(theta):
         return mjx_recovery.lane_rollout(episode, task.num_steps, list(theta), health, target)
 
-    return jax.jit(jax.vmap(one))(jnp.asarray(thetas, jnp.float32))
+    return compiled_run(jax.vmap(one), jnp.asarray(thetas, jnp.float32), options)
 
 
-def replay_mjx(world, params, policy, controlled, task, thetas):
+def replay_mjx(world, params, policy, controlled, task, thetas, options=None):
     """The MJX world's recorded episodes of ``thetas (N, D)`` with their NED poses (N, T, 6)."""
     one = lambda th: mjx_recovery.mjx_recovery_rollout(world, task, policy, th, params, controlled)  # noqa: E731
-    return jax.jit(jax.vmap(one))(jnp.asarray(thetas, jnp.float32))
+    return compiled_run(jax.vmap(one), jnp.asarray(thetas, jnp.float32), options)
 
 
 def metrics(episodes, task, rows) -> dict:
@@ -178,8 +184,8 @@ def main(argv=None):
                         help="episode length T of eq. 8 [s] (default the chapter's 60; quick 30: the best policies "
                              "reach the 3 m target in about 10 s)")
     parser.add_argument("--pad-rows", type=non_negative_int, default=None,
-                        help="evaluate every batch of policies as blocks of this many rows (vjax.optim.padded_objective), "
-                             "so each engine's episode is traced once for all optimisers and batch sizes; 0: no "
+                        help="evaluate every batch of policies as blocks of this many rows "
+                             "(vjax.optim.base.padded_objective), so each engine's episode is traced once for all optimisers and batch sizes; 0: no "
                              "padding (default 1 on a CPU, where the padded rows would cost their full time; 0 on an "
                              "accelerator, where tracing is a small part of the time)")
     parser.add_argument("--timing-only", action="store_true",
@@ -270,10 +276,11 @@ def main(argv=None):
     thetas = np.concatenate([np.asarray(runs[k]["best_x"], np.float32) for k in keys])
     progress(f"replaying {len(thetas)} best policies in both worlds")
     start = time.perf_counter()
-    replayed = {"mjx": replay_mjx(world, world_params, policy, controlled, task, thetas),
-                "pure_jax": replay_pure_jax(params, policy, controlled, task, thetas)}
+    replayed = {"mjx": replay_mjx(world, world_params, policy, controlled, task, thetas, options),
+                "pure_jax": replay_pure_jax(params, policy, controlled, task, thetas, options)}
     replayed = jax.tree.map(np.asarray, replayed)
     summary["replay_s"] = time.perf_counter() - start
+    progress(f"replayed in {summary['replay_s']:.1f} s (compiling included)")
     offsets = np.cumsum([0] + [len(runs[k]["best_x"]) for k in keys])
     records = {name: {} for name in args.engines}
     for (name, method), lo, hi in zip(keys, offsets[:-1], offsets[1:]):

@@ -10,7 +10,8 @@ by CMA-ES and OpenAI-ES (evosax; population 4,096 by default: one generation is 
 experiments/fault_recovery.py (the chapter's optimisers); every method is repeated over seeds (50, the
 chapter's count) in one vmapped call, so ``parallel_worlds`` = population x repeats worlds step at once.
 Quick mode (a CPU smoke run) keeps the task (the broken thruster, the 3 m target, the 0.2 m stop rule)
-with episodes of 30 s instead of 60 (the best policies stop within about 10 s) and smaller budgets, and
+with episodes of 30 s instead of 60 (the quick searches' best policies reach the target in 7 to 22 s,
+most in about 10) and smaller budgets, and
 evaluates every batch as blocks of one policy (``--pad-rows``): each engine's episode is then traced
 once for all the searches. The same searches, with the same seeds and settings, run on the pure-JAX engine
 (vjax.policy.recovery_fleet: fused on a GPU, fleet elsewhere). The best policies of both are then
@@ -181,8 +182,8 @@ def main(argv=None):
                              "arm bodies, the same physics with the arm drag at 0 (default in quick mode: XLA's "
                              "optimisation level 0 on a CPU runs the locked arm's 7 bodies 20x slower)")
     parser.add_argument("--horizon", type=positive_float, default=None,
-                        help="episode length T of eq. 8 [s] (default the chapter's 60; quick 30: the best policies "
-                             "reach the 3 m target in about 10 s)")
+                        help="episode length T of eq. 8 [s] (default the chapter's 60; quick 30: the quick searches' "
+                             "best policies reach the 3 m target in 7 to 22 s)")
     parser.add_argument("--pad-rows", type=non_negative_int, default=None,
                         help="evaluate every batch of policies as blocks of this many rows "
                              "(vjax.optim.base.padded_objective), so each engine's episode is traced once for all optimisers and batch sizes; 0: no "

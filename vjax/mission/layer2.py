@@ -6,9 +6,10 @@ al., "Robot Learning for Persistent Autonomy" §3.7 (RFDM-3: distance, relative 
 phase rate, s' = -alpha r s (:func:`vjax.dmp.rollout.advance_phase`): +1 advances along the learned path,
 0 waits, -1 retracts along it.
 
-Inputs (normalised to [0, 1]): relative movement = |v_hat - v_ref| / ``movement_scale`` (the EKF's tip
-velocity in the valve frame minus the skill's own commanded tip velocity: the motion the robot did not
-ask for), sensor delay = (time since the last camera sample) / ``delay_scale``, distance = |p_hat| /
+Inputs (normalised to [0, 1]): relative movement = |low-pass(v_tip_nav - v_hat)| / ``movement_scale``
+(2013: the relative movement between valve and end-effector that the robot did not cause, i.e. the
+valve's velocity as the robot sees it: its own tip velocity from navigation in the ocean frame minus the
+EKF's relative velocity; near 0 on a calm panel; :mod:`.mission`), sensor delay = (time since the last camera sample) / ``delay_scale``, distance = |p_hat| /
 ``distance_scale``.
 """
 

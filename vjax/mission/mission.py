@@ -18,10 +18,17 @@ valve oscillation): every control step (``config.timestep * config.substeps`` s)
 7. one MJX world step (``substeps`` MuJoCo steps) with the disturbance push (the valve oscillation,
    :mod:`.plant`) and the grasp torque.
 
+**Panel oscillation** (2013's disturbance): the MJCF's panel is fixed, so the world is simulated in the panel's
+frame; a panel moving by o(t) = a sin(w t + phi) (1, cos(phi)/2, 0) in the ocean frame appears there as the
+fictitious force -m o''(t) on the vehicle (m: rigid + added mass per axis; the arm's share is left out), and the
+robot's navigation (ocean frame) sees its tip velocity plus o'(t). The relative movement input is the low-passed
+navigation tip velocity minus the EKF's relative velocity: the valve's velocity as the robot estimates it.
+
 **Grasp model** [EST, documented]: the MJCF's end-effector is a sphere on the wrist-roll axis, which
 cannot transmit a torque about that axis by contact. While the tip is in contact with the handle within
 ``capture_radius_m`` of the valve axis (pushing with more than the contact threshold), the gripper is
-taken as closed on the bar: a torsional spring ``grasp_stiffness`` between the wrist roll (since the
+taken as closed on the bar (a lateral damped spring, ``grip_*``, holds the tip on the valve axis through the
+tip Jacobian until the retract) and a torsional spring ``grasp_stiffness`` between the wrist roll (since the
 grasp) and the valve angle applies tau (saturated at ``grasp_torque_max_nm``: the jaw slips above it)
 to the valve through ``qfrc_external`` and -tau to the roll joint; tau is added to the F/T torque about
 the approach axis. A locked valve (``WorldParams.valve_locked``) does not move, tau saturates, gamma
@@ -35,7 +42,7 @@ rises, RFDM-3 retracts, and the tactical level reports the valve blocked after `
 broken with ``broken_thruster``).
 
 Outcome causes (:data:`CAUSES`): none (all valves turned), collision (the vehicle's bow within
-``collision_clearance_m`` of the panel), force limit (|F| > ``force_limit_n``), lost valve (no camera
+``collision_clearance_m`` of the panel), force limit (the low-passed |F| > ``force_limit_n``), lost valve (no camera
 sample for ``lost_s``), timeout, blocked valve (a valve reported blocked and it was), false blocked (a
 free valve reported blocked), diverged (the world became non-finite).
 """
@@ -90,7 +97,7 @@ class MissionConfig:
     grip_stiffness_npm: float = 1000.0  # [N/m] the closed jaws' lateral hold on the bar
     grip_damping_nspm: float = 60.0  # [N s/m]
     grip_force_max_n: float = 30.0  # [N] the jaws slip above it
-    push_damping_nspm: float = 100.0  # [N s/m] surge damping of the push (free-space approach speed ~F/d)
+    push_damping_nspm: float = 200.0  # [N s/m] surge damping of the push (free-space approach speed ~F/d)
     grasp_stiffness: float = 20.0
     grasp_torque_max_nm: float = 3.0
     # tactical
@@ -446,7 +453,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         # -- failures
         bow = eta[0] + BOW_M * jnp.cos(eta[5])
         cause = jnp.where(bow > ix.panel_north - config.collision_clearance_m, COLLISION, NONE)
-        cause = jnp.where(jnp.linalg.norm(force) > config.force_limit_n, FORCE_LIMIT, cause)
+        # a sustained force (the low-passed reading, ~0.2 s), not a one-step impact spike of the rigid contact
+        cause = jnp.where(jnp.linalg.norm(wrench_f[:3]) > config.force_limit_n, FORCE_LIMIT, cause)
         cause = jnp.where(age > config.lost_s, LOST_VALVE, cause)
         cause = jnp.where(s_new.done, DIVERGED, cause)
         failed = cause != NONE

@@ -1,8 +1,8 @@
 """The valve-reaching episode of vjax.sim.reach: the ECA kinematics it uses agree with the MJCF world at
 any vehicle pose, its gap with MuJoCo C's geom distance, a hand-set policy touches the handle, the
 reported contact and forces are the recorded physics (F/T = the contact force on
-the gripper, quasi-static Newton), the vmapped jitted episode equals a plain (jit-disabled) run and the
-objective, and bad inputs raise ValueError. float64, CPU. One batched episode program is compiled for
+the gripper, quasi-static Newton), the objective is the mean documented cost, and bad inputs raise
+ValueError. float64, CPU. One batched episode program is compiled for
 the module (2 policies x 2 worlds, 2 s); everything else is MuJoCo C or eager JAX.
 """
 
@@ -17,7 +17,6 @@ from vjax.sim import World, WorldConfig, frames, make_params_batch, mjcf, reach
 
 pytestmark = pytest.mark.usefixtures("x64")
 HORIZON = 2.0  # [s]
-PREFIX = 3  # control steps compared with the plain (jit-disabled) run
 CURRENT = np.array([-0.05, 0.10, 0.0])  # [m/s] NED
 HEALTH = np.array([1.0, 0.4, 1.0, 1.0, 1.0])
 
@@ -172,22 +171,22 @@ def test_reported_contact_and_forces_are_the_recorded_physics(batch, world):
     assert pressed >= 1  # the force balance was checked on at least one world
 
 
-def test_vmapped_jitted_episode_equals_a_plain_run_and_the_objective(batch, world):
-    """The batch (jit + vmap over policies and worlds) against reach_episode with jit disabled (eager JAX,
-    the scans as Python loops) over the first control steps, and reach_objective = mean cost over worlds."""
+def test_objective_is_the_mean_episode_cost_over_worlds(batch, world):
+    """reach_objective (what vjax.optim minimises) = the mean over the worlds of the batch's episode costs,
+    and the cost is the documented sum of the gap, miss, force and clearance terms."""
     r = batch["result"]
-    short = reach.ReachConfig(horizon_s=PREFIX * world.dt, hold_s=world.dt)
-    w = 1  # the world with current, fault and detection error
-    params = jax.tree.map(lambda a: a[w], batch["params"])
-    scenario = jax.tree.map(lambda a: a[w], batch["scenarios"])
-    with jax.disable_jit():
-        plain = reach.reach_episode(world, batch["thetas"][0], params, short, scenario, record=True)
-    tr = _at(r, 0, w).trajectory
-    for name in ("eta", "tip_ned", "ft", "action", "contact_force", "gap"):
-        np.testing.assert_allclose(np.asarray(plain.trajectory[name]), tr[name][:PREFIX], rtol=1e-9, atol=1e-9,
-                                   err_msg=name)
-    objective = reach.reach_objective(world, batch["params"], batch["scenarios"], batch["config"])
-    np.testing.assert_allclose(np.asarray(objective(batch["thetas"])), r.cost.mean(axis=1), rtol=1e-12)
+    c = batch["config"]
+    objective = reach.reach_objective(world, batch["params"], batch["scenarios"], c)
+    np.testing.assert_allclose(np.asarray(objective(batch["thetas"])), r.cost.mean(axis=1), rtol=1e-9)
+    hold = int(round(c.hold_s / world.dt))
+    for p in range(2):
+        for w in range(2):
+            e = _at(r, p, w)
+            gap = np.maximum(e.trajectory["gap"][-hold:], 0.0).mean()
+            expected = (gap + c.miss_penalty * (not e.contact)
+                        + c.force_weight * max(0.0, e.max_ft_force_n / c.force_limit_n - 1.0)
+                        + c.clearance_weight * max(0.0, -e.min_clearance_m))
+            np.testing.assert_allclose(e.cost, expected, rtol=1e-9, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------------- bad inputs

@@ -162,3 +162,27 @@ def test_fault_recovery_falls_back_when_the_fused_kernel_does_not_compile(monkey
             cola2_params(), "constant", "DE", DifferentialEvolution(population_size=4), 2, 2, 0,
             RecoveryTask(horizon_s=2.0), engine="fused")
     assert engine == "fleet" and wall > 0 and compile_s > 0
+
+
+def test_valve_mission_statistics_against_scipy_and_by_hand():
+    """experiments.valve_mission's Wilson interval against scipy's binomtest, and its cause counts, bins and
+    episode picks on hand-made outcomes (no mission is compiled: CI time; the missions themselves are
+    covered by tests/test_mission.py)."""
+    import numpy as np
+    from scipy.stats import binomtest
+
+    from experiments import valve_mission as vm
+
+    for k, n in ((0, 7), (3, 16), (800, 1000), (16, 16)):
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        assert vm.wilson_interval(k, n) == pytest.approx((ci.low, ci.high), abs=1e-9)
+    causes = [0, 4, 4, 5, 1, 0]
+    names = vm.M.CAUSES
+    assert vm.cause_counts(causes) == {names[0]: 2, names[1]: 1, names[4]: 2, names[5]: 1}
+    values = [0.0, 0.01, 0.02, 0.03, 0.04, 0.05]
+    success = [True, False, True, True, False, False]
+    bins = vm.binned_rates(np.array(values), np.array(success), np.array([0.0, 0.025, 0.05]))
+    assert [b["n"] for b in bins] == [3, 3]  # the last edge is inclusive
+    assert [b["success_rate"] for b in bins] == [pytest.approx(2 / 3), pytest.approx(1 / 3)]
+    picks = vm.pick_episodes({"success": [False, False, True, False], "cause": [4, 5, 0, 5]}, count=4)
+    assert picks == [2, 1, 0, 3]  # first success, first blocked valve, first other failure, the rest

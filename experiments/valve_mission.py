@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import (Parts, Progress, base_parser, cli, compiler_options, format_table, parse_args,
+from experiments.common import (Parts, Progress, base_parser, cli, format_table, parse_args,
                                 positive_float, positive_int)
 from vjax import validation
 from vjax.fuzzy import rfdm
@@ -46,10 +46,12 @@ from vjax.mission import layer1, plant
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 
-QUICK_TIME = "16 trials; on a 2-core CPU mostly compiling the 5 mission programs (see the report's measured time)"
+QUICK_TIME = ("4 trials, 40 s horizon, only the conditions of the main program (main, broken_thruster, beyond: one "
+              "compilation, about 100 CPU s); --only adds the other ablations (one compilation each)")
 PAPER_SUCCESS = 0.80  # Carrera et al. 2014 / Kormushev et al. §3: 80 % of the valve turns in the real tank (4 valves)
 GOAL = 0.90  # issue 12: at least 90 % under the paper's conditions
 BROKEN_THRUSTER = 1  # the right (starboard) surge thruster, as experiments/fault_recovery.py
+SHARED = ("main", "broken_thruster", "beyond")  # the conditions run by the main program (quick mode's default)
 RECORD_MAX = 64  # runs of at most this many trials record the main run's traces (~0.5 MB per trial)
 EPISODES = 4  # trials re-run with record=True for the episode figure
 BEYOND = 2.0  # the "beyond" condition's current / oscillation ranges, times the nominal maxima
@@ -343,13 +345,16 @@ def main(argv=None):
     parser.add_argument("--only", nargs="+", default=None, choices=tuple(CONDITIONS) + ("episode",),
                         help="run only these conditions (the others are reported from stored parts if any)")
     parser.add_argument("--budget-s", type=positive_float, default=None,
-                        help="do not start a new condition after this many seconds (rerun to finish the rest)")
+                        help="start no new condition when the seconds spent plus the dearest condition computed so far "
+                             "(compile + run) exceed this (rerun the same command to finish the rest)")
     args = parse_args(parser, argv)
     progress = Progress("valve_mission")
     parts = Parts(args, __file__, progress, ignore=("budget_s",))
-    options = compiler_options(args.quick)
-    trials = args.trials or (16 if args.quick else 1000)
-    config = mission_config(tuple(args.valves), args.horizon_s)
+    options = None  # XLA's defaults: level 0 (compiler_options) saves ~15 % of the compile, doubles the run
+    trials = args.trials or (4 if args.quick else 1000)
+    horizon = args.horizon_s or (40.0 * len(args.valves) if args.quick else None)
+    config = mission_config(tuple(args.valves), horizon)
+    selected = args.only or (SHARED if args.quick else tuple(CONDITIONS) + ("episode",))
     record_main = trials <= RECORD_MAX
     model, rfdm2, rfdm3 = skill_and_rfdms()
     keys, base = trial_inputs(args.seed, trials, config)
@@ -377,18 +382,27 @@ def main(argv=None):
         out = run()
         run_s = time.perf_counter() - t0
         result = outcome_record(out, compile_s, run_s)
+        costs.append(compile_s + run_s)
         success = np.asarray(out.success)
         progress(f"{name}: {success.mean():.1%} success in {run_s:.1f} s; causes {cause_counts(out.cause)}")
         if record:
             result["episodes"] = episode_records(out.trace, indices if indices is not None else pick_episodes(result))
         return result
 
+    costs = []  # [s] compile + run of each condition computed in this call
+
+    def over_budget(name):
+        """--budget-s: no new condition when the time spent plus the dearest condition so far exceeds it."""
+        if args.budget_s is None:
+            return False
+        return time.perf_counter() - start + (max(costs) if costs else 0.0) > args.budget_s
+
     order = ["main", "broken_thruster", *[a for a in ABLATIONS if a != "broken_thruster"], "beyond"]
     skipped = []
     for name in order:
-        if args.only and name not in args.only and not parts.path(name).exists():
+        if name not in selected and not parts.path(name).exists():
             continue
-        if args.budget_s is not None and time.perf_counter() - start > args.budget_s and not parts.path(name).exists():
+        if over_budget(name) and not parts.path(name).exists():
             skipped.append(name)
             continue
         overrides, broken, _ = CONDITIONS[name]
@@ -403,9 +417,8 @@ def main(argv=None):
     if "main" in records:
         if "episodes" in records["main"]:
             traces = records["main"]["episodes"]
-        elif (not args.only or "episode" in args.only or parts.path("episode").exists()) and not (
-                args.budget_s is not None and time.perf_counter() - start > args.budget_s
-                and not parts.path("episode").exists()):
+        elif ("episode" in selected or parts.path("episode").exists()) and not (
+                over_budget("episode") and not parts.path("episode").exists()):
             picks = pick_episodes(records["main"])
             ep = parts.get("episode", lambda: compute("episode", {}, record=True, indices=picks), trials=trials,
                            valves=config.valves, horizon_s=config.horizon_s, picks=picks, xla=options,
@@ -446,9 +459,11 @@ def main(argv=None):
         summary["beyond"] = {k: per["beyond"][k] for k in ("success_rate", "interval", "failure_causes", "free_valves")}
     compile_total = sum(r["compile_s"] for r in records.values())
     summary["compile_s_total"] = compile_total
+    skipped += [n for n in (*order, "episode") if n not in records and n not in skipped
+                and not (n == "episode" and traces)]
     if skipped:
-        notes.append("Not run in this call (budget or --only): " + ", ".join(skipped)
-                     + "; run the same command again to compute them.")
+        notes.append("Not run in this call (--budget-s, --only, or quick mode's one-program default): "
+                     + ", ".join(skipped) + "; run the same command again (with --only NAME ...) to compute them.")
     notes.append("A thruster is broken through the trial conditions' health (MissionConfig.broken_thruster is a "
                  "static field): broken_thruster runs the main program; each other ablation is its own program "
                  "(use_rfdm / use_ekf / use_force_control / recovery are static), compiled once.")

@@ -124,13 +124,15 @@ def test_hybrid_force_law_holds_the_commanded_force_on_the_panel(runs):
     assert np.linalg.norm(tr["wrench_f"][0][:, :3], axis=-1).max() < config.force_limit_n
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 open: under the nominal disturbance (0.025 m panel oscillation, 10 % "
-                   "drop-outs, 5 cm/s current) the mission times out at 90 s (measured; cause not yet diagnosed)")
 def test_a_mission_under_the_nominal_disturbance_turns_the_valve(runs):
     config, out = runs
     assert bool(out.success[2]), M.CAUSES[int(out.cause[2])]
     tr = out.trace
     assert tr["movement"][2][tr["active"][2]].mean() > tr["movement"][0][tr["active"][0]].mean()
+    # the valve is turned by the desired angle from where it was, not by a full angle per attempt: an aborted
+    # partial turn is completed by the retry (before the fix, 4 attempts over-turned it to 4.75 rad and timed out)
+    angle = tr["valve_angle"][2][tr["active"][2] | (tr["mode"][2] == op.RETRACT)]
+    assert 0.95 * config.turn_angle_rad <= angle.max() < 1.25 * config.turn_angle_rad, angle.max()
 
 
 def test_calm_panel_reads_small_relative_movement(runs):

@@ -298,7 +298,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     i0 = jnp.zeros((), jnp.int32)
     carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, raw_p=mean0[:3], raw_v=jnp.zeros(3),
                  age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, grip=jnp.zeros((), bool), mode=i0, timer=z0, vidx=i0, retries=i0, evidence=i0, turned=i0, blocked=i0,
-                 wrong=i0, status=i0, valve0=z0, roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
+                 wrong=i0, status=i0, valve0=z0, vstart=z0, vstarted=jnp.zeros((), bool), roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
                  deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key)
 
     def body(cr, step_index):
@@ -363,8 +363,10 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
             jnp.linalg.norm(cr["dmp"].position[4:7] - model.attractors[-1, 4:7]) < config.end_tolerance_m)
         lateral = jnp.linalg.norm(p_true[1:])
         grasped = (mode == op.TURN) & cr["grip"]
-        progress = valve_angles[valve] - cr["valve0"]
-        turned = progress >= 0.95 * config.turn_angle_rad
+        progress = valve_angles[valve] - cr["valve0"]  # this attempt's turn (blocked-valve evidence)
+        # the goal is the valve turned by turn_angle_rad from its angle at the first grasp (vstart): a retry
+        # after a partial turn completes the remaining angle (it does not turn the valve by another full angle)
+        turned = valve_angles[valve] - cr["vstart"] >= 0.95 * config.turn_angle_rad
         # layer 2's retract request in contact: r below the threshold for abort_hold_s (debounced)
         low = jnp.where(r < config.abort_threshold, cr["low"] + dt, 0.0)
         abort_rfdm = (low >= config.abort_hold_s) if config.use_rfdm else jnp.zeros((), bool)
@@ -431,6 +433,9 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         # grasp torque (module docstring)
         start_turn = (new_mode == op.TURN) & (mode != op.TURN)
         valve0 = jnp.where(start_turn, valve_angles[valve], cr["valve0"])
+        first_turn = start_turn & ~cr["vstarted"]
+        vstart = jnp.where(first_turn, valve_angles[valve], cr["vstart"])
+        vstarted = (cr["vstarted"] | start_turn) & ~finished  # a new valve: a new goal
         roll0 = jnp.where(start_turn, q[3], cr["roll0"])
         twist = (q[3] - roll0) - (valve_angles[valve] - valve0)
         tau = jnp.where(grasped, jnp.clip(config.grasp_stiffness * twist, -config.grasp_torque_max_nm,
@@ -462,7 +467,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move, valve_vel=valve_vel, wrench_f=wrench_f, low=low, grip=grip,
                    mode=jnp.where(all_done, op.DONE, new_mode).astype(jnp.int32), timer=timer, vidx=vidx,
                    retries=retries, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
-                   valve0=valve0, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),
+                   valve0=valve0, vstart=vstart, vstarted=vstarted, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),
                    deviation=deviation, done=done_now, time=cr["time"] + dt, prev_tip=tip, prev_vel=vel, grasp=tau, key=key)
         del retries_valve_reset
         out = jax.tree.map(lambda a, b: jnp.where(cr["done"], a, b), cr, new)

@@ -46,7 +46,7 @@ from vjax.mission import layer1, plant
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 
-QUICK_TIME = ("4 trials, 40 s horizon, only the conditions of the main program (main, broken_thruster, beyond: one "
+QUICK_TIME = ("4 trials, only the conditions of the main program (main, broken_thruster, beyond: one "
               "compilation, about 100 CPU s); --only adds the other ablations (one compilation each)")
 PAPER_SUCCESS = 0.80  # Carrera et al. 2014 / Kormushev et al. §3: 80 % of the valve turns in the real tank (4 valves)
 GOAL = 0.90  # issue 12: at least 90 % under the paper's conditions
@@ -263,7 +263,7 @@ def plot_curves(out, curves: dict) -> None:
         ax.set_ylabel("mission success rate")
         ax.set_ylim(0, 1.05)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower left")
+        ax.legend(fontsize=7, loc="best")
     fig.suptitle(f"Valve-turning success vs disturbance (randomised trials binned; runs: {', '.join(curves['runs'])})",
                  fontsize=10)
     fig.tight_layout()
@@ -352,8 +352,7 @@ def main(argv=None):
     parts = Parts(args, __file__, progress, ignore=("budget_s",))
     options = None  # XLA's defaults: level 0 (compiler_options) saves ~15 % of the compile, doubles the run
     trials = args.trials or (4 if args.quick else 1000)
-    horizon = args.horizon_s or (40.0 * len(args.valves) if args.quick else None)
-    config = mission_config(tuple(args.valves), horizon)
+    config = mission_config(tuple(args.valves), args.horizon_s)
     selected = args.only or (SHARED if args.quick else tuple(CONDITIONS) + ("episode",))
     record_main = trials <= RECORD_MAX
     model, rfdm2, rfdm3 = skill_and_rfdms()

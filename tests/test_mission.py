@@ -12,7 +12,7 @@ import pytest
 from vjax.dmp.rollout import initial_state
 from vjax.fuzzy import rfdm
 from vjax.fuzzy.tsk import from_vector, to_vector
-from vjax.mission import layer1, layer2
+from vjax.mission import layer1, layer2, plant
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 
@@ -133,6 +133,30 @@ def test_a_mission_under_the_nominal_disturbance_turns_the_valve(runs):
     # partial turn is completed by the retry (before the fix, 4 attempts over-turned it to 4.75 rad and timed out)
     angle = tr["valve_angle"][2][tr["active"][2] | (tr["mode"][2] == op.RETRACT)]
     assert 0.95 * config.turn_angle_rad <= angle.max() < 1.25 * config.turn_angle_rad, angle.max()
+    # and layer 2 lets the free valve be turned at the first grasp (at abort_threshold -0.6 it aborted it)
+    assert int(out.retries[2]) == 0
+
+
+def test_abort_threshold_separates_a_blocked_valve_from_a_free_turn():
+    """The untuned RFDM-3 at the grasp: the saturated torque of a blocked valve is below the abort threshold, the
+    steady wrench of turning a valve of mid-range friction (push F_des, torque friction + damping * roll rate)
+    above it, for the movements read near the valve (0-0.3)."""
+    config = M.MissionConfig()
+    p2, p3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
+    world = plant.make_world(config.timestep, config.substeps)
+    damping = float(world.default_params().valve_damping_nms[config.valves[0]])  # [N m s/rad]
+    friction = 0.5 * sum(config.friction_range_nm)
+    free_torque = friction + damping * config.roll_rate
+    dist = 0.035 / config.distance_scale  # the tip on the handle
+
+    def r(gamma, move):
+        inputs3 = layer2.rfdm3_inputs(dist, move, gamma)
+        return float(layer2.decide(p2, p3, jnp.zeros(2), inputs3, True, True))
+
+    blocked = (config.desired_force_n + config.beta * config.grasp_torque_max_nm) / config.force_max_n
+    free = (config.desired_force_n + config.beta * free_torque) / config.force_max_n
+    for move in (0.0, 0.1, 0.2, 0.3):
+        assert r(blocked, move) < config.abort_threshold < r(free, move), (move, r(blocked, move), r(free, move))
 
 
 def test_calm_panel_reads_small_relative_movement(runs):

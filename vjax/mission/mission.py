@@ -103,7 +103,13 @@ class MissionConfig:
     # tactical
     max_retries: int = 1
     blocked_fraction: float = 0.2
-    abort_threshold: float = -0.6
+    # [-] r below it (for abort_hold_s) in contact aborts the attempt. The untuned RFDM-3 answers about -0.96 for a
+    # blocked valve (the grasp torque saturates: gamma 1) and -0.5 to -0.8 while turning a free valve (gamma =
+    # (F_des + beta (friction + damping roll_rate)) / F_max = 0.6-0.8 for friction 0.6-1.0 N m); at -0.6 the free
+    # turn straddled the threshold (16 random trials, blocked_probability 0.3: 2 free valves reported blocked,
+    # success 8/16; at -0.8: none, 10/16, the 5 blocked valves still reported; -0.85 let a blocked valve be forced
+    # to 54 N low-passed)
+    abort_threshold: float = -0.8
     abort_hold_s: float = 0.5  # [s] how long r must stay below abort_threshold in contact to abort
     # layer 2 inputs
     force_max_n: float = 30.0

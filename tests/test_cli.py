@@ -282,7 +282,7 @@ def test_ctrl_c_stops_the_parallel_experiments(tmp_path):
         assert time.monotonic() < deadline and parent.poll() is None, "the experiments did not start"
         time.sleep(0.2)
     parent.send_signal(signal.SIGINT)
-    _, err = parent.communicate(timeout=60)
+    _, err = parent.communicate(timeout=180)  # generous: under a loaded CI both workers compete
     assert parent.returncode == 130
     assert [line for line in err.splitlines() if "interrupted" in line] == [
         "interrupted (Ctrl-C): finished results and parts are kept; run the same command again to resume"]

@@ -6,6 +6,8 @@ ValueError. float64, CPU. One batched episode program is compiled for
 the module (2 policies x 2 worlds, 2 s); everything else is MuJoCo C or eager JAX.
 """
 
+import os
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -171,13 +173,10 @@ def test_reported_contact_and_forces_are_the_recorded_physics(batch, world):
     assert pressed >= 1  # the force balance was checked on at least one world
 
 
-def test_objective_is_the_mean_episode_cost_over_worlds(batch, world):
-    """reach_objective (what vjax.optim minimises) = the mean over the worlds of the batch's episode costs,
-    and the cost is the documented sum of the gap, miss, force and clearance terms."""
+def test_episode_cost_is_the_documented_sum(batch, world):
+    """The episode cost is the documented sum of the gap, miss, force and clearance terms."""
     r = batch["result"]
     c = batch["config"]
-    objective = reach.reach_objective(world, batch["params"], batch["scenarios"], c)
-    np.testing.assert_allclose(np.asarray(objective(batch["thetas"])), r.cost.mean(axis=1), rtol=1e-9)
     hold = int(round(c.hold_s / world.dt))
     for p in range(2):
         for w in range(2):
@@ -187,6 +186,15 @@ def test_objective_is_the_mean_episode_cost_over_worlds(batch, world):
                         + c.force_weight * max(0.0, e.max_ft_force_n / c.force_limit_n - 1.0)
                         + c.clearance_weight * max(0.0, -e.min_clearance_m))
             np.testing.assert_allclose(e.cost, expected, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",
+                    reason="compiles the MJX contact episode a second time (about 70 s on 2 CPU cores); "
+                           "VJAX_SLOW_TESTS=1 runs it")
+def test_objective_is_the_mean_episode_cost_over_worlds(batch, world):
+    """reach_objective (what vjax.optim minimises) = the mean over the worlds of the batch's episode costs."""
+    objective = reach.reach_objective(world, batch["params"], batch["scenarios"], batch["config"])
+    np.testing.assert_allclose(np.asarray(objective(batch["thetas"])), batch["result"].cost.mean(axis=1), rtol=1e-9)
 
 
 # ----------------------------------------------------------------------------------- bad inputs

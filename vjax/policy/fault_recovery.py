@@ -62,15 +62,6 @@ def _rows(name: str, x) -> int | None:
     return shape[0] if len(shape) == 2 else None
 
 
-def _result(outputs, trace=None) -> EpisodeResult:
-    cost, final_distance, reached, end_time, finite = outputs
-    result = EpisodeResult(cost=cost, final_distance=final_distance, reached=reached, end_time=end_time,
-                           finite=finite)
-    if trace is not None:
-        result = result.replace(positions=trace[0], velocities=trace[1], commands=trace[2])
-    return result
-
-
 def _one_lane(params, health, task, target_xy, theta, policy=None, controlled=(), terminate=True, record=False):
     """One episode on scalar lanes with the matrix-form physics (the reference engine)."""
     dtype = jnp.result_type(params.mass_kg.dtype, *([] if theta is None else [jnp.asarray(theta).dtype]))
@@ -79,7 +70,7 @@ def _one_lane(params, health, task, target_xy, theta, policy=None, controlled=()
     theta = [] if theta is None else list(jnp.asarray(theta, dtype))
     target = jnp.asarray(task.target_xy if target_xy is None else target_xy, dtype)
     outputs, trace = episode(theta, list(jnp.asarray(health, dtype)), list(target), record)
-    return _result(outputs, trace)
+    return EpisodeResult.from_outputs(outputs, trace)
 
 
 def policy_episode(params: VehicleParams, health, policy: FourierPolicy, theta, controlled, task: RecoveryTask,

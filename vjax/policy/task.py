@@ -104,6 +104,16 @@ class EpisodeResult:
     velocities: jax.Array | None = None
     commands: jax.Array | None = None
 
+    @classmethod
+    def from_outputs(cls, outputs, trace=None) -> "EpisodeResult":
+        """From an episode's ``(cost, final_distance, reached, end_time, finite)`` and optionally its
+        ``(positions, velocities, commands)`` trace (what :func:`vjax.policy.episode.make_episode` gives)."""
+        cost, final_distance, reached, end_time, finite = outputs
+        result = cls(cost=cost, final_distance=final_distance, reached=reached, end_time=end_time, finite=finite)
+        if trace is not None:
+            result = result.replace(positions=trace[0], velocities=trace[1], commands=trace[2])
+        return result
+
 
 # ---------------------------------------------------------------- input checks (plain Python, before jit)
 

@@ -177,15 +177,6 @@ def _health_lanes(world_params, dtype):
     return list(jnp.asarray(world_params.health, dtype))
 
 
-def _result(outputs, trace=None) -> EpisodeResult:
-    cost, final_distance, reached, end_time, finite = outputs
-    result = EpisodeResult(cost=cost, final_distance=final_distance, reached=reached, end_time=end_time,
-                           finite=finite)
-    if trace is not None:
-        result = result.replace(positions=trace[0], velocities=trace[1], commands=trace[2])
-    return result
-
-
 def _check_theta(theta, policy: FourierPolicy, batch: bool = False) -> None:
     name = "thetas" if batch else "theta"
     validation.check_shape(name, theta, (None, policy.num_parameters) if batch else (policy.num_parameters,),
@@ -224,7 +215,7 @@ def mjx_recovery_episode(world: World, task: RecoveryTask, policy: FourierPolicy
     episode = _episode(world, task, policy, controlled, world_params)
     theta_l, target_l = _lanes(world, theta, target_xy, task)
     outputs, trace = episode(theta_l, _health_lanes(world_params, theta_l[0].dtype), target_l, record)
-    return _result(outputs, trace)
+    return EpisodeResult.from_outputs(outputs, trace)
 
 
 def lane_rollout(episode, num_steps: int, theta: list, health: list, target: list):
@@ -241,7 +232,7 @@ def lane_rollout(episode, num_steps: int, theta: list, health: list, target: lis
 
     carry, (trace, eta) = jax.lax.scan(body, parts.initial_carry(target), jnp.arange(num_steps))
     trace = tuple(jnp.stack(jnp.broadcast_arrays(*values), axis=-1) for values in trace)
-    return _result(parts.finish(carry, target), trace), eta
+    return EpisodeResult.from_outputs(parts.finish(carry, target), trace), eta
 
 
 def mjx_recovery_rollout(world: World, task: RecoveryTask, policy: FourierPolicy, theta, world_params: WorldParams,

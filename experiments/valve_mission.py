@@ -42,7 +42,7 @@ from experiments.common import (Parts, Progress, base_parser, cli, format_table,
 from vjax import validation
 from vjax.fuzzy import rfdm
 from vjax.io import save_figure, write_csv, write_json
-from vjax.mission import layer1, plant
+from vjax.mission import layer1
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 
@@ -128,16 +128,13 @@ def compile_missions(keys, config: M.MissionConfig, model, rfdm2, rfdm3, conditi
     Uses the program :func:`vjax.mission.mission.missions` runs (its static / numeric config split), so
     configs that differ only in numbers share one compilation, in this process and in JAX's persistent
     cache."""
-    validation.check_key("keys", keys, batch_ndim=1)
-    M._check(config, model, rfdm2, rfdm3)
-    plant.make_world(config.timestep, config.substeps)
-    static, numbers = M.split_config(config)
     start = time.perf_counter()
-    compiled = M._missions_jit.lower(keys, static, numbers, model, rfdm2, rfdm3, conditions).compile(options)
+    lowered, call = M.lower_missions(keys, config, model, rfdm2, rfdm3, conditions)
+    compiled = lowered.compile(options)
     compile_s = time.perf_counter() - start
 
     def run():
-        return jax.block_until_ready(compiled(keys, numbers, model, rfdm2, rfdm3, conditions))
+        return jax.block_until_ready(call(compiled))
 
     return run, compile_s
 

@@ -530,11 +530,25 @@ def missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfd
 
     The program is compiled once per :func:`split_config` static part (and batch shape): configs that differ
     only in numeric fields (forces, thresholds, noise levels, randomisation ranges) reuse it."""
+    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3)
+    return _missions_jit(keys, static, numbers, model, rfdm2, rfdm3, conditions)
+
+
+def lower_missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
+                   conditions: Conditions | None = None):
+    """The program :func:`missions` runs, lowered for these inputs (inputs checked as there):
+    ``(lowered, call)``, where ``lowered.compile(options)`` gives the compiled program and
+    ``call(compiled)`` runs it on these inputs (ahead-of-time compilation, e.g. to time it apart)."""
+    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3)
+    lowered = _missions_jit.lower(keys, static, numbers, model, rfdm2, rfdm3, conditions)
+    return lowered, lambda compiled: compiled(keys, numbers, model, rfdm2, rfdm3, conditions)
+
+
+def _prepare(keys, config, model, rfdm2, rfdm3):
     validation.check_key("keys", keys, batch_ndim=1)
     _check(config, model, rfdm2, rfdm3)
     plant.make_world(config.timestep, config.substeps)  # built (and cached) outside the trace
-    static, numbers = split_config(config)
-    return _missions_jit(keys, static, numbers, model, rfdm2, rfdm3, conditions)
+    return split_config(config)
 
 
 def _missions(keys, static, numbers, model, rfdm2, rfdm3, conditions):

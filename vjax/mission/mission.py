@@ -285,7 +285,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     constants = world.step_constants(s_params)  # the parameters are fixed over a mission: built once
 
     def step_world(state, action):
-        return world._step(state, action, constants)
+        return world.step(state, action, constants)
 
     final_phase = jnp.exp(-model.alpha * model.duration)
     home_phase = jnp.exp(-model.alpha * model.duration * (1.0 - config.home_fraction))

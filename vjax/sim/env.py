@@ -332,12 +332,15 @@ class World:
         return state.replace(data=d, observation=self._observe(d, thrust), reward=self._reward(d), done=done,
                              info=info)
 
-    def step(self, state: State, action) -> State:
-        """Advance one control step (``substeps`` MuJoCo steps) with ``action (action_size,)`` held."""
+    def step(self, state: State, action, constants: hydro.StepConstants | None = None) -> State:
+        """Advance one control step (``substeps`` MuJoCo steps) with ``action (action_size,)`` held.
+
+        ``constants``: :meth:`step_constants` of ``state.params``, to pass in when a caller steps many
+        times with the same parameters (else computed here)."""
         self._check_state(state)
         self._check_action(action)
-        if validation.is_traced((state, action)):
-            return self._step(state, action)
+        if constants is not None or validation.is_traced((state, action)):
+            return self._step(state, action, constants)
         return self._step_jit(state, action)
 
     def _rollout(self, state: State, actions):

@@ -56,8 +56,7 @@ def tip_ned(ix: Indices, d: mjx.Data):
 def tip_jacobian(model, ix: Indices, d: mjx.Data):
     """``(nv, 3)`` the translational Jacobian of the tip (MuJoCo world frame): a force F [N] at the tip is the
     generalised force ``J @ F``."""
-    from mujoco.mjx._src import support
-    return support.jac(model, d, d.site_xpos[ix.tip], jnp.asarray(ix.gripper))[0]
+    return mjx.jac(model, d, d.site_xpos[ix.tip], jnp.asarray(ix.gripper))[0]
 
 
 def gripper_axis_ned(ix: Indices, d: mjx.Data):

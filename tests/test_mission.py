@@ -165,3 +165,27 @@ def test_calm_panel_reads_small_relative_movement(runs):
     tr = out.trace
     approach = tr["active"][0] & (tr["mode"][0] == op.APPROACH)
     assert np.median(tr["movement"][0][approach]) < 0.2
+
+
+def test_bad_inputs_raise_before_anything_is_compiled(skill):
+    """Every entry point checks its inputs before jit: the key(s), the skill's dimension, the RFDMs, the
+    config's values and the conditions' shapes and ranges (health in [0, 1], no NaN)."""
+    model, _ = skill
+    config = M.MissionConfig()
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    cond = jax.vmap(lambda k: M.sample_conditions(k, config))(keys)
+    r2, r3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
+    with pytest.raises(ValueError, match="conditions.health"):
+        M.missions(keys, config, model, r2, r3, cond._replace(health=cond.health.at[0, 1].set(1.5)))
+    with pytest.raises(ValueError, match="conditions.friction_nm"):
+        M.missions(keys, config, model, r2, r3, cond._replace(friction_nm=cond.friction_nm.at[1, 0].set(np.nan)))
+    with pytest.raises(ValueError, match="conditions.current_ned"):
+        M.missions(keys, config, model, r2, r3, cond._replace(current_ned=cond.current_ned[:, :2]))
+    with pytest.raises(ValueError, match=r"conditions.start_eta: expected shape \(2, 6\)"):  # one trial for 2 keys
+        M.lower_missions(keys, config, model, r2, r3, jax.tree.map(lambda x: x[0], cond))
+    with pytest.raises(ValueError, match="rfdm2"):
+        M.mission(keys[0], config, model, r3, r3)
+    with pytest.raises(ValueError, match="valves"):
+        M.MissionConfig(valves=(7,))
+    with pytest.raises(ValueError, match="dropout_max"):
+        M.MissionConfig(dropout_max=1.5)

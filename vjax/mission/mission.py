@@ -508,6 +508,22 @@ def _check(config, model, rfdm2, rfdm3):
     validate_tsk(rfdm3, RFDM3_RULES, "rfdm3")
 
 
+def check_conditions(conditions: Conditions | None, batch: tuple[int, ...] = ()) -> None:
+    """Raise ``ValueError`` for ``conditions`` of the wrong shapes (``batch`` leading axes) or, where they
+    are concrete, out of range: probabilities and health in [0, 1], friction and the oscillation >= 0."""
+    if conditions is None:
+        return
+    validation.check_instance("conditions", conditions, Conditions)
+    shapes = dict(start_eta=(6,), oscillation_m=(), oscillation_hz=(), oscillation_phase=(), current_ned=(3,),
+                  dropout=(), friction_nm=(4,), locked=(4,), health=(5,))
+    for name, shape in shapes.items():
+        validation.check_array(f"conditions.{name}", getattr(conditions, name), batch + shape)
+    for name in ("dropout", "locked", "health"):
+        validation.check_range(f"conditions.{name}", getattr(conditions, name), 0.0, 1.0)
+    for name in ("oscillation_m", "oscillation_hz", "friction_nm"):
+        validation.check_range(f"conditions.{name}", getattr(conditions, name), 0.0, None)
+
+
 def mission(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
             conditions: Conditions | None = None, world=None) -> Outcome:
     """One complete mission (pure; ``jit`` with ``config`` static, ``vmap`` over ``key``/``conditions``).
@@ -517,6 +533,7 @@ def mission(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3
     public API to swap the step function). Raises ``ValueError`` for a bad key, config, model or RFDM."""
     validation.check_key("key", key)
     _check(config, model, rfdm2, rfdm3)
+    check_conditions(conditions)
     if world is None:
         world = plant.make_world(config.timestep, config.substeps)
     k_cond, k_run = jax.random.split(key)
@@ -530,7 +547,7 @@ def missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfd
 
     The program is compiled once per :func:`split_config` static part (and batch shape): configs that differ
     only in numeric fields (forces, thresholds, noise levels, randomisation ranges) reuse it."""
-    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3)
+    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions)
     return _missions_jit(keys, static, numbers, model, rfdm2, rfdm3, conditions)
 
 
@@ -539,14 +556,15 @@ def lower_missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParam
     """The program :func:`missions` runs, lowered for these inputs (inputs checked as there):
     ``(lowered, call)``, where ``lowered.compile(options)`` gives the compiled program and
     ``call(compiled)`` runs it on these inputs (ahead-of-time compilation, e.g. to time it apart)."""
-    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3)
+    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions)
     lowered = _missions_jit.lower(keys, static, numbers, model, rfdm2, rfdm3, conditions)
     return lowered, lambda compiled: compiled(keys, numbers, model, rfdm2, rfdm3, conditions)
 
 
-def _prepare(keys, config, model, rfdm2, rfdm3):
+def _prepare(keys, config, model, rfdm2, rfdm3, conditions):
     validation.check_key("keys", keys, batch_ndim=1)
     _check(config, model, rfdm2, rfdm3)
+    check_conditions(conditions, (validation.shape_of("keys", keys)[0],))
     plant.make_world(config.timestep, config.substeps)  # built (and cached) outside the trace
     return split_config(config)
 

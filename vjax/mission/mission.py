@@ -479,7 +479,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         out = jax.tree.map(lambda a, b: jnp.where(cr["done"], a, b), cr, new)
         trace = None
         if config.record:
-            trace = dict(time=cr["time"], mode=mode, decision=jnp.where(mode == op.RETRACT, -1.0, r), p_true=p_true,
+            trace = dict(time=cr["time"], qpos=d.qpos, mode=mode, decision=jnp.where(mode == op.RETRACT, -1.0, r), p_true=p_true,
                          p_hat=p_hat, camera=z_cam, received=received, normal_force=normal, gamma=gamma,
                          valve_angle=valve_angles[valve], phase=cr["dmp"].phase, reference=cr["dmp"].position,
                          pose=layer1.observe_pose8(ix, world, s, TargetFrame(position=handle, yaw=jnp.zeros((), f32))),

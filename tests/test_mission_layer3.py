@@ -1,0 +1,162 @@
+"""Layer 3 of the mission (vjax.mission.layer3): the weighted, jit-safe fit recovers a known TSK from its
+samples whatever the masked-out samples hold; tune_in_mission uses exactly the samples of each RFDM; the
+tuned-RFDM file round-trips and malformed files are refused. No MJX mission is compiled here."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vjax.apprenticeship import comparison_grid, surface_rmse
+from vjax.fuzzy import rfdm
+from vjax.fuzzy.tsk import to_vector, tsk_output
+from vjax.mission import layer3
+from vjax.tutor import human_policy_2, human_policy_3
+
+
+def _synthetic_trace(key, trials=2, steps=150):
+    """Inputs uniform in [0, 1]; ``near`` and ``active`` random masks; inactive steps hold NaN inputs (a
+    diverged trial, say), which no fit may see."""
+    k = jax.random.split(key, 4)
+    inputs2 = jax.random.uniform(k[0], (trials, steps, 2))
+    inputs3 = jax.random.uniform(k[1], (trials, steps, 3))
+    near = jax.random.uniform(k[2], (trials, steps)) < 0.5
+    active = jax.random.uniform(k[3], (trials, steps)) < 0.8
+    inputs2 = jnp.where(active[..., None], inputs2, jnp.nan)
+    inputs3 = jnp.where(active[..., None], inputs3, jnp.nan)
+    return {"inputs2": inputs2, "inputs3": inputs3, "near": near, "active": active}
+
+
+def test_weighted_fit_recovers_a_known_tsk_and_ignores_masked_samples():
+    rules, truth, start = rfdm.RFDM2_RULES, rfdm.rfdm2_hidden_reference(), rfdm.rfdm2_untuned()
+    x = jax.random.uniform(jax.random.PRNGKey(3), (900, 2))
+    y = tsk_output(truth, rules, x)
+    # a third of the samples are garbage with weight 0: wrong targets, NaN inputs replaced as mission_samples does
+    w = (jnp.arange(900) % 3 != 0).astype(jnp.float32)
+    y_bad = jnp.where(w > 0, y, -y + 5.0)
+    params, info = layer3.fit_rfdm(rules, x, y_bad, start, iterations=2000, learning_rate=0.05, weights=w)
+    grid = comparison_grid(rules)
+    assert float(surface_rmse(start, truth, rules, grid)) > 0.1  # the start is far from the truth
+    assert float(surface_rmse(params, truth, rules, grid)) < 2e-3
+    assert float(info.final_objective) < 1e-5
+    assert float(info.samples) == float(w.sum())
+    assert float(info.objective[-1]) <= float(info.objective[0]) * 1e-3
+    # the same fit with only the weighted samples, no masked ones: the same parameters
+    keep = np.asarray(w) > 0
+    alone, _ = layer3.fit_rfdm(rules, x[keep], y[keep], start, iterations=2000, learning_rate=0.05)
+    np.testing.assert_allclose(np.asarray(to_vector(alone)), np.asarray(to_vector(params)), atol=2e-4)
+
+
+def test_mission_samples_masks_and_targets_are_jit_safe():
+    trace = _synthetic_trace(jax.random.PRNGKey(0))
+    eager = layer3.mission_samples(trace)
+    jitted = jax.jit(layer3.mission_samples)(trace)
+    for k in eager:  # the same samples and weights; the targets to float32 rounding (XLA fuses them otherwise)
+        np.testing.assert_allclose(np.asarray(eager[k]), np.asarray(jitted[k]), rtol=0, atol=1e-6)
+    active, near = np.asarray(trace["active"]).ravel(), np.asarray(trace["near"]).ravel()
+    np.testing.assert_array_equal(np.asarray(eager["w2"]) > 0, active & ~near)
+    np.testing.assert_array_equal(np.asarray(eager["w3"]) > 0, active & near)
+    for k in ("x2", "x3", "y2", "y3"):
+        assert np.isfinite(np.asarray(eager[k])).all(), k
+    x2 = np.asarray(trace["inputs2"]).reshape(-1, 2)[active & ~near]
+    x3 = np.asarray(trace["inputs3"]).reshape(-1, 3)[active & near]
+    np.testing.assert_allclose(np.asarray(eager["y2"])[active & ~near], np.asarray(human_policy_2(x2[:, 0], x2[:, 1])), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(eager["y3"])[active & near],
+                               np.asarray(human_policy_3(x3[:, 0], x3[:, 1], x3[:, 2])), atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def tuned_on_synthetic():
+    trace = _synthetic_trace(jax.random.PRNGKey(1))
+    return trace, layer3.tune_in_mission(trace, iterations=600, learning_rate=0.05)
+
+
+def test_tune_in_mission_fits_each_rfdm_on_its_own_samples(tuned_on_synthetic):
+    trace, (r2, r3, info) = tuned_on_synthetic
+    active, near = np.asarray(trace["active"]), np.asarray(trace["near"])
+    assert info["samples2"] == int((active & ~near).sum())
+    assert info["samples3"] == int((active & near).sum())
+    for tag in ("2", "3"):
+        assert np.isfinite(info[f"objective{tag}"])
+        assert info[f"rmse{tag}"] < 0.6 * info[f"untuned_rmse{tag}"], (tag, info[f"rmse{tag}"], info[f"untuned_rmse{tag}"])
+    # the RMSE reported is the RMSE of the returned systems to the tutor on those samples (computed here directly)
+    x2 = np.asarray(trace["inputs2"])[active & ~near]
+    x3 = np.asarray(trace["inputs3"])[active & near]
+    rmse2 = math.sqrt(np.mean((np.asarray(tsk_output(r2, rfdm.RFDM2_RULES, x2)) - np.asarray(human_policy_2(x2[:, 0], x2[:, 1]))) ** 2))
+    rmse3 = math.sqrt(np.mean((np.asarray(tsk_output(r3, rfdm.RFDM3_RULES, x3))
+                               - np.asarray(human_policy_3(x3[:, 0], x3[:, 1], x3[:, 2]))) ** 2))
+    assert info["rmse2"] == pytest.approx(rmse2, rel=1e-4)
+    assert info["rmse3"] == pytest.approx(rmse3, rel=1e-4)
+    assert layer3.decision_rmse(r2, r3, trace) == pytest.approx((rmse2, rmse3), rel=1e-4)
+
+
+def test_tune_in_mission_does_not_see_inactive_steps(tuned_on_synthetic):
+    trace, (r2, r3, _) = tuned_on_synthetic
+    other = dict(trace)
+    active = trace["active"][..., None]
+    other["inputs2"] = jnp.where(active, trace["inputs2"], 0.0)  # inactive steps: other (finite) inputs
+    other["inputs3"] = jnp.where(active, trace["inputs3"], 1.0)
+    s2, s3, _ = layer3.tune_in_mission(other, iterations=600, learning_rate=0.05)
+    np.testing.assert_allclose(np.asarray(to_vector(s2)), np.asarray(to_vector(r2)), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(to_vector(s3)), np.asarray(to_vector(r3)), atol=1e-6)
+
+
+def test_tune_in_mission_refuses_bad_traces():
+    trace = _synthetic_trace(jax.random.PRNGKey(2), steps=20)
+    with pytest.raises(ValueError, match="missing"):
+        layer3.tune_in_mission({k: v for k, v in trace.items() if k != "near"})
+    with pytest.raises(ValueError, match="inputs3"):
+        layer3.tune_in_mission(dict(trace, inputs3=trace["inputs3"][..., :2]))
+    with pytest.raises(ValueError, match="RFDM-3 samples"):
+        layer3.tune_in_mission(dict(trace, near=jnp.zeros_like(trace["near"])))
+
+
+# ------------------------------------------------------------------------------------------- the file
+
+
+def test_tuned_file_round_trip(tmp_path):
+    path = tmp_path / "rfdm_tuned.json"
+    a2, a3 = rfdm.rfdm2_hidden_reference(), rfdm.rfdm3_hidden_reference()
+    layer3.save_tuned_rfdms(path, a2, a3, info={"trials": 3})
+    b2, b3 = layer3.load_tuned_rfdms(path)
+    for a, b in ((a2, b2), (a3, b3)):
+        np.testing.assert_allclose(np.asarray(to_vector(b)), np.asarray(to_vector(a)), rtol=1e-6)
+        assert b.outputs.dtype == jnp.float32
+    assert json.loads(path.read_text())["info"] == {"trials": 3}
+
+
+def _write(path, data):
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda d: d.update(format="something else"), "not a tuned-RFDM file"),
+    (lambda d: d.update(version=99), "version"),
+    (lambda d: d.pop("rfdm3"), "rfdm3: expected an object"),
+    (lambda d: d["rfdm2"].pop("widths"), "missing 'widths'"),
+    (lambda d: d["rfdm3"].update(num_rules=27, num_sets=[3, 3, 3]), "27 rules"),
+    (lambda d: d["rfdm3"]["centres"].__setitem__(1, [0.0, 0.5, 1.0]), r"centres\[1\]: expected a list of 4"),
+    (lambda d: d["rfdm2"].update(outputs=[1.0, 0.0]), "outputs: expected a list of 3"),
+    (lambda d: d["rfdm2"]["centres"][0].__setitem__(1, float("nan")), "finite"),
+    (lambda d: d["rfdm3"]["widths"][2].__setitem__(0, -0.1), "widths > 0"),
+    (lambda d: d["rfdm2"].update(table=list(reversed(d["rfdm2"]["table"]))), "rule table"),
+    (lambda d: d["rfdm2"]["outputs"].__setitem__(0, "1.0"), "numbers"),
+])
+def test_malformed_tuned_files_are_refused(tmp_path, change, match):
+    good = tmp_path / "good.json"
+    layer3.save_tuned_rfdms(good, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned())
+    data = json.loads(good.read_text())
+    change(data)
+    with pytest.raises(ValueError, match=match):
+        layer3.load_tuned_rfdms(_write(tmp_path / "bad.json", data))
+
+
+def test_not_json_is_refused(tmp_path):
+    path = tmp_path / "bad.json"
+    path.write_text("{ not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        layer3.load_tuned_rfdms(path)

@@ -1,7 +1,9 @@
 """Apprenticeship tuning of the RFDM: Fig. 3-7 and Table II of Ahmadzadeh et al. (ICRA 2013), §VI.
 
 From the same untuned RFDM-2, tune its 15 parameters on a simulated tutor session with GD (eq. 3,
-plain, and Adam as the optax variant), the Cross-Entropy Method, CMA-ES and Modified Price's algorithm;
+plain, its step alpha chosen at every iteration by an Armijo backtracking line search in the paper's
+range [0, 1] by default (``--gd-step-rule``; :class:`vjax.optim.GradientDescent`), and Adam as the optax
+variant), the Cross-Entropy Method, CMA-ES and Modified Price's algorithm;
 then do the same for the 3-input RFDM-3 of the book chapter (§3.7). Writes, under ``--out``:
 
 * ``convergence.csv``: optimiser, restart, iteration, evaluations, objective (RFDM-2; RFDM-3 in ``rfdm3/``);
@@ -88,6 +90,10 @@ class Budget:
     cma_iterations: int
     price_iterations: int
     gd_step: float = 1.0  # plain GD learning rate times the number of samples (lr = gd_step / N)
+    # plain GD's step rule: "armijo" (backtracking from gd_step / N, then from twice the last accepted step,
+    # alpha <= 1) or "fixed" (alpha = gd_step / N at every step, which oscillates on the human tutor's
+    # session: the 1/N step is too large for the curvature near the minimum; docs/benchmarks.md)
+    gd_step_rule: str = "armijo"
     adam_learning_rate: float = 0.01
     cma_population: int = 8
     price_population: int = 300
@@ -102,9 +108,11 @@ FULL = Budget(session_s=240.0, gd_iterations=15000, cem_iterations=500, cem_samp
 
 
 def make_optimisers(budget: Budget, num_samples: int) -> dict:
-    """name -> (optimiser, iterations). Plain GD's rate is scaled by 1/N because J sums over N samples."""
+    """name -> (optimiser, iterations). Plain GD's (first trial) rate is scaled by 1/N because J sums
+    over N samples; with the Armijo rule its step then follows the objective's curvature, alpha <= 1."""
     return {
-        "GD": (GradientDescent(budget.gd_step / num_samples, "sgd"), budget.gd_iterations),
+        "GD": (GradientDescent(budget.gd_step / num_samples, "sgd", step_rule=budget.gd_step_rule, max_step=1.0),
+               budget.gd_iterations),
         "GD-Adam": (GradientDescent(budget.adam_learning_rate, "adam", name="GD-Adam"), budget.gd_iterations),
         "CEM": (CrossEntropyMethod(initial_std=0.2, num_samples=budget.cem_samples), budget.cem_iterations),
         "CMA-ES": (CMAES(initial_std=0.1, population_size=budget.cma_population), budget.cma_iterations),
@@ -225,7 +233,8 @@ def tune_rfdm(num_inputs: int, tutor_kind: str, seed: int, budget: Budget, resta
                  f"{np.nanmedian(rmses) if finite.any() else float('nan'):.4f}  run {wall_s:.2f} s, compile {compile_s:.1f} s")
     return dict(rules=rules, untuned=untuned, reference=reference, session=session, grid=grid, runs=runs,
                 objective_untuned=float(objective(to_vector(untuned)[None])[0]), model=model, config=config,
-                shift=shift, inputs=inputs, commands=commands, floors=floors, smoothing=smoothing, estimate=estimate)
+                shift=shift, inputs=inputs, commands=commands, floors=floors, smoothing=smoothing, estimate=estimate,
+                gd_step_rule=budget.gd_step_rule)
 
 
 JUMP = 0.2  # an input step larger than this between two periods (a sensor-age reset, a force pulse...)
@@ -309,6 +318,7 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
         "objective_untuned": outcome["objective_untuned"],
         "tutor_floors": outcome["floors"],
         "goal_rmse_vs_commands": PAPER_GOAL if tutor_kind == "human" else None,
+        "gd_step_rule": outcome.get("gd_step_rule"),
         "optimisers": {},
     }
 
@@ -358,7 +368,12 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
                      s["rmse_vs_tutor_policy"], s["iterations"], s["evaluations"], f"{s['wall_s']:.2f}",
                      PAPER_ITERATIONS[name]])
     floors = outcome["floors"]
+    rule = summary["gd_step_rule"]
     lines = [f"RFDM-{rules.num_inputs}, tutor = {tutor_kind}; Ref = {summary['ref']}", format_table(header, body),
+             f"GD: plain gradient descent (eq. 3), step "
+             + ("alpha = 1/N at every iteration" if rule == "fixed" else
+                "alpha <= 1 by an Armijo backtracking line search (first trial 1/N, then twice the last accepted "
+                "step; every trial counts as an evaluation)") + "; GD-Adam: Adam on the same gradient",
              f"reaction alignment: delay {floors['reaction_delay_s']:.2f} s, slider smoothing "
              f"{floors['smoothing_time_s']:.3f} s "
              f"({'estimated from the recording' if floors['alignment']['estimated'] else 'given'}"
@@ -656,12 +671,15 @@ def main(argv=None) -> dict:
                         help="the tutor's slider lag (first order) modelled in the tuning objective: auto "
                              "(estimated from the recording with the delay), none, or a time constant in seconds "
                              "(default: auto for --tutor human, none for tsk)")
+    parser.add_argument("--gd-step-rule", choices=("armijo", "fixed"), default="armijo",
+                        help="plain GD's step (eq. 3): armijo (a backtracking line search picks alpha <= 1 at every "
+                             "iteration, from 1/N at the first) or fixed (alpha = 1/N throughout, N the samples)")
     args = parse_args(parser, argv)
     default_alignment = "auto" if args.tutor == "human" else "none"
     align_delay = default_alignment if args.align_delay is None else args.align_delay
     align_smoothing = default_alignment if args.align_smoothing is None else args.align_smoothing
     progress = Progress("fuzzy_tuning")
-    budget = QUICK if args.quick else FULL
+    budget = dataclasses.replace(QUICK if args.quick else FULL, gd_step_rule=args.gd_step_rule)
     summaries, texts = {}, []
     for inputs in ((2, 3) if args.rfdm == "both" else (int(args.rfdm),)):
         outcome = tune_rfdm(inputs, args.tutor, args.seed, budget, args.restarts, progress, align_delay,

@@ -101,6 +101,94 @@ def test_gradient_descent_with_a_nan_gradient_at_the_start_reports_every_step():
     assert "10 steps skipped" in status_summary(result)
 
 
+def rotated_quadratic(eigenvalues, seed=0):
+    """J(x) = 1/2 x^T A x - b^T x with A = Q diag(eigenvalues) Q^T (Q a random rotation): (J, A, b)."""
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.normal(size=(len(eigenvalues), len(eigenvalues))))
+    a = (q * np.asarray(eigenvalues)) @ q.T
+    b = rng.normal(size=len(eigenvalues))
+    aj, bj = jnp.asarray(a), jnp.asarray(b)
+    return (lambda x: 0.5 * jnp.einsum("pi,ij,pj->p", x, aj, x) - x @ bj), a, b
+
+
+def test_armijo_gd_converges_to_the_minimiser_of_a_quadratic_where_the_fixed_step_diverges(x64):
+    """In float64: in float32 the Armijo test cannot see a decrease below ~eps |J| (the search then stays),
+    which would leave errors ~1e-4 in the flattest direction."""
+    objective, a, b = rotated_quadratic([1.0, 4.0, 20.0])
+    minimiser = np.linalg.solve(a, b)
+    minimum = -0.5 * b @ minimiser
+    armijo = GradientDescent(1.0, step_rule="armijo").run(None, objective, jnp.zeros(3), 400)
+    assert armijo.best_x.dtype == jnp.float64
+    np.testing.assert_allclose(armijo.best_x, minimiser, atol=1e-6)
+    assert float(armijo.best_value) == pytest.approx(minimum, abs=1e-10)
+    assert int(armijo.status.non_finite) == 0 and int(armijo.status.skipped_steps) == 0
+    # the same first step as a fixed rate: 1.0 > 2 / 20, so eq. 3 with it diverges from the start
+    fixed = GradientDescent(1.0).run(None, objective, jnp.zeros(3), 400)
+    assert float(fixed.best_value) == 0.0 and bool(fixed.status.stalled)
+
+
+def test_armijo_gd_takes_only_steps_of_sufficient_decrease():
+    """Every step satisfies J(x_k+1) <= J(x_k) + c grad J(x_k) . (x_k+1 - x_k) < J(x_k): each iterate is a new
+    best, so history.best_x is the path of the iterates (Rosenbrock from (-1.2, 1), a curved valley)."""
+    rosenbrock = lambda x: (1 - x[:, 0]) ** 2 + 100 * (x[:, 1] - x[:, 0] ** 2) ** 2  # noqa: E731
+    c = 0.3  # a demanding constant, so that the check below is not met by any descent step
+    x0 = jnp.array([-1.2, 1.0])
+    result = GradientDescent(1.0, step_rule="armijo", sufficient_decrease=c).run(None, rosenbrock, x0, 300)
+    path = np.concatenate([np.asarray(x0)[None], np.asarray(result.history.best_x)])
+    values = np.asarray(rosenbrock(jnp.asarray(path)), dtype=np.float64)
+    assert np.all(np.diff(values) < 0)  # strictly monotone
+    grads = np.asarray(jax.vmap(jax.grad(lambda x: rosenbrock(x[None])[0]))(jnp.asarray(path[:-1])))
+    predicted = np.sum(grads * np.diff(path, axis=0), axis=1)
+    assert np.all(values[1:] <= values[:-1] + c * predicted + 1e-6 * np.abs(values[:-1]))
+    assert float(result.best_value) < float(values[0]) * 1e-2
+    # cost: one value and gradient a step plus one value per trial, never more than the budget says
+    steps = np.diff(np.concatenate([[1], np.asarray(result.history.evaluations)]))
+    assert steps.min() >= 2 and steps.max() <= 30 + 2
+    assert int(result.evaluations) == int(result.history.evaluations[-1]) <= int(result.status.budget) == 1 + 300 * 32
+
+
+def test_armijo_gd_on_a_box_reaches_the_projected_minimiser(x64):
+    """A separable quadratic whose minimiser lies outside the box: the constrained minimiser is its clip."""
+    a, centre = jnp.array([1.0, 10.0, 3.0]), jnp.array([2.0, -3.0, 0.25])
+    objective = lambda x: 0.5 * jnp.sum(a * (x - centre) ** 2, -1)  # noqa: E731
+    lower, upper = jnp.full(3, -1.0), jnp.full(3, 1.0)
+    result = GradientDescent(1.0, step_rule="armijo").run(None, objective, jnp.zeros(3), 200, (lower, upper))
+    assert result.best_x.dtype == jnp.float64
+    np.testing.assert_allclose(result.best_x, jnp.clip(centre, lower, upper), atol=1e-6)
+
+
+def test_armijo_gd_rejects_a_trial_in_a_nan_region_without_skipping_the_step():
+    def objective(x):  # minimum 0 at x = 2, NaN beyond 3 in the first coordinate
+        return jnp.where(x[:, 0] > 3.0, jnp.nan, jnp.sum((x - 2.0) ** 2, -1))
+    result = GradientDescent(0.9, step_rule="armijo").run(None, objective, jnp.zeros(2), 60)  # 1st trial: x = 3.6
+    np.testing.assert_allclose(result.best_x, [2.0, 2.0], atol=1e-5)
+    assert int(result.status.non_finite) >= 1
+    assert int(result.status.skipped_steps) == 0 and not bool(result.status.diverged)
+
+
+def test_armijo_gd_with_a_nan_gradient_at_the_start_reports_every_step():
+    objective = lambda x: jnp.sqrt(jnp.sum(x**2, -1))  # noqa: E731  (gradient 0/0 at the origin)
+    result = GradientDescent(0.1, step_rule="armijo").run(None, objective, jnp.zeros(3), 10)
+    assert int(result.status.skipped_steps) == 10 and bool(result.status.diverged)
+    np.testing.assert_allclose(result.best_x, 0.0)
+
+
+def test_armijo_settings_are_leaves_and_max_step_caps_the_step():
+    """vmap over the first step and the Armijo constant equals the plain calls; with max_step = 0.1 and
+    a first step of 0.1 every step on 1/2 x^2 is 0.1 (always accepted), so x_k = 0.9^k exactly."""
+    objective = lambda x: 0.5 * jnp.sum(x**2, -1)  # noqa: E731
+    rates, cs = jnp.array([0.1, 0.5, 2.0]), jnp.array([1e-4, 0.1, 0.4])
+    run = lambda r, c: GradientDescent(r, step_rule="armijo", sufficient_decrease=c).run(None, objective, jnp.ones(2), 15)  # noqa: E731
+    batched = jax.jit(jax.vmap(run))(rates, cs)
+    for i in range(3):
+        single = run(float(rates[i]), float(cs[i]))
+        np.testing.assert_allclose(batched.best_value[i], single.best_value, rtol=1e-6)
+        assert int(batched.evaluations[i]) == int(single.evaluations)
+    capped = GradientDescent(0.1, step_rule="armijo", max_step=0.1).run(None, objective, jnp.ones(2), 20)
+    np.testing.assert_allclose(capped.history.best_x[:, 0], 0.9 ** np.arange(1, 21), rtol=1e-5)
+    assert int(capped.evaluations) == 1 + 20 * 2
+
+
 def nan_holes(x):
     """The sphere in [-5, 5]^2 with NaN on 1 % of the box: cells of side 0.25 whose hashed index is 0 mod 100."""
     cell = jnp.floor((x + 5.0) / 0.25).astype(jnp.int32)
@@ -150,6 +238,7 @@ def test_status_summary_is_none_for_a_clean_run_and_counts_runs():
 
 OPTIMISERS = [
     GradientDescent(0.01, "adam"),
+    GradientDescent(0.5, step_rule="armijo", name="GD-Armijo"),
     CrossEntropyMethod(initial_std=2.0, num_samples=20),
     CMAES(initial_std=2.0),
     CMAES(initial_std=2.0, restarts="ipop", name="IPOP-CMA-ES"),
@@ -242,7 +331,7 @@ def sphere(x):
 
 
 BOX2 = (-jnp.ones(2), jnp.ones(2))
-ALL = [GradientDescent(0.1), CrossEntropyMethod(num_samples=8), CMAES(), CMAES(restarts="ipop"),
+ALL = [GradientDescent(0.1), GradientDescent(0.1, step_rule="armijo", name="GD-Armijo"), CrossEntropyMethod(num_samples=8), CMAES(), CMAES(restarts="ipop"),
        ModifiedPrice(population_size=8), ControlledRandomSearch(), SimulatedAnnealing(),
        DifferentialEvolution(population_size=8)]
 
@@ -258,6 +347,11 @@ ALL = [GradientDescent(0.1), CrossEntropyMethod(num_samples=8), CMAES(), CMAES(r
     (lambda: GradientDescent(-0.1), ValueError, "learning_rate"),
     (lambda: GradientDescent(True), TypeError, "learning_rate: expected real numbers"),
     (lambda: GradientDescent("0.1"), TypeError, "learning_rate"),
+    (lambda: GradientDescent(0.1, step_rule="armijo", sufficient_decrease=0.0), ValueError, "sufficient_decrease"),
+    (lambda: GradientDescent(0.1, step_rule="armijo", sufficient_decrease=1.0), ValueError, "sufficient_decrease"),
+    (lambda: GradientDescent(0.1, step_rule="armijo", backtrack_factor=1.0), ValueError, "backtrack_factor"),
+    (lambda: GradientDescent(0.1, step_rule="armijo", step_growth=0.5), ValueError, "step_growth"),
+    (lambda: GradientDescent(0.1, step_rule="armijo", max_step=0.0), ValueError, "max_step"),
     (lambda: CrossEntropyMethod(elite_fraction=0.0), ValueError, "elite_fraction"),
     (lambda: CrossEntropyMethod(elite_fraction=1.5), ValueError, "elite_fraction"),
     (lambda: CrossEntropyMethod(elite_fraction=0.001, num_samples=100), ValueError, "0 elites"),
@@ -276,6 +370,9 @@ def test_bad_hyperparameters_are_refused_before_the_run(build, error, match):
 
 @pytest.mark.parametrize("build, error, match", [
     (lambda: CMAES(population_size=1), ValueError, "population_size: expected an integer >= 2"),
+    (lambda: GradientDescent(step_rule="wolfe"), ValueError, "step_rule"),
+    (lambda: GradientDescent(method="adam", step_rule="armijo"), ValueError, "step_rule: expected 'fixed' with"),
+    (lambda: GradientDescent(step_rule="armijo", max_backtracks=0), ValueError, "max_backtracks"),
     (lambda: CMAES(population_size=8.0), TypeError, "population_size: expected an integer"),
     (lambda: CMAES(population_size=True), TypeError, "population_size"),
     (lambda: CMAES(restarts="lbfgs"), ValueError, "restarts"),

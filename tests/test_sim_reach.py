@@ -1,9 +1,11 @@
 """The valve-reaching episode of vjax.sim.reach: the ECA kinematics it uses agree with the MJCF world at
 any vehicle pose, its gap with MuJoCo C's geom distance, a hand-set policy touches the handle, the
 reported contact and forces are the recorded physics (F/T = the contact force on
-the gripper, quasi-static Newton), the objective is the mean documented cost, and bad inputs raise
+the gripper, quasi-static Newton), the F/T low-pass is the exact first-order filter (hand-made signals
+with closed-form answers), the objective is the mean documented cost, and bad inputs raise
 ValueError. float64, CPU. One batched episode program is compiled for
-the module (2 policies x 2 worlds, 2 s); everything else is MuJoCo C or eager JAX.
+the module (2 policies x 2 worlds, 2 s, XLA's default optimisation: at level 0 this program runs
+~600x slower); everything else is MuJoCo C or eager JAX.
 """
 
 import os
@@ -56,9 +58,10 @@ def batch(world):
     start = np.stack([start_near(world), start_near(world)])
     scenarios = reach.ReachScenario(start_eta=jnp.asarray(start), valve=jnp.asarray([2, 2], jnp.int32),
                                     handle_error_m=jnp.asarray([[0.0, 0.0, 0.0], [0.005, -0.005, 0.0]]))
-    # XLA's optimisation level 0 halves the CPU compile time of this one program (experiments.common)
+    # XLA's defaults: optimisation level 0 saves ~30 % of this program's compile time but makes the MJX
+    # contact episode ~600x slower to run (8 episodes of 0.5 s: 0.13 s -> 84 s on 2 loaded CPU cores)
     compiled = jax.jit(lambda th: reach.batch_episodes(world, th, params, scenarios, config, record=True)).lower(
-        thetas).compile(compiler_options={"xla_backend_optimization_level": 0})
+        thetas).compile()
     result = jax.device_get(compiled(thetas))
     return dict(config=config, thetas=thetas, params=params, scenarios=scenarios, result=result)
 
@@ -128,8 +131,8 @@ def test_allocation_realises_the_requested_wrench(world):
 # ------------------------------------------------------------------------ the compiled episodes
 def test_policy_with_the_arm_moving_at_once_touches_the_handle(batch):
     """The hand-set policy reaches the handle (contact >= 1 N) within 2 s in both worlds, the hull clear of
-    the panel. Its peak F/T force exceeds the 30 N limit (the impact of the arm, backed by the vehicle, on
-    the handle): it is not a success, which is what the search has to fix."""
+    the panel. Its raw peak F/T force exceeds the 30 N limit (the rigid contact's impact spike, one or two
+    MuJoCo steps); success is decided on the low-passed force, which stays below the raw peak."""
     r = batch["result"]
     for w in range(2):  # calm and healthy; current, weak thruster and detection error
         good = _at(r, 0, w)
@@ -137,7 +140,9 @@ def test_policy_with_the_arm_moving_at_once_touches_the_handle(batch):
         assert good.contact_time_s < HORIZON
         assert good.min_clearance_m > 0
         assert good.min_gap_m < 0  # the sphere pressed into the bar
-        assert good.success == (good.max_ft_force_n < batch["config"].force_limit_n)
+        assert good.max_ft_force_n > batch["config"].force_limit_n  # the raw impact spike
+        assert good.max_ft_filtered_n < good.max_ft_force_n
+        assert good.success == (good.max_ft_filtered_n < batch["config"].force_limit_n)
     # The nominal policy's arm waits 2 s (arm_start = 0 means the middle of [0, 4] s): no contact within 2 s.
     late = _at(r, 1, 0)
     assert not late.contact and not late.success and late.min_gap_m > 0.05
@@ -155,6 +160,10 @@ def test_reported_contact_and_forces_are_the_recorded_physics(batch, world):
         first = np.argmax(tr["contact_force"] >= config.contact_threshold_n)
         assert tr["time"][first] - world.dt - 1e-9 <= e.contact_time_s <= tr["time"][first] + 1e-9
         assert e.max_ft_force_n >= np.linalg.norm(tr["ft"][:, :3], axis=1).max() - 1e-9
+        np.testing.assert_allclose(e.max_ft_force_n, tr["ft_peak"].max(), rtol=1e-12)
+        assert e.max_ft_filtered_n >= tr["ft_filtered"].max() - 1e-9
+        # |low-pass of x| <= (1 - (1 - w)^n) max |x| < max |x| for a filter started at 0
+        assert e.max_ft_filtered_n < e.max_ft_force_n
         # Quasi-static contact at the end: the F/T sensor (wrist on gripper, site frame) balances the contact
         # force on the end-effector; the neutrally buoyant 0.1 kg gripper's inertia and drag are small.
         final = tr["final"]
@@ -183,7 +192,7 @@ def test_episode_cost_is_the_documented_sum(batch, world):
             e = _at(r, p, w)
             gap = np.maximum(e.trajectory["gap"][-hold:], 0.0).mean()
             expected = (gap + c.miss_penalty * (not e.contact)
-                        + c.force_weight * max(0.0, e.max_ft_force_n / c.force_limit_n - 1.0)
+                        + c.force_weight * max(0.0, e.max_ft_filtered_n / c.force_limit_n - 1.0)
                         + c.clearance_weight * max(0.0, -e.min_clearance_m))
             np.testing.assert_allclose(e.cost, expected, rtol=1e-9, atol=1e-12)
 
@@ -195,6 +204,94 @@ def test_objective_is_the_mean_episode_cost_over_worlds(batch, world):
     """reach_objective (what vjax.optim minimises) = the mean over the worlds of the batch's episode costs."""
     objective = reach.reach_objective(world, batch["params"], batch["scenarios"], batch["config"])
     np.testing.assert_allclose(np.asarray(objective(batch["thetas"])), batch["result"].cost.mean(axis=1), rtol=1e-9)
+
+
+@pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",
+                    reason="compiles the MJX contact episode a second time (about 70 s on 2 CPU cores); "
+                           "VJAX_SLOW_TESTS=1 runs it")
+def test_paired_episodes_are_the_batch_episodes(batch, world):
+    """paired_episodes (policy i in world i: the experiment's one program) on the batch's P x W pairs gives the
+    batch's results, pair by pair, with the pairing shuffled."""
+    order = np.array([3, 0, 2, 1])  # pair (p, w) = divmod(order[i], 2)
+    p_idx, w_idx = np.divmod(order, 2)
+    take = lambda tree, idx: jax.tree.map(lambda x: jnp.asarray(x)[idx], tree)  # noqa: E731
+    got = jax.device_get(reach.paired_episodes(world, batch["thetas"][p_idx], take(batch["params"], w_idx),
+                                               take(batch["scenarios"], w_idx), batch["config"]))
+    for i in range(4):
+        expected = _at(batch["result"], p_idx[i], w_idx[i])
+        for name in ("cost", "max_ft_filtered_n", "max_ft_force_n", "final_tip_distance_m", "contact_time_s"):
+            np.testing.assert_allclose(getattr(got, name)[i], getattr(expected, name), rtol=1e-9, atol=1e-12)
+
+
+# ------------------------------------------------------------------------- the F/T force measure
+TAU = reach.ReachConfig().ft_filter_tau_s
+DT = 0.01  # [s] the world's MuJoCo step
+
+
+def test_lowpass_of_a_step_is_the_first_order_response():
+    """A force step of height A from rest: the filter's output at sample n is A (1 - exp(-n dt / tau)), the
+    continuous first-order response sampled (the discretisation is exact for a held input), on every
+    channel; the magnitude of a 3-channel step (A, -A/2, 2A) is |(1, -1/2, 2)| A (1 - exp(-n dt / tau))."""
+    n = np.arange(1, 301)
+    amplitude = 12.5
+    peak, filtered = reach.lowpass_peak(np.full(300, amplitude), DT, TAU)
+    np.testing.assert_allclose(np.asarray(filtered)[:, 0], amplitude * (1 - np.exp(-n * DT / TAU)), rtol=1e-12)
+    np.testing.assert_allclose(float(peak), amplitude * (1 - np.exp(-300 * DT / TAU)), rtol=1e-12)
+    direction = np.array([1.0, -0.5, 2.0])
+    peak3, filtered3 = reach.lowpass_peak(np.tile(amplitude * direction, (300, 1)), DT, TAU)
+    np.testing.assert_allclose(np.asarray(filtered3), np.outer(amplitude * (1 - np.exp(-n * DT / TAU)), direction),
+                               rtol=1e-12)
+    np.testing.assert_allclose(float(peak3), np.linalg.norm(direction) * float(peak), rtol=1e-12)
+
+
+def test_lowpass_passes_a_sustained_push_and_not_an_impact_spike():
+    """A rectangular pulse of height H over m samples peaks at H (1 - exp(-m dt / tau)) after the filter: an
+    impact spike of the size the rigid contact produces (150 N for 2 MuJoCo steps) passes as ~14 N, below the
+    30 N limit, while a sustained 35 N push (2 s) is read as ~35 N, above it. The raw peaks are 150 and 35 N."""
+    limit = reach.ReachConfig().force_limit_n
+    spike = np.zeros(100)
+    spike[10:12] = 150.0
+    peak, _ = reach.lowpass_peak(spike, DT, TAU)
+    np.testing.assert_allclose(float(peak), 150.0 * (1 - np.exp(-2 * DT / TAU)), rtol=1e-12)
+    assert float(peak) < limit < spike.max()
+    push = np.zeros(250)
+    push[20:220] = 35.0
+    peak_push, filtered = reach.lowpass_peak(push, DT, TAU)
+    np.testing.assert_allclose(float(peak_push), 35.0 * (1 - np.exp(-200 * DT / TAU)), rtol=1e-12)
+    assert float(peak_push) > limit
+    # after the pulse the output decays as exp(-k dt / tau) from its peak
+    k = np.arange(1, 31)
+    np.testing.assert_allclose(np.asarray(filtered)[219 + k, 0], float(peak_push) * np.exp(-k * DT / TAU), rtol=1e-12)
+
+
+def test_lowpass_weight_and_bad_signals():
+    np.testing.assert_allclose(reach.lowpass_weight(0.05, 0.05 / np.log(1 / 0.8)), 0.2, rtol=1e-12)  # mission's 0.2
+    with pytest.raises(ValueError, match="tau"):
+        reach.lowpass_weight(0.01, 0.0)
+    with pytest.raises(ValueError, match="dt"):
+        reach.lowpass_weight(-0.01, 0.2)
+    with pytest.raises(ValueError, match="signal"):
+        reach.lowpass_peak(np.zeros((2, 3, 4)), DT, TAU)
+    with pytest.raises(ValueError, match="signal"):
+        reach.lowpass_peak(np.array([1.0, np.nan]), DT, TAU)
+    with pytest.raises(ValueError, match="ft_filter_tau_s"):
+        reach.ReachConfig(ft_filter_tau_s=0.0)
+
+
+def test_experiment_wilson_interval_matches_scipy():
+    """experiments/mjx_valve_reach's success interval is the Wilson score interval (scipy's binomtest)."""
+    stats = pytest.importorskip("scipy.stats")
+    from experiments.mjx_valve_reach import random_currents, wilson_interval
+
+    for k, n in ((0, 18), (7, 18), (18, 18), (3, 40)):
+        ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        np.testing.assert_allclose(wilson_interval(k, n), (ci.low, ci.high), atol=1e-12)
+    # the test worlds' currents: the nominal horizontal speed times [0.5, 1.5], vertical kept
+    nominal = np.array([-0.05, 0.10, 0.02])
+    c = random_currents(jax.random.PRNGKey(3), 200, nominal)
+    speed = np.hypot(c[:, 0], c[:, 1]) / np.hypot(nominal[0], nominal[1])
+    assert speed.min() >= 0.5 and speed.max() <= 1.5 and np.ptp(speed) > 0.8
+    np.testing.assert_allclose(c[:, 2], nominal[2])
 
 
 # ----------------------------------------------------------------------------------- bad inputs

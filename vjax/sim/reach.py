@@ -49,19 +49,42 @@ Outputs (:class:`ReachResult`): final tip distance, contact flag, peak forces, s
 * **contact**: the normal force of the end-effector-handle contact reaches ``contact_threshold_n``
   (1 N: the PANDORA reproducer declares contact on a F/T jump of at least 1 N, udg_pandora
   ``learning_reproductor_action_v3.py``, docs/reference/mjx_hydrodynamics.md).
-* **success** = contact on the target handle, with the peak F/T force over the whole episode below
-  ``force_limit_n`` (30 N, F_max of the chapter's force/torque input, §3.7), the hull never past the
-  panel plane (hull-panel contact is not modelled in the world: only the end-effector has contact
-  pairs, :mod:`vjax.sim.mjcf`, so a hull through the panel is a failure by definition here) and a
-  finite episode. Unlike the paper's reproducer, which stops at the first contact, the episode runs to
-  the horizon, so a policy that keeps pushing past the force limit fails.
+* **the F/T force measure**: the F/T sensor's force (``ft_reading``, 3 channels) through a first-order
+  low-pass filter of time constant ``ft_filter_tau_s`` = 0.2 s, run at every MuJoCo step (weight
+  w = 1 - exp(-dt / tau) per step, :func:`lowpass_weight`), and its magnitude: ``max_ft_filtered_n``
+  is the peak over the episode of |filtered F|. Why filtered: the end-effector meets the handle as a
+  rigid MuJoCo contact, whose force rises within one or two MuJoCo steps (the constraint's time constant,
+  solref 0.02 s) to 100-190 N and oscillates as the stiff contact, the arm's position servos and the
+  vehicle's controller react; the height of the first steps' spike is set by solref and the time step
+  (the contact solver), not by the real gripper's and valve's compliance, while the impulse exchanged
+  and a push sustained over a longer time are physical. The chapter's reactive decision maker reads the
+  F/T sensor as a normalised, smoothed force (Kormushev et al., "Robot Learning for Persistent Autonomy"
+  eq. 3: gamma = (|F| + beta |T|) / F_max, F_max = 30 N; vjax.mission smooths the same input with weight
+  0.2 per 0.05 s step, a time constant of 0.22 s), so the limit is applied to the force such a filter
+  passes: a 20 ms spike of height H reads as H (1 - exp(-0.1)) ~ 0.1 H, a push held for more than a few
+  tau reads in full (a hand-set policy that drives the end-effector into the bar at the arm's full servo
+  stiffness holds 35-100 N for 0.25 s and reads 46-65 N: a failure). The raw peak is reported beside it
+  (``max_ft_force_n``), never used for success.
+* **success** = contact on the target handle, with the peak low-passed F/T force over the whole
+  episode below ``force_limit_n`` (30 N: F_max of the chapter's force/torque input, eq. 3, "the
+  maximum threshold"; also the surge force the PANDORA reproducer pushes the valve with once contact is
+  declared, udg_pandora ``learning_reproductor_action_v3.py``), the hull never past the panel plane
+  (hull-panel contact is not modelled in the world: only the end-effector has contact pairs,
+  :mod:`vjax.sim.mjcf`, so a hull through the panel is a failure by definition here) and a finite
+  episode. Unlike the paper's reproducer, which stops at the first contact, the episode runs to the
+  horizon, so a policy that keeps pushing past the force limit fails.
 * **cost** (minimised; [m] plus dimensionless penalties): mean positive gap over the last
-  ``hold_s`` seconds + ``miss_penalty`` without contact + ``force_weight`` relu(F_peak / F_limit - 1)
-  + ``clearance_weight`` relu(-clearance) [1/m]; ``nonfinite_cost`` for a non-finite episode.
+  ``hold_s`` seconds + ``miss_penalty`` without contact + ``force_weight`` relu(F_filtered_peak /
+  F_limit - 1) + ``clearance_weight`` relu(-clearance) [1/m]; ``nonfinite_cost`` for a non-finite
+  episode.
 
 Frames: NED world, FRD body (as vjax.auv); MuJoCo quantities are converted by :mod:`vjax.sim.frames`.
 The panel faces south (its normal is -north, :mod:`vjax.sim.mjcf`), so the valve frame's axes are the
 NED axes and offsets "in the valve frame" are NED offsets from the handle.
+
+**Batches**: :func:`batch_episodes` (every policy ``(P, D)`` in every world ``(W,)``: ``(P, W)``),
+:func:`paired_episodes` (policy i in world i: ``(N,)``, the form one compiled program can serve a search
+and an evaluation with) and :func:`reach_objective` (the mean cost over worlds, for :mod:`vjax.optim`).
 
 Input checks (:mod:`vjax.validation`): the world must have the actuated arm and the panel; shapes of
 ``theta``, the parameters and the scenario always, values (finite, in the box, valve index, start pose)
@@ -110,7 +133,8 @@ class ReachConfig:
     """Static settings of the reaching task and of the policy's parameter map.
 
     Episode: ``horizon_s`` [s] (a whole number of the world's control periods), ``hold_s`` [s] the final
-    window of the cost, ``contact_threshold_n`` [N], ``force_limit_n`` [N] (module docstring).
+    window of the cost, ``contact_threshold_n`` [N], ``force_limit_n`` [N] applied to the F/T force
+    low-passed with time constant ``ft_filter_tau_s`` [s] (module docstring).
     Policy map (:func:`decode`; theta in [-1, 1]): ``standoff_ned`` [m] the nominal vehicle origin minus
     handle, +- ``standoff_range_m``; yaw +- ``yaw_range_rad``; gains ``nominal * exp(log_gain_range *
     theta)`` around ``kp_position`` [N/m], ``kd_position`` [N s/m], ``kp_yaw`` [N m/rad], ``kd_yaw``
@@ -126,6 +150,7 @@ class ReachConfig:
     hold_s: float = 1.0
     contact_threshold_n: float = 1.0
     force_limit_n: float = 30.0
+    ft_filter_tau_s: float = 0.2
     standoff_ned: tuple = (-1.25, 0.011, -0.35)
     standoff_range_m: float = 0.25
     yaw_range_rad: float = 0.3
@@ -149,7 +174,7 @@ class ReachConfig:
     nonfinite_cost: float = 10.0
 
     def __post_init__(self):
-        for name in ("horizon_s", "hold_s", "contact_threshold_n", "force_limit_n", "standoff_range_m",
+        for name in ("horizon_s", "hold_s", "contact_threshold_n", "force_limit_n", "ft_filter_tau_s", "standoff_range_m",
                      "yaw_range_rad", "kp_position", "kd_position", "kp_yaw", "kd_yaw", "heave_gain_ratio",
                      "log_gain_range", "force_range_n", "aim_range_m", "arm_gain", "arm_start_max_s",
                      "arm_speed_max", "roll_gain", "nonfinite_cost"):
@@ -187,11 +212,14 @@ class ReachResult(struct.PyTreeNode):
     final_gap_m / min_gap_m: end-effector sphere to handle capsule surface distance (< 0: penetration);
     contact: contact force on the target handle reached ``contact_threshold_n``; contact_time_s: first such
     time (``horizon_s`` + 1 if never); max_contact_force_n: peak normal force of that contact [N];
-    max_ft_force_n: peak F/T force magnitude [N]; panel_contact: the end-effector touched the panel face;
+    max_ft_force_n: raw peak F/T force magnitude [N] (any MuJoCo step; the impact spike);
+    max_ft_filtered_n: peak magnitude of the low-passed F/T force [N] (what success limits; module
+    docstring); panel_contact: the end-effector touched the panel face;
     min_clearance_m: hull to panel plane (< 0: through it); finite; success; cost.
     ``trajectory``: None, or with ``record=True`` a dict of per-control-step arrays (after each step):
-    ``time (T,)``, ``eta (T, 6)``, ``tip_ned (T, 3)``, ``ft (T, 6)``, ``contact_force (T,)`` (the
-    step's peak), ``gap (T,)``, ``action (T, 9)``, and ``final`` the last MuJoCo step's ``ft (6,)``,
+    ``time (T,)``, ``eta (T, 6)``, ``tip_ned (T, 3)``, ``ft (T, 6)``, ``ft_peak (T,)`` (the step's peak
+    raw |F/T force|), ``ft_filtered (T,)`` (|low-passed F/T force| at the step's end),
+    ``contact_force (T,)`` (the step's peak), ``gap (T,)``, ``action (T, 9)``, and ``final`` the last MuJoCo step's ``ft (6,)``,
     ``contact_force_world (3,)`` (the force on the end-effector, world frame, MuJoCo axes) and the
     ``ft`` site's rotation ``ft_rotation (3, 3)``.
     """
@@ -203,6 +231,7 @@ class ReachResult(struct.PyTreeNode):
     contact_time_s: jax.Array
     max_contact_force_n: jax.Array
     max_ft_force_n: jax.Array
+    max_ft_filtered_n: jax.Array
     panel_contact: jax.Array
     min_clearance_m: jax.Array
     finite: jax.Array
@@ -360,6 +389,37 @@ def tip_position_ned(eta, q):
     return eta[:3] + matmul(fossen.rotation_matrix(eta[3], eta[4], eta[5]), _tip_body(q)[0])
 
 
+# --------------------------------------------------------------------------------- F/T low-pass
+def lowpass_weight(dt: float, tau: float) -> float:
+    """Per-sample weight ``w = 1 - exp(-dt / tau)`` of the first-order low-pass ``y_k = y_{k-1} + w (x_k -
+    y_{k-1})``: the exact discretisation of ``tau dy/dt = x - y`` for an input held over each sample
+    period ``dt`` [s] (``tau`` [s] > 0). A step of height A from y = 0 gives y_n = A (1 - exp(-n dt / tau))."""
+    validation.check_real("dt", dt, 0.0, lo_open=True)
+    validation.check_real("tau", tau, 0.0, lo_open=True)
+    return float(-np.expm1(-dt / tau))
+
+
+def lowpass_peak(signal, dt: float, tau: float):
+    """Peak magnitude of the low-passed ``signal (T,)`` or ``(T, C)`` (channels filtered separately, the
+    magnitude taken over channels), from a zero initial state, sampled every ``dt`` [s], time constant
+    ``tau`` [s]: the F/T measure of :func:`reach_episode` (which runs the same filter inside its scan).
+    Returns ``(peak, filtered (T, C))``. Traceable in ``signal``."""
+    got = validation.shape_of("signal", signal)
+    validation.check_finite("signal", signal)
+    if len(got) not in (1, 2) or got[0] < 1:
+        raise ValueError(f"signal: expected shape (T,) or (T, C) with T >= 1, got shape {got}")
+    x = jnp.asarray(signal)
+    x = x[:, None] if x.ndim == 1 else x
+    w = lowpass_weight(dt, tau)
+
+    def step(y, xk):
+        y = y + w * (xk - y)
+        return y, y
+
+    _, filtered = jax.lax.scan(step, jnp.zeros(x.shape[1:], x.dtype), x)
+    return jnp.max(jnp.sqrt(jnp.sum(filtered ** 2, axis=-1))), filtered
+
+
 # ------------------------------------------------------------------------------------- geometry
 @dataclasses.dataclass(frozen=True)
 class _Ids:
@@ -467,14 +527,18 @@ def _episode(world: World, config: ReachConfig, steps: int, record: bool, theta,
     handle_seen = handle_true_ned + scenario.handle_error_m
     zero = jnp.zeros((), dtype)
     big = jnp.asarray(jnp.inf, dtype)
+    ft_weight = lowpass_weight(world.config.timestep, config.ft_filter_tau_s)  # the F/T filter, per MuJoCo step
     metrics0 = dict(min_gap=big, max_contact=zero, max_ft=zero, panel=jnp.asarray(False), min_clear=big,
                     contact_time=jnp.asarray(config.horizon_s + 1.0, dtype), hold_gap=zero, gap=big,
-                    step_contact=zero)
+                    step_contact=zero, ft_state=jnp.zeros(3, dtype), max_ft_filtered=zero, step_ft=zero)
 
     def measure(d, metrics, time_s, in_hold):
         handle_n, _, panel_n = _contact_forces(world.model, d, ids, handle_geom)
         gap = handle_gap(d.site_xpos[ids.ee_site], d.geom_xpos[handle_geom], d.geom_xmat[handle_geom])
-        ft = jnp.sqrt(jnp.sum(world.ft_reading(d)[:3] ** 2))
+        ft_vector = world.ft_reading(d)[:3]
+        ft = jnp.sqrt(jnp.sum(ft_vector ** 2))
+        ft_state = metrics["ft_state"] + ft_weight * (ft_vector - metrics["ft_state"])
+        ft_filtered = jnp.sqrt(jnp.sum(ft_state ** 2))
         touched = handle_n >= config.contact_threshold_n
         first = touched & (metrics["contact_time"] > config.horizon_s)
         return dict(min_gap=jnp.minimum(metrics["min_gap"], gap), max_contact=jnp.maximum(metrics["max_contact"], handle_n),
@@ -482,7 +546,9 @@ def _episode(world: World, config: ReachConfig, steps: int, record: bool, theta,
                     min_clear=jnp.minimum(metrics["min_clear"], _clearance(world, ids, d)),
                     contact_time=jnp.where(first, time_s, metrics["contact_time"]),
                     hold_gap=metrics["hold_gap"] + jnp.where(in_hold, jnp.maximum(gap, 0.0), 0.0), gap=gap,
-                    step_contact=jnp.maximum(metrics["step_contact"], handle_n))
+                    step_contact=jnp.maximum(metrics["step_contact"], handle_n), ft_state=ft_state,
+                    max_ft_filtered=jnp.maximum(metrics["max_ft_filtered"], ft_filtered),
+                    step_ft=jnp.maximum(metrics["step_ft"], ft))
 
     def control(carry, k):
         d, thrust, metrics, finite, measured = carry
@@ -491,7 +557,7 @@ def _episode(world: World, config: ReachConfig, steps: int, record: bool, theta,
         nu = frames.qvel_to_nu(d.qpos[:7], d.qvel[:6])
         action = policy_action(world, config, theta, eta, nu, d.qpos[ids.arm_qpos], handle_seen, time_s)
         in_hold = k >= steps - hold_steps
-        metrics_in = dict(metrics, step_contact=zero)
+        metrics_in = dict(metrics, step_contact=zero, step_ft=zero)
 
         def physics(c, j):
             d, thrust, m, _ = c
@@ -513,6 +579,7 @@ def _episode(world: World, config: ReachConfig, steps: int, record: bool, theta,
         if record:
             out = dict(time=time_s + world.dt, eta=frames.qpos_to_eta(d1.qpos[:7]),
                        tip_ned=frames.vec_mj_to_ned(d1.site_xpos[ids.ee_site]), ft=world.ft_reading(d1),
+                       ft_peak=metrics1["step_ft"], ft_filtered=jnp.sqrt(jnp.sum(metrics1["ft_state"] ** 2)),
                        contact_force=metrics1["step_contact"], gap=metrics1["gap"], action=action)
         return (d1, thrust1, metrics1, keep, measured1), out
 
@@ -521,9 +588,9 @@ def _episode(world: World, config: ReachConfig, steps: int, record: bool, theta,
     final_tip = jnp.linalg.norm(d.site_xpos[ids.ee_site] - d.geom_xpos[handle_geom])
     contact = m["contact_time"] <= config.horizon_s
     hold_gap = m["hold_gap"] / hold_steps
-    success = finite & contact & (m["max_ft"] < config.force_limit_n) & (m["min_clear"] >= 0.0)
+    success = finite & contact & (m["max_ft_filtered"] < config.force_limit_n) & (m["min_clear"] >= 0.0)
     cost = (hold_gap + config.miss_penalty * (~contact).astype(dtype)
-            + config.force_weight * jax.nn.relu(m["max_ft"] / config.force_limit_n - 1.0)
+            + config.force_weight * jax.nn.relu(m["max_ft_filtered"] / config.force_limit_n - 1.0)
             + config.clearance_weight * jax.nn.relu(-m["min_clear"]))
     cost = jnp.where(finite & jnp.isfinite(cost), cost, jnp.asarray(config.nonfinite_cost, dtype))
     if record:
@@ -532,7 +599,7 @@ def _episode(world: World, config: ReachConfig, steps: int, record: bool, theta,
                                                  ft_rotation=d.site_xmat[ids.ft_site], qpos=measured))
     return ReachResult(final_tip_distance_m=final_tip, final_gap_m=m["gap"], min_gap_m=m["min_gap"], contact=contact,
                        contact_time_s=m["contact_time"], max_contact_force_n=m["max_contact"],
-                       max_ft_force_n=m["max_ft"], panel_contact=m["panel"], min_clearance_m=m["min_clear"],
+                       max_ft_force_n=m["max_ft"], max_ft_filtered_n=m["max_ft_filtered"], panel_contact=m["panel"], min_clearance_m=m["min_clear"],
                        finite=finite, success=success, cost=cost, trajectory=trajectory if record else None)
 
 
@@ -553,19 +620,44 @@ def batch_episodes(world: World, thetas, world_params: WorldParams, scenarios: R
     batch = validate_scenario(world, scenario=scenarios)
     if batch != (worlds,):
         raise ValueError(f"scenarios: expected the batch shape ({worlds},) of world_params, got {batch}")
+    # One vmap over the flattened P x W pairs (each vmap level re-traces the MJX step's jaxpr: nesting two
+    # doubles the tracing time, the most of a CPU compile).
+    num = lead[0]
+    tile = lambda x: jnp.broadcast_to(x[None], (num, *x.shape)).reshape(num * worlds, *x.shape[1:])  # noqa: E731
+    flat = _paired(world, config, record, jnp.repeat(thetas, worlds, axis=0), jax.tree.map(tile, world_params),
+                   jax.tree.map(tile, scenarios))
+    return jax.tree.map(lambda x: x.reshape(num, worlds, *x.shape[1:]), flat)
+
+
+def paired_episodes(world: World, thetas, world_params: WorldParams, scenarios: ReachScenario,
+                    config: ReachConfig | None = None, record: bool = False) -> ReachResult:
+    """Episode ``i`` of the policy ``thetas[i]`` in the world ``world_params[i]`` from ``scenarios[i]``,
+    for ``thetas (N, D)`` and ``N`` worlds: a :class:`ReachResult` of shape ``(N,)``, one ``vmap``. The
+    flat form of :func:`batch_episodes`: one compiled program of N episodes can serve a search (a
+    generation's policies, each in its training worlds) and an evaluation (other policies, other worlds)
+    alike, since the pairing is data, not shape. Traceable (validated where concrete)."""
+    check_world(world)
+    config = ReachConfig() if config is None else config
+    validation.check_instance("config", config, ReachConfig)
+    lead = validate_theta(thetas)
+    if len(lead) != 1:
+        raise ValueError(f"thetas: expected shape (N, {NUM_PARAMETERS}), got shape {np.shape(thetas)}")
+    world.validate_params(world_params)
+    validation.check_shape("world_params.health", world_params.health, (lead[0], 5), "(N, 5): one world per policy")
+    if validate_scenario(world, scenarios) != lead:
+        raise ValueError(f"scenarios: expected the batch shape {lead} of thetas, got "
+                         f"{validate_scenario(world, scenarios)}")
+    return _paired(world, config, record, thetas, world_params, scenarios)
+
+
+def _paired(world: World, config: ReachConfig, record: bool, thetas, world_params, scenarios):
     episode = _jitted_episode(world, config, num_control_steps(world, config))
 
     def one(theta, params, scenario):
         result = episode(theta, params, scenario)
         return result if record else result.replace(trajectory=None)  # unused outputs: removed by XLA
 
-    # One vmap over the flattened P x W pairs (each vmap level re-traces the MJX step's jaxpr: nesting two
-    # doubles the tracing time, the most of a CPU compile).
-    num = lead[0]
-    tile = lambda x: jnp.broadcast_to(x[None], (num, *x.shape)).reshape(num * worlds, *x.shape[1:])  # noqa: E731
-    flat = jax.vmap(one)(jnp.repeat(thetas, worlds, axis=0), jax.tree.map(tile, world_params),
-                         jax.tree.map(tile, scenarios))
-    return jax.tree.map(lambda x: x.reshape(num, worlds, *x.shape[1:]), flat)
+    return jax.vmap(one)(thetas, world_params, scenarios)
 
 
 @functools.lru_cache(maxsize=32)

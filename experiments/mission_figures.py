@@ -26,7 +26,7 @@ import numpy as np
 from vjax.io import save_figure
 from vjax.mission import operational as op
 
-ANALYSIS_VERSION = 1  # bump when a helper below changes what is stored in valve_mission's resumable parts
+ANALYSIS_VERSION = 2  # bump when a helper below changes what is stored in valve_mission's resumable parts
 POSE_LABELS = ("vehicle x [m]", "vehicle y [m]", "vehicle z [m]", "vehicle yaw [rad]",
                "end-effector x [m]", "end-effector y [m]", "end-effector z [m]", "end-effector roll [rad]")
 AXES = ("x", "y", "z")
@@ -140,9 +140,9 @@ def retract_segments(time, mode, decision, phase, alpha: float, reference=None,
     phase runs backward, s' = -alpha r s), as a dict: ``start_s``, ``end_s`` [s], ``min_decision``,
     ``phase_rise`` (the phase's largest rise over the run), ``retreat_s`` (that rise as seconds of the learned
     motion undone, ln(s_max / s_start) / ``alpha``), ``retreat_m`` (the path length [m] the DMP's tip reference
-    travelled over the run, where ``reference (T, 8)`` is given, else nan), ``resumed`` (a later APPROACH step
-    with r > 0, or a later PUSH: progress again), ``resume_s`` (its time, or None) and ``counts`` (``resumed``
-    and ``retreat_s >= min_retreat_s``)."""
+    travelled over the run, where ``reference (T, 8)`` is given, else nan), ``resumed`` (progress again: a later
+    APPROACH step whose phase is below the run's peak by ``min_retreat_s`` of the learned motion, or a later PUSH),
+    ``resume_s`` (its time, or None) and ``counts`` (``resumed`` and ``retreat_s >= min_retreat_s``)."""
     time, mode = np.asarray(time, float), np.asarray(mode)
     decision, phase = np.asarray(decision, float), np.asarray(phase, float)
     if not alpha > 0:
@@ -162,7 +162,9 @@ def retract_segments(time, mode, decision, phase, alpha: float, reference=None,
         retreat_s = float(np.log(phase[i:stop].max() / phase[i]) / alpha)
         retreat_m = float(np.linalg.norm(np.diff(tip[i:stop], axis=0), axis=1).sum()) if tip is not None else float("nan")
         later = np.arange(j + 1, n)
-        progress = ((mode[later] == op.APPROACH) & (decision[later] > 0)) | (mode[later] == op.PUSH)
+        # progress again: the approach's phase below its peak by min_retreat_s of the learned motion, or a contact
+        target = phase[i:stop].max() * np.exp(-alpha * min_retreat_s) * (1 + 1e-9)
+        progress = ((mode[later] == op.APPROACH) & (phase[later] <= target)) | (mode[later] == op.PUSH)
         resumed = bool(progress.any())
         resume_s = float(time[later[np.argmax(progress)]]) if resumed else None
         segments.append({"start_s": float(time[i]), "end_s": float(time[j]), "min_decision": float(decision[i:j + 1].min()),
@@ -454,6 +456,8 @@ def render_frames(out, mj_model, episode: dict, count: int = 8, height: int = 24
         return {"error": str(error)}
     folder = out / "frames"
     folder.mkdir(parents=True, exist_ok=True)
+    for old in folder.glob("frame_*.png"):  # an earlier run's frames (another episode) would mix in
+        old.unlink()
     names = []
     for k, frame in zip(picks, frames):
         name = f"frame_{int(k):05d}.png"

@@ -1,12 +1,19 @@
 """Randomised complete valve-turning missions and their ablations (issue 12; Kormushev et al., "Robot
-Learning for Persistent Autonomy" §2-3, Carrera et al. 2014, Ahmadzadeh et al. 2013).
+Learning for Persistent Autonomy" §2-3, Carrera et al. 2012 and 2014, Ahmadzadeh et al. 2013).
 
 N trials of :func:`vjax.mission.mission.missions` (every trial's conditions drawn by
 :func:`vjax.mission.mission.sample_conditions` from its key: panel pose uncertainty, panel oscillation
 amplitude / frequency / phase, ocean current, camera drop-outs, valve friction, blocked valves), each
 condition in ONE vmapped, jitted call on the same trial keys and conditions:
 
-* ``main``: the full stack (RFDM-2/3 untuned, EKF, hybrid force/motion push, healthy thrusters);
+* ``main``: the full stack (RFDM-2/3 untuned, EKF, hybrid force/motion push, healthy thrusters) under the
+  randomised disturbance (current up to ``current_max_mps``, panel oscillation up to ``oscillation_max_m``,
+  valves blocked with ``blocked_probability``);
+* ``paper``: the 2014 paper's tank conditions (Carrera et al. 2014: a controlled water tank, no current, a
+  fixed panel; a perturbed environment is its future work): the same trials with no current, no oscillation
+  and no blocked valve (:data:`PAPER_OVERRIDES`), sensor noise, camera drop-outs and the pose uncertainty as
+  nominal. Its success rate is the one compared with the paper's 80 % and the 90 % goal (``paper_comparison``);
+  numbers only, so it runs the main program;
 * ``no_rfdm`` (plain DMP, decision 1), ``no_ekf`` (raw camera), ``no_force_control`` (position push);
 * ``broken_thruster`` (the right surge thruster's health 0, allocation unaware of it) and
   ``broken_thruster_recovery`` (the health-aware re-allocation, ``MissionConfig.recovery``). The thruster
@@ -14,49 +21,69 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
   ``broken_thruster`` runs the main program;
 * ``beyond``: the main program with the current and oscillation ranges doubled (the same draws scaled),
   for the degradation curve beyond the nominal ranges;
-* ``episode``: a few trials re-run with ``record=True`` for the episode figure (in a run of at most
-  ``RECORD_MAX`` trials the main run itself is recorded and no extra program is compiled).
+* ``episode``: a few trials re-run with ``record=True`` for the episode figures, with :data:`HANDMADE` rows
+  appended (a slow and a strong panel oscillation) that make RFDM-2 answer r < 0 during the approach (the 2013
+  retract-and-resume). In a run of at most ``RECORD_MAX`` trials the main-program runs themselves are recorded,
+  no extra program is compiled, and the hand-made rows run (part ``retract``: padded to the run's trials, the
+  same program) only if no recorded random mission retracts, resumes and succeeds.
 
 Writes under ``--out``: ``summary.json`` (``trials``, ``success_rate`` with its 95 % Wilson interval,
-``failure_causes``, ``ablations``, the table vs the 2014 paper's 80 %, ``wall_s``, ``compile_s``),
-``trials.csv`` (every trial's conditions and outcome per condition), ``fig_success_vs_disturbance.png``
-and ``fig_episode.png``. Every condition is a resumable part; ``--budget-s`` stops starting new ones, and
-the same command run again finishes the rest.
+``failure_causes``, ``ablations``, ``paper_conditions``, the table vs the 2014 paper's 80 %, ``ekf``,
+``retract_resume``, ``render``, ``wall_s``, ``compile_s``), ``trials.csv`` (every trial's conditions and
+outcome per condition) and the figures (:mod:`experiments.mission_figures`):
+``fig_success_vs_disturbance.png``, ``fig_episode.png``, ``fig_reproduction_8dof.png`` (2014 Fig. 10-12: the
+8 DoF in the valve frame, the demonstrations vs the closed-loop reproduction), ``fig_ekf.png`` (2012: truth,
+camera samples, EKF, gaps), ``fig_retract_resume.png`` (2013 Fig. 5), ``fig_rendered_episode.png`` and
+``frames/*.png`` (``--frames`` MuJoCo frames of the plotted episode, default 8; MUJOCO_GL=egl is set when unset
+and there is no display; without a GL context the summary's ``render.error`` says why). Every condition is a
+resumable part; ``--budget-s`` stops starting new ones, and the same command run again finishes the rest.
 
     python -m experiments.valve_mission --quick
 """
 
 from __future__ import annotations
 
+import os
+import sys
+
+if __name__ == "__main__" and not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # MuJoCo reads it when first imported (below): headless OpenGL for the frames
+
 import dataclasses
 import math
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import (Parts, Progress, base_parser, cli, format_table, parse_args,
+from experiments import mission_figures as mf
+from experiments.common import (Parts, Progress, base_parser, bounded, cli, format_table, parse_args,
                                 positive_float, positive_int)
+from experiments.mission_figures import plot_curves, plot_episode  # noqa: F401 (public names of this module)
 from vjax import validation
 from vjax.fuzzy import rfdm
-from vjax.io import save_figure, write_csv, write_json
+from vjax.io import write_csv, write_json
 from vjax.mission import layer1
 from vjax.mission import mission as M
 from vjax.mission import operational as op
+from vjax.mission import plant
 
-QUICK_TIME = ("4 trials, only the conditions of the main program (main, broken_thruster, beyond: one "
+QUICK_TIME = ("4 trials, only the conditions of the main program (main, paper, broken_thruster, beyond: one "
               "compilation, about 100 CPU s); --only adds the other ablations (one compilation each)")
 PAPER_SUCCESS = 0.80  # Carrera et al. 2014 / Kormushev et al. §3: 80 % of the valve turns in the real tank (4 valves)
 GOAL = 0.90  # issue 12: at least 90 % under the paper's conditions
 BROKEN_THRUSTER = 1  # the right (starboard) surge thruster, as experiments/fault_recovery.py
-SHARED = ("main", "broken_thruster", "beyond")  # the conditions run by the main program (quick mode's default)
+SHARED = ("main", "paper", "broken_thruster", "beyond")  # the conditions run by the main program (quick mode's default)
 RECORD_MAX = 64  # runs of at most this many trials record the main run's traces (~0.5 MB per trial)
 EPISODES = 4  # trials re-run with record=True for the episode figure
 BEYOND = 2.0  # the "beyond" condition's current / oscillation ranges, times the nominal maxima
+# Carrera et al. 2014 / Kormushev et al. §3: the tank (no current, a fixed panel, the valves free); sensor noise,
+# camera drop-outs and the pose uncertainty stay as nominal. Numbers only: the main program runs it.
+PAPER_OVERRIDES = {"current_max_mps": 0.0, "oscillation_max_m": 0.0, "blocked_probability": 0.0}
 CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it removes)
     "main": ({}, False, "the full stack"),
+    "paper": (PAPER_OVERRIDES, False, "the disturbances: the 2014 tank (no current, fixed panel, no blocked valve)"),
     "no_rfdm": ({"use_rfdm": False}, False, "RFDM-2/3 (plain DMP, decision 1, no abort)"),
     "no_ekf": ({"use_ekf": False}, False, "the EKF (raw camera position and finite-difference velocity)"),
     "no_force_control": ({"use_force_control": False}, False, "hybrid force/motion (position push into the handle)"),
@@ -65,6 +92,21 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
     "beyond": ({}, False, f"nothing: current and oscillation ranges x{BEYOND:g} (degradation curve)"),
 }
 ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery")
+# Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
+# movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
+# 0.94 - 1.9 m for a movement m in [0, 1] with a fresh camera (Table I: Small -> Forward, Medium -> Stop, Big ->
+# Backward), so r < 0 above m ~ 0.5. A panel oscillating by a sin(w t + phi) moves at up to a w |(1, cos(phi)/2, 0)|
+# m/s: 0.15 m at 0.05 Hz (phi = pi/2: calm at the start) peaks at ~0.05 m/s (m up to ~0.9 with the estimate's
+# noise): the approach retracts near the speed peaks and goes on between them (quick run, seed 0: turned at ~65 s);
+# 0.15 m at 0.1 Hz (phi = 0) peaks at ~0.1 m/s: the approach retracts and resumes twice per period without net
+# progress (the RFDM waits for a calm panel; quick run, seed 0: a timeout). Trial 0's start pose and friction, no
+# current, healthy thrusters, the valves free, nominal camera drop-out.
+HANDMADE = (
+    ("slow panel oscillation, 0.15 m at 0.05 Hz, calm at the start",
+     {"oscillation_m": 0.15, "oscillation_hz": 0.05, "oscillation_phase": float(np.pi / 2)}),
+    ("strong panel oscillation, 0.15 m at 0.1 Hz", {"oscillation_m": 0.15, "oscillation_hz": 0.1,
+                                                    "oscillation_phase": 0.0}),
+)
 
 
 # ------------------------------------------------------------------------------------------ statistics
@@ -139,9 +181,34 @@ def compile_missions(keys, config: M.MissionConfig, model, rfdm2, rfdm3, conditi
     return run, compile_s
 
 
+def handmade_conditions(base: M.Conditions, seed: int, rows=HANDMADE):
+    """``(keys (H, 2), conditions)``: the :data:`HANDMADE` rows (trial 0's start pose and friction, no current,
+    healthy thrusters, the valves free, and each row's overrides) with keys of their own. Built from ``base``'s
+    arrays by ``.at[].set`` (their dtypes and weak types kept), so a batch with them runs ``base``'s program."""
+    h = len(rows)
+    c = jax.tree.map(lambda a: jnp.repeat(a[:1], h, axis=0), base)
+    c = c._replace(current_ned=c.current_ned.at[:].set(0.0), health=c.health.at[:].set(1.0),
+                   locked=c.locked.at[:].set(0.0))
+    for i, (_, overrides) in enumerate(rows):
+        c = c._replace(**{k: getattr(c, k).at[i].set(v) for k, v in overrides.items()})
+    keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), 1_000_000 + i) for i in range(h)])
+    return keys, c
+
+
+def concat_inputs(*parts):
+    """``(keys, conditions)`` pairs joined along the trial axis."""
+    keys = jnp.concatenate([k for k, _ in parts])
+    conditions = jax.tree.map(lambda *a: jnp.concatenate(a), *[c for _, c in parts])
+    return keys, conditions
+
+
+def take(conditions: M.Conditions, indices) -> M.Conditions:
+    return jax.tree.map(lambda a: a[np.asarray(indices, int)], conditions)
+
+
 OUTCOME_FIELDS = ("success", "cause", "valves_turned", "valves_blocked", "blocked_correct", "time_s", "retries")
-TRACE_FIELDS = ("time", "mode", "decision", "p_true", "p_hat", "received", "normal_force", "force", "gamma",
-                "valve_angle", "phase", "pose", "movement")
+TRACE_FIELDS = ("time", "mode", "decision", "p_true", "p_hat", "camera", "received", "normal_force", "force",
+                "gamma", "valve_angle", "phase", "reference", "pose", "movement", "inputs2", "qpos")
 
 
 def outcome_record(out: M.Outcome, compile_s: float, run_s: float) -> dict:
@@ -150,14 +217,37 @@ def outcome_record(out: M.Outcome, compile_s: float, run_s: float) -> dict:
     return record
 
 
-def episode_records(trace: dict, indices) -> list:
-    """The recorded fields (``TRACE_FIELDS``) of trials ``indices``, cut at the mission's end (DONE)."""
+def episode_records(trace: dict, rows, labels=None) -> list:
+    """The recorded fields (``TRACE_FIELDS``) of the batch rows ``rows``, cut at the mission's end (DONE);
+    ``labels``: each episode's ``trial`` (default the row: the trial index where the batch is all trials)."""
     episodes = []
-    for i in indices:
-        mode = np.asarray(trace["mode"][i])
-        end = int(np.argmax(mode == op.DONE)) + 1 if (mode == op.DONE).any() else mode.size
-        episodes.append({"trial": int(i), **{f: np.asarray(trace[f][i][:end]).tolist() for f in TRACE_FIELDS}})
+    for n, i in enumerate(rows):
+        end = mf.episode_end(trace["mode"][i])
+        label = int(i) if labels is None else labels[n]
+        episodes.append({"trial": label, **{f: np.asarray(trace[f][i][:end]).tolist() for f in TRACE_FIELDS}})
     return episodes
+
+
+def retract_search(trace: dict, rows, labels, alpha: float, success) -> dict:
+    """The approach's retractions (:func:`experiments.mission_figures.retract_segments`, ``alpha``: the DMP's phase
+    constant) in batch rows ``rows`` (labelled ``labels``; ``success``: the batch's outcomes): ``{searched, found:
+    [{trial, segment, segments, success}], best}`` where ``best`` is the row whose counted retraction is the largest,
+    a successful mission first, with its episode record, or None."""
+    found, rank = [], {}
+    for i, label in zip(rows, labels):
+        end = mf.episode_end(trace["mode"][i])
+        cut = {k: np.asarray(trace[k][i][:end]) for k in ("time", "mode", "decision", "phase", "reference")}
+        segments = mf.retract_segments(cut["time"], cut["mode"], cut["decision"], cut["phase"], alpha, cut["reference"])
+        seg = mf.best_retract_resume(segments)
+        if seg is not None:
+            found.append({"trial": label, "segment": seg, "segments": sum(s["counts"] for s in segments),
+                          "success": bool(success[i])})
+            rank[len(found) - 1] = i
+    result = {"searched": list(labels), "found": found, "best": None}
+    if found:
+        n = max(range(len(found)), key=lambda k: (found[k]["success"], found[k]["segment"]["retreat_s"]))
+        result["best"] = {**found[n], "episode": episode_records(trace, [rank[n]], [found[n]["trial"]])[0]}
+    return result
 
 
 def pick_episodes(main: dict, count: int = EPISODES) -> list:
@@ -188,23 +278,39 @@ def summarise(name: str, record: dict, free) -> dict:
     return summary
 
 
-def paper_table(main: dict) -> tuple[str, dict]:
-    free = main["free_valves"]
-    lo, hi = free["interval"]
+def _pct(r: dict) -> list:
+    return [f"{r['success_rate']:.1%}", "[{:.1%}, {:.1%}]".format(*r["interval"]), r["n"]]
+
+
+def paper_table(main: dict | None, paper: dict | None = None) -> tuple[str, dict]:
+    """The table vs the 2014 paper's 80 % and the 90 % goal. The compared number is the ``paper`` condition's
+    (the tank's conditions: no current, fixed panel, valves free); the ``main`` rows (randomised disturbance)
+    stand beside it. Without ``paper`` the verdict falls back to ``main``'s free-valve trials (said in
+    ``basis``)."""
+    compared = paper["free_valves"] if paper is not None else main["free_valves"]
+    lo, hi = compared["interval"]
     verdict = ("met" if lo >= GOAL else "met by the point estimate, not by the 95 % interval's lower bound"
-               if free["success_rate"] >= GOAL else "MISSED")
-    rows = [["Carrera et al. 2014 (real tank, 4 valves)", f"{PAPER_SUCCESS:.0%}", "-", "-"],
-            ["vjax, trials with every mission valve free", f"{free['success_rate']:.1%}", f"[{lo:.1%}, {hi:.1%}]",
-             free["n"]],
-            ["vjax, all trials (a blocked valve = not turned)", f"{main['success_rate']:.1%}",
-             f"[{main['interval'][0]:.1%}, {main['interval'][1]:.1%}]", main["n"]],
-            ["vjax, correct outcome (turned, or blocked and reported)", f"{main['correct_outcome']['success_rate']:.1%}",
-             "[{:.1%}, {:.1%}]".format(*main["correct_outcome"]["interval"]), main["correct_outcome"]["n"]]]
-    text = format_table(["", "success", "95 % Wilson", "trials"], rows)
-    return text, {"paper_success_rate": PAPER_SUCCESS, "goal": GOAL, "measured": free["success_rate"],
-                  "interval": [lo, hi], "verdict": verdict, "rows": rows,
-                  "basis": "trials whose mission valves are all free (a locked valve cannot be turned); "
-                           "vjax's disturbances are randomised up to the documented maxima"}
+               if compared["success_rate"] >= GOAL else "MISSED")
+    rows = [["Carrera et al. 2014", "real tank, no current, fixed panel, 4 valves", f"{PAPER_SUCCESS:.0%}", "-", "-"]]
+    if paper is not None:
+        rows.append(["vjax, paper conditions (COMPARED)", "no current, no oscillation, no blocked valve; "
+                     "sensor noise, drop-outs, pose uncertainty nominal", *_pct(paper["free_valves"])])
+    if main is not None:
+        rows += [["vjax, randomised disturbance", "trials with every mission valve free", *_pct(main["free_valves"])],
+                 ["vjax, randomised disturbance", "all trials (a blocked valve = not turned)", *_pct(main)],
+                 ["vjax, randomised disturbance", "correct outcome (turned, or blocked and reported)",
+                  *_pct(main["correct_outcome"])]]
+    text = format_table(["", "conditions", "success", "95 % Wilson", "trials"], rows)
+    basis = ("the paper condition (the 2014 tank: no current, a fixed panel, every valve free; sensor noise, camera "
+             "drop-outs and the start pose uncertainty as nominal); the randomised-disturbance rows (current up to "
+             "the documented maximum, panel oscillation, blocked valves) are beside it, not compared"
+             if paper is not None else
+             "the paper condition was not run: the main run's trials with every mission valve free, under the "
+             "randomised disturbance (harder than the paper's tank)")
+    return text, {"paper_success_rate": PAPER_SUCCESS, "goal": GOAL, "measured": compared["success_rate"],
+                  "interval": [lo, hi], "n": compared["n"], "verdict": verdict,
+                  "compared_condition": "paper" if paper is not None else "main (free valves)", "rows": rows,
+                  "basis": basis}
 
 
 def binned_rates(values, success, edges) -> list:
@@ -235,106 +341,27 @@ def degradation_curves(config, conditions_by_name: dict, records: dict, free_by_
     return curves
 
 
-def plot_curves(out, curves: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, key, xlabel in ((axes[0], "current_mps", "ocean current speed [m/s]"),
-                            (axes[1], "oscillation_m", "panel oscillation amplitude [m]")):
-        bins = curves[key]["bins"]
-        x = np.array([(b["lo"] + b["hi"]) / 2 for b in bins])
-        y = np.array([b["success_rate"] for b in bins])
-        lo = np.array([b["interval"][0] for b in bins])
-        hi = np.array([b["interval"][1] for b in bins])
-        ax.errorbar(x, y, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], marker="o", capsize=3,
-                    label="vjax (free-valve trials, 95 % Wilson)")
-        for b, xi in zip(bins, x):
-            ax.annotate(f"n={b['n']}", (xi, 0.02), ha="center", fontsize=7)
-        ax.axhline(PAPER_SUCCESS, color="tab:red", ls="--", lw=1, label="2014 paper, real tank: 80 %")
-        ax.axhline(GOAL, color="k", ls=":", lw=1, label="goal 90 %")
-        ax.axvline(curves[key]["nominal_max"], color="0.5", lw=0.8, label="nominal maximum")
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("mission success rate")
-        ax.set_ylim(0, 1.05)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
-    fig.suptitle(f"Valve-turning success vs disturbance (randomised trials binned; runs: {', '.join(curves['runs'])})",
-                 fontsize=10)
-    fig.tight_layout()
-    save_figure(fig, out / "fig_success_vs_disturbance.png", dpi=90)
-    plt.close(fig)
-
-
-def plot_episode(out, episode: dict, config: M.MissionConfig, outcome: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    e = {k: np.asarray(v) for k, v in episode.items() if k != "trial"}
-    t = e["time"]
-    fig, axes = plt.subplots(3, 2, figsize=(11, 9))
-    ax = axes[0, 0]
-    pose = e["pose"]  # valve frame: vehicle x, y, z, yaw, tip x, y, z, roll
-    ax.plot(pose[:, 0], pose[:, 1], label="vehicle (valve frame)")
-    ax.plot(pose[:, 4], pose[:, 5], label="tip (valve frame)")
-    ax.plot(e["p_true"][:, 0], e["p_true"][:, 1], "--", lw=0.8, label="tip - handle (truth)")
-    ax.plot(e["p_hat"][:, 0], e["p_hat"][:, 1], ":", lw=0.8, label="tip - handle (estimate)")
-    ax.plot(0, 0, "k*", ms=10, label="handle")
-    ax.set_xlabel("north x [m]")
-    ax.set_ylabel("east y [m]")
-    ax.set_title("top view", fontsize=9)
-    ax.legend(fontsize=7)
-    ax = axes[0, 1]
-    ax.plot(t, e["p_true"][:, 0], label="x truth")
-    ax.plot(t, e["p_hat"][:, 0], "--", label="x estimate")
-    ax.plot(t, np.linalg.norm(e["p_true"][:, 1:], axis=1), label="lateral |y, z| truth")
-    got = e["received"].astype(bool)
-    ax.plot(t[got], np.zeros(got.sum()) - 0.05, "|", ms=4, color="0.5", label="camera samples")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("tip relative to the handle [m]")
-    ax.legend(fontsize=7)
-    ax = axes[1, 0]
-    ax.plot(t, e["decision"], label="decision r(t) (RFDM; -1 in retract)")
-    ax.plot(t, e["phase"], label="DMP phase s")
-    ax.plot(t, e["movement"], lw=0.8, label="relative movement input")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("[-]")
-    ax.legend(fontsize=7)
-    ax = axes[1, 1]
-    ax.plot(t, e["normal_force"], label="F/T normal force")
-    ax.plot(t, np.linalg.norm(e["force"], axis=1), lw=0.8, label="|F|")
-    ax.axhline(config.desired_force_n, color="k", ls=":", lw=1, label=f"desired {config.desired_force_n:g} N")
-    ax.axhline(config.force_limit_n, color="tab:red", ls="--", lw=1, label=f"limit {config.force_limit_n:g} N (low-passed)")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("force [N]")
-    ax.legend(fontsize=7)
-    ax = axes[2, 0]
-    ax.plot(t, e["valve_angle"], label="valve angle")
-    ax.axhline(config.turn_angle_rad, color="k", ls=":", lw=1, label="turn goal")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("[rad]")
-    ax.legend(fontsize=7)
-    ax = axes[2, 1]
-    ax.step(t, e["mode"], where="post")
-    ax.set_yticks(range(len(op.MODE_NAMES)), op.MODE_NAMES)
-    ax.set_xlabel("time [s]")
-    ax.set_title("operational FSM", fontsize=9)
-    fig.suptitle(f"Episode: trial {episode['trial']} ({outcome})", fontsize=10)
-    fig.tight_layout()
-    save_figure(fig, out / "fig_episode.png", dpi=90)
-    plt.close(fig)
-
-
 # ------------------------------------------------------------------------------------------------ main
+
+
+def ekf_section(episodes, period_s: float, source: str) -> dict:
+    """The ``ekf`` summary: RMSEs [m] of the EKF estimate and of the raw camera (its last sample held) against the
+    truth, pooled over the recorded random episodes (from each one's first camera sample on), and inside the camera
+    gaps (no sample for more than 1.5 camera periods)."""
+    errors = [mf.estimate_errors(e["p_true"], e["p_hat"], e["camera"], e["received"], e["time"], period_s)
+              for e in episodes]
+    pooled = mf.pooled_errors(errors)
+    per = [{"trial": e["trial"], **mf.pooled_errors([err])} for e, err in zip(episodes, errors)]
+    received = np.concatenate([np.asarray(e["received"], bool) for e in episodes]) if episodes else np.zeros(0, bool)
+    return {"source": source, "trials": [e["trial"] for e in episodes], **pooled, "per_episode": per,
+            "camera_samples": int(received.sum()), "camera_period_s": period_s,
+            "what": "tip - handle in the valve frame (m); camera: z_cam where received (with outliers), held between "
+                    "samples; EKF: the constant-acceleration filter's position (Carrera et al. 2012)"}
 
 
 def main(argv=None):
     parser = base_parser(__doc__, "results/valve_mission", quick=QUICK_TIME, resumable=True)
-    parser.add_argument("--trials", type=positive_int, default=None, help="randomised trials (default 1000, quick 16)")
+    parser.add_argument("--trials", type=positive_int, default=None, help="randomised trials (default 1000, quick 4)")
     parser.add_argument("--valves", type=int, nargs="+", default=[1], choices=range(4),
                         help="the valves of each mission, in order")
     parser.add_argument("--horizon-s", type=positive_float, default=None, help="mission horizon (default 90 s per valve)")
@@ -344,33 +371,42 @@ def main(argv=None):
     parser.add_argument("--budget-s", type=positive_float, default=None,
                         help="start no new condition when the seconds spent plus the dearest condition computed so far "
                              "(compile + run) exceed this (rerun the same command to finish the rest)")
+    parser.add_argument("--frames", type=bounded(int, 0, 64), default=8,
+                        help="rendered frames of the plotted episode (0: none)")
     args = parse_args(parser, argv)
     progress = Progress("valve_mission")
-    parts = Parts(args, __file__, progress, ignore=("budget_s",))
+    parts = Parts(args, __file__, progress, ignore=("budget_s", "frames"))
     options = None  # XLA's defaults: level 0 (compiler_options) saves ~15 % of the compile, doubles the run
     trials = args.trials or (4 if args.quick else 1000)
     config = mission_config(tuple(args.valves), args.horizon_s)
     selected = args.only or (SHARED if args.quick else tuple(CONDITIONS) + ("episode",))
     record_main = trials <= RECORD_MAX
-    model, rfdm2, rfdm3 = skill_and_rfdms()
+    model, demo_times, demos = layer1.recorded_skill()
+    rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
     keys, base = trial_inputs(args.seed, trials, config)
     beyond_config = dataclasses.replace(config, current_max_mps=config.current_max_mps * BEYOND,
                                         oscillation_max_m=config.oscillation_max_m * BEYOND)
+    paper_config = dataclasses.replace(config, **PAPER_OVERRIDES)
     conditions = {name: break_thruster(base) if broken else base for name, (_, broken, _) in CONDITIONS.items()}
     conditions["beyond"] = trial_inputs(args.seed, trials, beyond_config)[1]
-    locked = np.asarray(base.locked)[:, list(config.valves)]
-    free = locked.sum(axis=1) == 0
+    conditions["paper"] = trial_inputs(args.seed, trials, paper_config)[1]
+    hand_keys, hand_conditions = handmade_conditions(base, args.seed)
+    hand_labels = [f"handmade-{h}" for h in range(len(HANDMADE))]
+    locked = {name: np.asarray(c.locked)[:, list(config.valves)] for name, c in conditions.items()}
+    free_by_name = {name: lk.sum(axis=1) == 0 for name, lk in locked.items()}
+    free = free_by_name["main"]
     start, notes, records = time.perf_counter(), [], {}
-    traces = {}
+    traces = []
     progress(f"{trials} trials, valves {config.valves}, horizon {config.horizon_s:g} s "
              f"({config.num_steps} control steps of {config.dt:g} s); {int((~free).sum())} trials with a blocked valve; "
              f"device {jax.devices()[0].device_kind}")
 
-    def compute(name, overrides, record=False, indices=None):
+    def compute(name, overrides, record=False, batch=None, rows=None, labels=None, search=None):
+        """One condition's missions. ``batch``: other ``(keys, conditions)`` than all trials of ``name``;
+        ``rows`` / ``labels``: the recorded batch rows to keep as episodes and their trial labels (default the
+        picks of :func:`pick_episodes`); ``search``: the rows (default all) searched for a retract-and-resume."""
         cfg = dataclasses.replace(config, **overrides, record=record)
-        k, c = keys, conditions[name if name in CONDITIONS else "main"]
-        if indices is not None:
-            k, c = k[np.asarray(indices)], jax.tree.map(lambda a: a[np.asarray(indices)], c)
+        k, c = batch if batch is not None else (keys, conditions[name])
         progress(f"{name}: compiling ({len(k)} trials)")
         run, compile_s = compile_missions(k, cfg, model, rfdm2, rfdm3, c, options)
         progress(f"{name}: compiled in {compile_s:.1f} s, running")
@@ -382,8 +418,18 @@ def main(argv=None):
         success = np.asarray(out.success)
         progress(f"{name}: {success.mean():.1%} success in {run_s:.1f} s; causes {cause_counts(out.cause)}")
         if record:
-            result["episodes"] = episode_records(out.trace, indices if indices is not None else pick_episodes(result))
+            trace = {f: np.asarray(out.trace[f]) for f in TRACE_FIELDS}
+            keep = list(rows) if rows is not None else pick_episodes(result)
+            result["episodes"] = episode_records(trace, keep, labels)
+            scan = list(search) if search is not None else list(range(len(k)))
+            result["retract"] = retract_search(trace, scan, [result_label(i, rows, labels) for i in scan],
+                                               float(model.alpha), success)
         return result
+
+    def result_label(i, rows, labels):
+        if labels is None:
+            return int(i)
+        return labels[list(rows).index(i)] if i in list(rows) else int(i)
 
     costs = []  # [s] compile + run of each condition computed in this call
 
@@ -393,8 +439,11 @@ def main(argv=None):
             return False
         return time.perf_counter() - start + (max(costs) if costs else 0.0) > args.budget_s
 
-    order = ["main", "broken_thruster", *[a for a in ABLATIONS if a != "broken_thruster"], "beyond"]
+    order = ["main", "paper", "broken_thruster", *[a for a in ABLATIONS if a != "broken_thruster"], "beyond"]
     skipped = []
+    part_settings = dict(trials=trials, valves=config.valves, horizon_s=config.horizon_s, xla=options,
+                         device=jax.devices()[0].device_kind, analysis=mf.ANALYSIS_VERSION,
+                         trace_fields=TRACE_FIELDS)
     for name in order:
         if name not in selected and not parts.path(name).exists():
             continue
@@ -405,23 +454,67 @@ def main(argv=None):
         if name == "beyond":
             overrides = dict(current_max_mps=beyond_config.current_max_mps,
                              oscillation_max_m=beyond_config.oscillation_max_m)
-        recorded = record_main and name in ("main", "broken_thruster", "beyond")  # one program
-        records[name] = parts.get(name, lambda: compute(name, overrides, record=recorded), trials=trials,
-                                  valves=config.valves, horizon_s=config.horizon_s, record=recorded,
-                                  overrides=repr(overrides), broken=broken, xla=options,
-                                  device=jax.devices()[0].device_kind)
+        recorded = record_main and name in SHARED  # one program
+        keep = None if name == "main" else ()  # the episodes of main's picks (the others: only their retractions)
+        records[name] = parts.get(name, lambda: compute(name, overrides, record=recorded, rows=keep), record=recorded,
+                                  overrides=repr(overrides), broken=broken, **part_settings)
+    # the retract-and-resume episode: candidates {condition, trial, segment, segments, success, episode}; a successful
+    # random trial first, then a successful hand-made row, then the largest retraction
+    candidates, found_log, hand_outcomes, handmade_run = [], [], {}, False
+
+    def collect(condition, result, episodes=None):
+        for f in result["found"]:
+            found_log.append({"condition": condition, **f})
+            if episodes is not None:
+                candidates.append({"condition": condition, **f,
+                                   "episode": next(e for e in episodes if e["trial"] == f["trial"])})
+        if episodes is None and result["best"] is not None:
+            candidates.append({"condition": condition, **result["best"]})
+
     if "main" in records:
         if "episodes" in records["main"]:
             traces = records["main"]["episodes"]
+            for name in SHARED:  # the recorded random trials of the main program's runs
+                if name in records and "retract" in records[name]:
+                    collect(name, records[name]["retract"])
+            if not any(c["success"] for c in candidates) and not (over_budget("retract")
+                                                                  and not parts.path("retract").exists()):
+                # no recorded random mission retracts, resumes and succeeds: the hand-made rows, padded with the first
+                # trials to the main program's batch (the same compiled program)
+                n_hand = min(len(HANDMADE), trials)
+                pad = list(range(trials - n_hand))
+                batch = concat_inputs((hand_keys[:n_hand], take(hand_conditions, range(n_hand))),
+                                      (keys[np.asarray(pad, int)], take(base, pad)))
+                rec = parts.get("retract", lambda: compute("retract", {}, record=True, batch=batch,
+                                                           rows=list(range(n_hand)), labels=hand_labels[:n_hand],
+                                                           search=list(range(n_hand))),
+                                record=True, handmade=repr(HANDMADE), seed=args.seed, **part_settings)
+                collect("handmade", rec["retract"], rec["episodes"])
+                hand_outcomes = {lab: M.CAUSES[int(rec["cause"][n])] for n, lab in enumerate(hand_labels[:n_hand])}
+                handmade_run = True
+            elif not any(c["success"] for c in candidates):
+                skipped.append("retract")
         elif ("episode" in selected or parts.path("episode").exists()) and not (
                 over_budget("episode") and not parts.path("episode").exists()):
             picks = pick_episodes(records["main"])
-            ep = parts.get("episode", lambda: compute("episode", {}, record=True, indices=picks), trials=trials,
-                           valves=config.valves, horizon_s=config.horizon_s, picks=picks, xla=options,
-                           device=jax.devices()[0].device_kind)
-            traces = ep["episodes"]
+            batch = concat_inputs((keys[np.asarray(picks)], take(base, picks)), (hand_keys, hand_conditions))
+            rows = list(range(len(picks) + len(HANDMADE)))
+            labels = [*picks, *hand_labels]
+            ep = parts.get("episode", lambda: compute("episode", {}, record=True, batch=batch, rows=rows, labels=labels),
+                           picks=picks, handmade=repr(HANDMADE), seed=args.seed, **part_settings)
+            traces = [e for e in ep["episodes"] if not str(e["trial"]).startswith("handmade")]
+            collect("episode", ep["retract"], ep["episodes"])
+            hand_outcomes = {lab: M.CAUSES[int(ep["cause"][n])] for n, lab in enumerate(labels)
+                             if str(lab).startswith("handmade")}
+            handmade_run = True
         else:
             skipped.append("episode")
+    for c in candidates:
+        c["handmade"] = str(c["trial"]).startswith("handmade")
+        run = c["condition"] if c["condition"] in records else "main"
+        c["outcome"] = (hand_outcomes.get(str(c["trial"])) if c["handmade"] else
+                        M.CAUSES[int(records[run]["cause"][int(c["trial"])])])
+    retract = max(candidates, key=lambda c: (c["success"], not c["handmade"], c["segment"]["retreat_s"]), default=None)
     wall = time.perf_counter() - start
 
     summary = {"trials": trials, "seed": args.seed, "valves": list(config.valves), "horizon_s": config.horizon_s,
@@ -431,25 +524,34 @@ def main(argv=None):
                                                                    "friction_range_nm", "blocked_probability")},
                "trials_with_blocked_valve": int((~free).sum()), "rfdm": "untuned RFDM-2 / RFDM-3 (vjax.fuzzy.rfdm)",
                "broken_thruster": BROKEN_THRUSTER}
-    free_by_name = {"main": free, "beyond": free}
-    per = {name: summarise(name, rec, free) for name, rec in records.items()}
+    per = {name: summarise(name, rec, free_by_name[name]) for name, rec in records.items()}
+    keys_out = ("success_rate", "interval", "failure_causes", "free_valves", "correct_outcome", "compile_s", "run_s",
+                "removed")
     if "main" in per:
         m = per["main"]
         summary.update(success_rate=m["success_rate"], interval=m["interval"], failure_causes=m["failure_causes"],
                        success_rate_free_valves=m["free_valves"], correct_outcome=m["correct_outcome"],
                        compile_s=m["compile_s"], run_s=m["run_s"])
-        table, verdict = paper_table(m)
+    if "paper" in per:
+        summary["paper_conditions"] = {
+            **{k: per["paper"][k] for k in keys_out if k != "removed"},
+            "overrides": PAPER_OVERRIDES, "time_s_median_success": per["paper"]["time_s_median_success"],
+            "what": "the 2014 paper's tank (Carrera et al. 2014, Kormushev et al. §3: a controlled water tank, no "
+                    "current, a fixed panel; a perturbed environment is the paper's future work): the main run's "
+                    "trials and draws with no current, no panel oscillation and no blocked valve; sensor noise, "
+                    "camera drop-outs and outliers, the start pose uncertainty, valve friction as nominal. The rate "
+                    "compared with the paper's 80 % and the 90 % goal."}
+    if "main" in per or "paper" in per:
+        table, verdict = paper_table(per.get("main"), per.get("paper"))
         summary["paper_comparison"] = verdict
-        print("\nvs the paper (goal >= 90 %):\n" + table + f"\nverdict: {verdict['verdict']}\n")
-    summary["ablations"] = {name: {k: per[name][k] for k in ("success_rate", "interval", "failure_causes",
-                                                               "free_valves", "correct_outcome", "compile_s",
-                                                               "run_s", "removed")}
-                            for name in ABLATIONS if name in per}
-    if "main" in per and summary["ablations"]:
+        print("\nvs the paper (goal >= 90 % under the paper's conditions):\n" + table
+              + f"\nverdict: {verdict['verdict']} ({verdict['compared_condition']})\n")
+    summary["ablations"] = {name: {k: per[name][k] for k in keys_out} for name in ABLATIONS if name in per}
+    if "main" in per and (summary["ablations"] or "paper" in per):
         rows = [[name, per[name]["success_rate"], per[name]["free_valves"]["success_rate"],
                  "[{:.3f}, {:.3f}]".format(*per[name]["interval"]),
                  ", ".join(f"{k} {v}" for k, v in per[name]["failure_causes"].items())]
-                for name in ("main", *ABLATIONS) if name in per]
+                for name in ("main", "paper", *ABLATIONS) if name in per]
         print(format_table(["condition", "success", "free valves", "95 % Wilson", "causes"], rows, "{:.3f}"))
     if "beyond" in per:
         summary["beyond"] = {k: per["beyond"][k] for k in ("success_rate", "interval", "failure_causes", "free_valves")}
@@ -464,14 +566,16 @@ def main(argv=None):
                  "static field): broken_thruster runs the main program; each other ablation is its own program "
                  "(use_rfdm / use_ekf / use_force_control / recovery are static), compiled once.")
     notes.append("success_rate counts a trial with a blocked mission valve as not turned (cause blocked_valve "
-                 "when reported); the paper comparison uses the trials with every mission valve free.")
+                 "when reported). paper_comparison compares the paper condition (no current, fixed panel, valves "
+                 "free) with the paper's 80 % and the 90 % goal; the randomised-disturbance (main) rows stand beside "
+                 "it and are harder than the paper's tank.")
     if config.valves != (0, 1, 2, 3):
         notes.append(f"Each trial is a mission over valves {list(config.valves)} (the paper's tank run: 4 valves).")
     out = args.out
     if "main" in records:
         curves = degradation_curves(config, conditions, records, free_by_name, args.bins)
         summary["degradation"] = curves
-        plot_curves(out, curves)
+        plot_curves(out, curves, per["paper"]["free_valves"] if "paper" in per else None, (PAPER_SUCCESS, GOAL))
         if "beyond" not in records:
             notes.append("The degradation curve covers only the nominal ranges (the beyond run is missing).")
         header = ["condition", "trial", "success", "cause", "valves_turned", "time_s", "retries", "current_mps",
@@ -482,10 +586,12 @@ def main(argv=None):
             speed = np.linalg.norm(np.asarray(c.current_ned), axis=1)
             for i in range(trials):
                 rows.append([name, i, int(rec["success"][i]), M.CAUSES[int(rec["cause"][i])], rec["valves_turned"][i],
-                             round(float(rec["time_s"][i]), 3), rec["retries"][i], round(float(speed[i]), 4),
-                             round(float(c.oscillation_m[i]), 4), round(float(c.oscillation_hz[i]), 4),
-                             round(float(c.dropout[i]), 4), int(locked[i].sum())])
+                             round(float(rec["time_s"][i]), 3), rec["retries"][i],
+                             round(float(speed[i]), 4), round(float(c.oscillation_m[i]), 4),
+                             round(float(c.oscillation_hz[i]), 4), round(float(c.dropout[i]), 4),
+                             int(locked[name][i].sum())])
         write_csv(out / "trials.csv", header, rows)
+    period_s = config.camera_period_steps * config.dt
     if traces:
         ep = traces[0]
         rec = records["main"]
@@ -493,18 +599,94 @@ def main(argv=None):
         plot_episode(out, ep, config, outcome)
         summary["episode"] = {"trials": [e["trial"] for e in traces], "plotted": ep["trial"], "outcome": outcome,
                               "source": "main run (recorded)" if record_main else "re-run with record=True"}
-        retract_resume = any(np.any((np.asarray(e["decision"]) < 0) & (np.asarray(e["mode"]) == op.APPROACH))
-                             for e in traces)
-        notes.append("Episode figure: the first recorded trial (a success where there is one). RFDM retract-and-resume "
-                     "during the approach (r < 0 in APPROACH) " + ("occurs" if retract_resume else "does not occur")
-                     + " in the recorded episodes.")
-    notes.append("Not produced here (the mission core gives no such output or it belongs to other scripts): the "
-                 "8-DoF reproduction vs the demonstrations, the EKF-vs-camera figure beyond the episode panel, a "
-                 "rendered episode, the persistent-autonomy multi-valve run.")
+        mf.plot_reproduction_8dof(out, demo_times, demos, ep, outcome)
+        summary["reproduction_8dof"] = {
+            "trial": ep["trial"], "demonstrations": int(len(demos)), "demonstration_s": float(demo_times[-1]),
+            "file": "vjax/mission/demonstrations.npz (vjax.mission.layer1.recorded_skill)",
+            "at_first_contact": at_first_contact(ep, demos),
+            "approach_tracking_rmse_m": approach_tracking(ep)}
+        summary["ekf"] = ekf_section(traces, period_s, summary["episode"]["source"] + ", condition main")
+        mf.plot_ekf(out, ep, period_s, outcome, summary["ekf"])
+    summary["retract_resume"] = {
+        "found": found_log, "handmade_run": handmade_run,
+        "handmade_rows": {lab: {"what": desc, "overrides": ov} for lab, (desc, ov) in zip(hand_labels, HANDMADE)},
+        "handmade_outcomes": hand_outcomes,
+        "criterion": f"an APPROACH run with the decision r < 0 that undid at least {mf.MIN_RETREAT_S:g} s of the learned "
+                     "motion (phase), followed by progress again (the phase below its peak by as much) or a contact"}
+    if retract is not None:
+        label, seg = retract["trial"], retract["segment"]
+        how = (f"hand-made row {label}: {HANDMADE[int(str(label).split('-')[1])][0]}" if retract["handmade"]
+               else f"random trial {label} of the {retract['condition']} run")
+        outcome = retract["outcome"].replace("none", "success")
+        summary["retract_resume"]["plotted"] = {k: retract[k] for k in ("condition", "trial", "segment", "segments",
+                                                                         "success", "handmade")}
+        summary["retract_resume"]["plotted"].update(conditions=how, outcome=outcome)
+        mf.plot_retract_resume(out, retract["episode"], seg,
+                               f"Retract and resume driven by the untuned RFDM (2013 Fig. 5): {how} ({outcome})\n"
+                               f"largest retraction {seg['start_s']:.1f}-{seg['end_s']:.1f} s: r down to "
+                               f"{seg['min_decision']:.2f}, {seg['retreat_s']:.1f} s of the learned motion undone (tip "
+                               f"reference {seg['retreat_m'] * 100:.1f} cm back along its path); progress again at "
+                               f"{seg['resume_s']:.1f} s; {retract['segments']} such retraction(s)")
+        notes.append(f"Retract-and-resume figure: {how} ({outcome}); {retract['segments']} retraction(s) during the "
+                     f"approach that undid at least {mf.MIN_RETREAT_S:g} s of the learned motion and were followed by "
+                     f"progress. Recorded random trials with one: {sum(f['trial'] not in hand_outcomes for f in found_log)}"
+                     + (f"; the hand-made rows were run ({', '.join(f'{k}: {v}' for k, v in hand_outcomes.items())})"
+                        if handmade_run else "") + ".")
+    elif traces:
+        notes.append("Retract-and-resume: no recorded episode (random or hand-made) has an approach retraction undoing "
+                     f"at least {mf.MIN_RETREAT_S:g} s of the learned motion followed by progress; "
+                     "fig_retract_resume.png not written.")
+    not_produced = ["the persistent-autonomy run over the 4 valves with panel re-configurations (that is "
+                    "experiments/persistent_autonomy.py)", "an MP4 of the rendered episode (PNG frames and a contact "
+                    "sheet only)"]
+    if not traces:
+        not_produced.insert(0, "the episode figures (8-DoF reproduction, EKF, rendered frames): no recorded episode")
+    if args.frames <= 0:
+        not_produced.append("the rendered episode (--frames 0)")
+    notes.append("Not produced here: " + "; ".join(not_produced) + ".")
     summary["notes"] = notes
     write_json(out / "summary.json", summary)
+    if traces and args.frames > 0:  # last (and the summary written before): a GL start can fail in many ways
+        ep = traces[0]
+        rendering = mf.render_frames(out, plant.make_world(config.timestep, config.substeps).mj_model, ep, args.frames)
+        rendering.update(trial=ep["trial"], MUJOCO_GL=os.environ.get("MUJOCO_GL"))
+        summary["render"] = rendering
+        if "error" in rendering:
+            notes.insert(-1, f"Rendered episode skipped: {rendering['error']}")
+        progress("render: " + (f"skipped ({rendering['error']})" if "error" in rendering
+                               else f"{len(rendering['frames'])} frames, contact sheet {rendering['contact_sheet']}"))
+        write_json(out / "summary.json", summary)
     progress(f"wrote {out / 'summary.json'} (wall {wall:.1f} s, compile {compile_total:.1f} s)")
     return 0
+
+
+def at_first_contact(episode: dict, demos) -> dict | None:
+    """At the episode's first contact (the first PUSH step): the time [s], the distances [m] of the robot's vehicle
+    position and tip from the DMP's reference, and of the tip from the demonstrations' mean end point (all in the
+    valve frame); None without a contact."""
+    mode = np.asarray(episode["mode"])
+    if not (mode == op.PUSH).any():
+        return None
+    k = int(np.argmax(mode == op.PUSH))
+    pose, ref = np.asarray(episode["pose"])[k], np.asarray(episode["reference"])[k]
+    demo_end = np.asarray(demos)[:, -1].mean(axis=0)
+    return {"time_s": float(np.asarray(episode["time"])[k]),
+            "vehicle_vs_reference_m": float(np.linalg.norm(pose[:3] - ref[:3])),
+            "tip_vs_reference_m": float(np.linalg.norm(pose[4:7] - ref[4:7])),
+            "tip_vs_demonstrations_end_m": float(np.linalg.norm(pose[4:7] - demo_end[4:7]))}
+
+
+def approach_tracking(episode: dict) -> dict:
+    """RMSE [m] of the robot's pose against the DMP's reference during the approach (vehicle x, y, z and tip x, y,
+    z; the reference is in the estimated valve frame, the pose in the true one)."""
+    mode = np.asarray(episode["mode"])
+    pose, ref = np.asarray(episode["pose"]), np.asarray(episode["reference"])
+    a = mode == op.APPROACH
+    if not a.any():
+        return {"vehicle": None, "tip": None}
+    err = pose[a] - ref[a]
+    return {"vehicle": float(np.sqrt((err[:, :3] ** 2).sum(axis=1).mean())),
+            "tip": float(np.sqrt((err[:, 4:7] ** 2).sum(axis=1).mean()))}
 
 
 if __name__ == "__main__":

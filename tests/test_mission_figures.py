@@ -78,7 +78,8 @@ def test_retract_segments_on_a_known_retraction():
     assert s["retreat_s"] == pytest.approx(20 * 0.6 * DT)  # 1 s at r = -0.6 undoes 0.6 s of the motion
     assert s["retreat_m"] == pytest.approx(alpha * 0.6)
     assert s["phase_rise"] == pytest.approx(phase[60] - phase[40])
-    assert s["resumed"] and s["resume_s"] == pytest.approx(60 * DT) and s["counts"]
+    # progress again once the phase is 0.5 s of the learned motion below its peak (step 60): 10 forward steps on
+    assert s["resumed"] and s["resume_s"] == pytest.approx(70 * DT) and s["counts"]
     assert mf.best_retract_resume(segments) == s
     # a smaller retraction than min_retreat_s does not count; none without a resume; RETRACT mode is not searched
     assert not mf.retract_segments(t, mode, r, phase, alpha, min_retreat_s=0.7)[0]["counts"]
@@ -86,6 +87,10 @@ def test_retract_segments_on_a_known_retraction():
     stuck = mf.retract_segments(t, np.full(100, op.APPROACH), r2, _phase_trace(r2, alpha), alpha)
     assert len(stuck) == 1 and not stuck[0]["resumed"] and stuck[0]["resume_s"] is None
     assert mf.best_retract_resume(stuck) is None
+    # a retraction followed by a forward blip (less progress than min_retreat_s) and a drift back: not resumed
+    r3 = np.r_[np.ones(40), -np.ones(20), np.ones(5), -np.ones(35)]
+    blip = mf.retract_segments(t, np.full(100, op.APPROACH), r3, _phase_trace(r3, alpha), alpha)
+    assert len(blip) == 2 and not blip[0]["resumed"] and not blip[1]["resumed"]
     assert mf.retract_segments(t, np.full(100, op.RETRACT), -np.ones(100), phase, alpha) == []
     with pytest.raises(ValueError, match="alpha"):
         mf.retract_segments(t, mode, r, phase, 0.0)

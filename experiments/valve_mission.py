@@ -97,10 +97,11 @@ ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken
 # 0.94 - 1.9 m for a movement m in [0, 1] with a fresh camera (Table I: Small -> Forward, Medium -> Stop, Big ->
 # Backward), so r < 0 above m ~ 0.5. A panel oscillating by a sin(w t + phi) moves at up to a w |(1, cos(phi)/2, 0)|
 # m/s: 0.15 m at 0.05 Hz (phi = pi/2: calm at the start) peaks at ~0.05 m/s (m up to ~0.9 with the estimate's
-# noise): the approach retracts near the speed peaks and goes on between them (quick run, seed 0: turned at ~65 s);
+# noise): the approach retracts near the speed peaks and goes on between them (seed 0 with the mission of commit
+# d824f7b: the valve turned at ~65 s; later mission versions may differ, summary.json says what happened);
 # 0.15 m at 0.1 Hz (phi = 0) peaks at ~0.1 m/s: the approach retracts and resumes twice per period without net
-# progress (the RFDM waits for a calm panel; quick run, seed 0: a timeout). Trial 0's start pose and friction, no
-# current, healthy thrusters, the valves free, nominal camera drop-out.
+# progress (the RFDM waits for a calm panel; seed 0: a timeout). Trial 0's start pose and friction, no current,
+# healthy thrusters, the valves free, nominal camera drop-out.
 HANDMADE = (
     ("slow panel oscillation, 0.15 m at 0.05 Hz, calm at the start",
      {"oscillation_m": 0.15, "oscillation_hz": 0.05, "oscillation_phase": float(np.pi / 2)}),
@@ -459,7 +460,8 @@ def main(argv=None):
         records[name] = parts.get(name, lambda: compute(name, overrides, record=recorded, rows=keep), record=recorded,
                                   overrides=repr(overrides), broken=broken, **part_settings)
     # the retract-and-resume episode: candidates {condition, trial, segment, segments, success, episode}; a successful
-    # random trial first, then a successful hand-made row, then the largest retraction
+    # mission first, then a healthy vehicle (a broken thruster's drift reads as valve movement), a random trial before
+    # a hand-made row, then the largest retraction
     candidates, found_log, hand_outcomes, handmade_run = [], [], {}, False
 
     def collect(condition, result, episodes=None):
@@ -514,7 +516,8 @@ def main(argv=None):
         run = c["condition"] if c["condition"] in records else "main"
         c["outcome"] = (hand_outcomes.get(str(c["trial"])) if c["handmade"] else
                         M.CAUSES[int(records[run]["cause"][int(c["trial"])])])
-    retract = max(candidates, key=lambda c: (c["success"], not c["handmade"], c["segment"]["retreat_s"]), default=None)
+    retract = max(candidates, key=lambda c: (c["success"], c["condition"] != "broken_thruster", not c["handmade"],
+                                             c["segment"]["retreat_s"]), default=None)
     wall = time.perf_counter() - start
 
     summary = {"trials": trials, "seed": args.seed, "valves": list(config.valves), "horizon_s": config.horizon_s,
@@ -616,6 +619,7 @@ def main(argv=None):
     if retract is not None:
         label, seg = retract["trial"], retract["segment"]
         how = (f"hand-made row {label}: {HANDMADE[int(str(label).split('-')[1])][0]}" if retract["handmade"]
+               else f"random trial {label} of the main run, re-run recorded" if retract["condition"] == "episode"
                else f"random trial {label} of the {retract['condition']} run")
         outcome = retract["outcome"].replace("none", "success")
         summary["retract_resume"]["plotted"] = {k: retract[k] for k in ("condition", "trial", "segment", "segments",

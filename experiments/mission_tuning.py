@@ -95,6 +95,19 @@ def label_check(trace: dict) -> float:
     return float(np.max(np.abs(d - y)[active])) if active.any() else float("nan")
 
 
+def tutor_in_contact(trace: dict, abort_threshold: float) -> dict:
+    """In supervised traces: the median gamma over the TURN steps and the fraction of the contact (PUSH / TURN)
+    steps on which the tutor's command is below the mission's abort threshold."""
+    mode, decision = np.asarray(trace["mode"]), np.asarray(trace["decision"])
+    active = np.asarray(trace["active"], bool)
+    turn = (mode == op.TURN) & active
+    contact = ((mode == op.PUSH) | (mode == op.TURN)) & active
+    gamma = np.asarray(trace["inputs3"])[..., 2]
+    return {"gamma_turn_median": float(np.median(gamma[turn])) if turn.any() else None,
+            "below_abort_fraction": float(np.mean(decision[contact] < abort_threshold)) if contact.any() else None,
+            "contact_steps": int(contact.sum())}
+
+
 # ------------------------------------------------------------------------------------------------ figures
 
 
@@ -322,6 +335,16 @@ def main(argv=None):
         "The 2013 paper tuned RFDM-2 to a human tutor on a real arm and reported surface RMSEs; there is no "
         "paper number for mission success after tuning. The tank's 80 % (2014) was with hand-set decisions.",
     ]
+    contact = tutor_in_contact(traces, base.abort_threshold)
+    if deciders["tutor"]["success_rate"] < deciders["untuned"]["success_rate"]:
+        notes.append(
+            "The tutor decides worse than the untuned RFDMs here: vjax.tutor.human_policy_3 retracts as gamma rises "
+            f"past ~0.45, while turning a free valve reads gamma {contact['gamma_turn_median']:.2f} (median over the "
+            f"supervised TURN steps); its command is below the abort threshold ({base.abort_threshold:g}) on "
+            f"{contact['below_abort_fraction']:.0%} of the contact steps, so it aborts free turns (false blocked, "
+            "timeouts). The tuned RFDMs reproduce the tutor (the RMSEs above) and inherit that: layer 3 can only be "
+            "as good as its tutor. A tutor whose force threshold is above the free-turn level is needed (vjax.tutor "
+            "/ mission.py, not this experiment).")
     if trials < 30:
         notes.append(f"{trials} trials per decider: the Wilson intervals are wide; the quick run shows the path, "
                      "not a result.")
@@ -329,7 +352,7 @@ def main(argv=None):
                "device": device, "wall_s": wall, "deciders": deciders, "decision_rmse": rmse,
                "surface_rmse_tuned_vs_untuned": surf,
                "fit": {k: v for k, v in info.items() if not k.startswith("history")}, "tune_s": tuned_rec["tune_s"],
-               "heldout_blocked_trials": int(locked.sum()), "rfdm_file": str(out / "rfdm_tuned.json"),
+               "heldout_blocked_trials": int(locked.sum()), "tutor_in_contact": contact, "rfdm_file": str(out / "rfdm_tuned.json"),
                "paper_success_rate": PAPER_SUCCESS, "paper_table": rows, "notes": notes}
     write_json(out / "summary.json", summary)
     header = ["decider", "trial", "success", "cause", "valves_turned", "valves_blocked", "time_s", "retries", "locked",

@@ -12,7 +12,7 @@ import pytest
 from vjax.dmp.rollout import initial_state
 from vjax.fuzzy import rfdm
 from vjax.fuzzy.tsk import from_vector, to_vector
-from vjax.mission import layer1, layer2, plant
+from vjax.mission import execution, layer1, layer2, plant
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 
@@ -189,3 +189,72 @@ def test_bad_inputs_raise_before_anything_is_compiled(skill):
         M.MissionConfig(valves=(7,))
     with pytest.raises(ValueError, match="dropout_max"):
         M.MissionConfig(dropout_max=1.5)
+
+
+def test_rate_limit_scales_the_joint_rates_and_keeps_the_tip_direction():
+    """eq. 11 with the rate limit: a lateral correction far above the limit is slowed down, not turned (a per-joint
+    clip of the same rates moves the tip off the commanded direction: the contact hold pulled the tip back)."""
+    gains = execution.Gains()
+    q = jnp.asarray(plant.GRASP_ARM, jnp.float32)
+    tip = plant.arm_tip_body(q)
+    target = tip + jnp.array([0.0, 0.06, 0.10], jnp.float32)
+    kp, dt = 20.0, 0.05
+    _, qd = execution.arm_targets(gains, q, tip, target, jnp.zeros(3), 0.0, dt, kp=kp)
+    jac = jax.jacfwd(plant.arm_tip_body)(q)[:, :3]
+    xdot = kp * (target - tip)
+    cosine = lambda a, b: float(a @ b / (jnp.linalg.norm(a) * jnp.linalg.norm(b)))  # noqa: E731
+    np.testing.assert_allclose(float(jnp.max(jnp.abs(qd[:3]))), gains.arm_rate_limit, rtol=1e-5)
+    assert cosine(jac @ qd[:3], xdot) > 0.9999
+    exact = jnp.linalg.solve(jac, xdot)  # the unlimited rates, clipped joint by joint
+    clipped = jnp.clip(exact, -gains.arm_rate_limit, gains.arm_rate_limit)
+    assert float(jnp.max(jnp.abs(exact))) > 2 * gains.arm_rate_limit  # the case needs the limit
+    assert cosine(jac @ clipped, xdot) < 0.99  # what the clip would have done
+
+
+def test_grip_force_holds_laterally_and_resists_only_a_pull_off():
+    k, c, fmax, gx = 1000.0, 60.0, 30.0, -0.031
+    v = jnp.array([-0.01, 0.0, 0.02])
+    behind = execution.grip_force(jnp.array([gx - 0.01, 0.004, -0.003]), v, gx, k, c, fmax)
+    np.testing.assert_allclose(np.asarray(behind), [k * 0.01 + c * 0.01, -k * 0.004, k * 0.003 - c * 0.02], rtol=1e-5)
+    ahead = execution.grip_force(jnp.array([gx + 0.005, 0.004, 0.0]), jnp.zeros(3), gx, k, c, fmax)
+    np.testing.assert_allclose(np.asarray(ahead), [0.0, -k * 0.004, 0.0], atol=1e-6)  # pushing: the contact's
+    lateral_only = execution.grip_force(jnp.array([gx - 0.01, 0.004, 0.0]), jnp.zeros(3), gx, k, c, fmax, 0.0)
+    assert float(lateral_only[0]) == 0.0
+    slip = execution.grip_force(jnp.array([gx - 0.05, 0.03, 0.0]), jnp.zeros(3), gx, k, c, fmax)
+    np.testing.assert_allclose(float(jnp.linalg.norm(slip)), fmax, rtol=1e-5)
+    np.testing.assert_allclose(float(slip[0] / slip[1]), -0.05 / 0.03, rtol=1e-5)  # saturated along the spring
+
+
+def test_traced_recovery_switch_selects_the_health_aware_allocation():
+    world = plant.make_world()
+    health = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])
+    wrench = jnp.array([12.0, -3.0, 5.0, 1.5])
+    b = np.asarray(world.vehicle.configuration)[[0, 1, 2, 5]]
+    f = jax.jit(lambda flag: execution.allocate(world.vehicle.configuration, wrench, health, flag))
+    np.testing.assert_allclose(np.asarray(f(1.0)), np.linalg.pinv(b * np.asarray(health)) @ np.asarray(wrench),
+                               rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(f(0.0)), np.linalg.pinv(b) @ np.asarray(wrench), rtol=1e-4, atol=1e-5)
+    assert abs(float(f(1.0)[1])) < 1e-5  # the broken thruster is not commanded
+
+
+def test_ablation_switches_are_traced_and_share_the_compiled_program(skill, runs):
+    """use_rfdm / use_ekf / use_force_control / recovery are traced: flipping all of them runs the fixture's program
+    (no new compile), and the trace shows what each removes: the decision is 1 outside the retract (no RFDM), the
+    estimate is the last camera sample (no EKF)."""
+    model, _ = skill
+    config, _ = runs
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    cond = jax.vmap(lambda k: M.sample_conditions(k, config))(keys)
+    compiled = M._missions_jit._cache_size()
+    flipped = M.MissionConfig(horizon_s=config.horizon_s, record=True, use_rfdm=False, use_ekf=False,
+                              use_force_control=False, recovery=True)
+    out = jax.tree.map(np.asarray, M.missions(keys, flipped, model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned(), cond))
+    assert M._missions_jit._cache_size() == compiled
+    tr = out.trace  # (after a trial ends its steps repeat the final state, for which the same relations hold)
+    np.testing.assert_array_equal(tr["decision"][tr["mode"] != op.RETRACT], 1.0)
+    assert (tr["mode"] == op.PUSH).any(axis=1).all()  # every trial reached the valve
+    for i in range(3):
+        assert tr["received"][i].sum() > 20
+        last = np.maximum.accumulate(np.where(tr["received"][i], np.arange(tr["received"].shape[1]), -1))
+        k = np.nonzero(last >= 0)[0]
+        np.testing.assert_allclose(tr["p_hat"][i][k], tr["camera"][i][last[k]], atol=1e-6)

@@ -10,7 +10,8 @@ targets (Kormushev et al., "Robot Learning for Persistent Autonomy" §2, executi
 * **Arm**: Carrera et al. 2014 eq. 11, qdot = J+ xdot with the joint limits of :mod:`vjax.arm`; the
   Cartesian command is the skill's end-effector velocity minus the vehicle's (§III-F) plus a
   proportional correction of the tip error, all in the vehicle body frame (FRD); the joint targets of
-  the world's position servos are q + qdot dt.
+  the world's position servos are q_ref + qdot dt with q_ref the previous target (the mission keeps it within a
+  clamp of the measured q, :mod:`.mission`); the rate limit scales the whole qdot (direction kept).
 * **Hybrid force/motion** (chapter eq. 2, :func:`vjax.force_control._law`): along the approach axis the
   command is F_des + k_p (F_des - F_act) (the vehicle pushes: PANDORA's surge push), motion control on
   the other axes.
@@ -73,12 +74,13 @@ def vehicle_wrench(gains: Gains, integral, eta, nu, target, force_axis=None, dt:
     return integral, wrench
 
 
-def allocate(configuration, wrench, health, health_aware: bool):
+def allocate(configuration, wrench, health, health_aware):
     """Thruster commands ``(5,)`` [N] for ``wrench (4,)`` (X, Y, Z, N): pinv(B_c) w, or pinv(B_c diag(h)) w
-    when ``health_aware`` (``configuration (6, 5)``, ``health (5,)``)."""
+    when ``health_aware`` (``configuration (6, 5)``, ``health (5,)``; ``health_aware`` a Python bool or a traced
+    0 / 1: the matrix is selected by ``jnp.where``, one pseudo-inverse)."""
     b = jnp.asarray(configuration)[np.asarray(CONTROLLED_DOFS)]
-    if health_aware:
-        b = b * jnp.where(health > 0.05, health, 0.0)[None, :]
+    aware = b * jnp.where(health > 0.05, health, 0.0)[None, :]
+    b = jnp.where(jnp.asarray(health_aware, jnp.float32) > 0.5, aware, b)
     return matmul(jnp.linalg.pinv(b), wrench)
 
 
@@ -102,7 +104,22 @@ def arm_targets(gains: Gains, q, tip_body, tip_target_body, ee_velocity_body, ro
         xdot = xdot * axis_mask
     qd = arm._solve(q, xdot, roll_rate, dt, float(arm.GRIPPER_LENGTH), jnp.asarray(arm.LOWER, q.dtype),
                     jnp.asarray(arm.UPPER, q.dtype))
-    qd = jnp.clip(qd, -gains.arm_rate_limit, gains.arm_rate_limit)
+    # the rate limit scales the whole vector (a per-joint clip would turn the tip's motion off the commanded
+    # direction, e.g. a lateral correction into a pull-back along the push axis)
+    qd = qd * jnp.minimum(1.0, gains.arm_rate_limit / (jnp.max(jnp.abs(qd)) + 1e-9))
     qd = jnp.where(jnp.isfinite(qd), qd, 0.0)
     target = jnp.clip(q + qd * dt, jnp.asarray(arm.LOWER, q.dtype), jnp.asarray(arm.UPPER, q.dtype))
     return target, qd
+
+
+def grip_force(p, v, grasp_x, stiffness, damping, force_max, axial=1.0):
+    """The closed jaws' force on the tip ``(3,)`` [N] (valve frame: x along the valve axis into the panel), given
+    the tip's offset ``p (3,)`` [m] from the handle centre and velocity ``v (3,)`` [m/s]: a damped spring
+    (``stiffness`` [N/m], ``damping`` [N s/m]) to the grasp point ``(grasp_x, 0, 0)``, saturated at ``force_max``
+    (the jaws slip above it). Laterally (y, z) it holds the tip on the valve axis; along x (``axial`` 1) it only
+    resists a pull-off (the tip behind the grasp point, the force >= 0): a bar enclosed by the closed jaws cannot
+    leave them backwards, while the push into the panel is the contact's."""
+    f = -stiffness * (p - jnp.stack([grasp_x, 0.0, 0.0]).astype(p.dtype)) - damping * v
+    f_ax = jnp.where(p[0] < grasp_x, jnp.maximum(f[0], 0.0), 0.0) * axial
+    f = f.at[0].set(f_ax)
+    return f * jnp.minimum(1.0, force_max / (jnp.linalg.norm(f) + 1e-9))

@@ -31,13 +31,13 @@ def rfdm3_inputs(distance, movement, gamma):
     return jnp.stack([jnp.clip(distance, 0.0, 1.0), jnp.clip(movement, 0.0, 1.0), jnp.clip(gamma, 0.0, 1.0)])
 
 
-def decide(rfdm2, rfdm3, inputs2, inputs3, near, use_rfdm: bool):
-    """The decision ``()`` in [-1, 1]: RFDM-2 far from the valve, RFDM-3 when ``near``; 1 without RFDM."""
-    if not use_rfdm:
-        return jnp.ones((), inputs2.dtype)
+def decide(rfdm2, rfdm3, inputs2, inputs3, near, use_rfdm):
+    """The decision ``()`` in [-1, 1]: RFDM-2 far from the valve, RFDM-3 when ``near``; 1 without RFDM.
+    ``use_rfdm``: a Python bool or a traced 0 / 1 (both branches computed, selected by ``jnp.where``)."""
     r2 = _tsk_output(rfdm2, RFDM2_RULES, inputs2)
     r3 = _tsk_output(rfdm3, RFDM3_RULES, inputs3)
-    return jnp.clip(jnp.where(near, r3, r2), -1.0, 1.0)
+    r = jnp.clip(jnp.where(near, r3, r2), -1.0, 1.0)
+    return jnp.where(jnp.asarray(use_rfdm, jnp.float32) > 0.5, r, jnp.ones((), inputs2.dtype))
 
 
 def advance_skill(model, dmp_state, decision, dt: float, active):

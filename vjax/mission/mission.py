@@ -27,12 +27,25 @@ navigation tip velocity minus the EKF's relative velocity: the valve's velocity 
 **Grasp model** [EST, documented]: the MJCF's end-effector is a sphere on the wrist-roll axis, which
 cannot transmit a torque about that axis by contact. While the tip is in contact with the handle within
 ``capture_radius_m`` of the valve axis (pushing with more than the contact threshold), the gripper is
-taken as closed on the bar (a lateral damped spring, ``grip_*``, holds the tip on the valve axis through the
-tip Jacobian until the retract) and a torsional spring ``grasp_stiffness`` between the wrist roll (since the
+taken as closed on the bar (a damped spring, ``grip_*``, :func:`vjax.mission.execution.grip_force`, holds the
+tip on the valve axis through the tip Jacobian until the retract, and, ``grip_axial``, resists a pull-off along the
+axis (off by default, see below): the enclosed bar cannot leave the jaws backwards; the push is the contact's; the
+jaws' force passes the wrist F/T sensor, so it is in the reading) and a torsional spring ``grasp_stiffness`` between the wrist roll (since the
 grasp) and the valve angle applies tau (saturated at ``grasp_torque_max_nm``: the jaw slips above it)
 to the valve through ``qfrc_external`` and -tau to the roll joint; tau is added to the F/T torque about
 the approach axis. A locked valve (``WorldParams.valve_locked``) does not move, tau saturates, gamma
 rises, RFDM-3 retracts, and the tactical level reports the valve blocked after ``max_retries``.
+
+**Arm in contact**: the servo targets are the measured joints plus eq. 11's step (``servo_lead_rad`` 0, the
+default): the arm has no memory of its reference, so each impact folds it back along the force-masked push axis
+and it stays there (the tip drifts 5-12 cm off the handle face; the contact force chatters 0-40 N, above the
+contact threshold 17-34 % of the contact time on a calm panel). With ``servo_lead_rad`` > 0 the targets are a
+joint reference integrating eq. 11's rates, kept within that lead of the measured joints (the windup clamp), which
+the servos hold with their stiffness: the arm is a stiff lever through which the vehicle pushes. Measured on 16
+nominal trials (seed 0) with ``grip_axial`` 1: the contact held longer (above threshold median 27 % -> 40 % of the
+contact time, mean normal force 7.0 -> 9.8 N for F_des 8 N), but the panel oscillation's push then reaches the wrist
+sensor (filtered |F| up to 64 N), gamma exceeds 1 and the untuned RFDM-3 aborted three free valves under a 4.6-4.8 cm
+oscillation (false blocked): 11/16 against 14/16. So both stay off by default until layer 3 tunes RFDM-3 for it.
 
 **Randomised per trial** (:func:`sample_conditions`, all from ``key``): start pose about the nominal
 (panel pose uncertainty, ``start_std_m``, ``start_yaw_std``), oscillation amplitude in [0,
@@ -98,6 +111,14 @@ class MissionConfig:
     grip_damping_nspm: float = 60.0  # [N s/m]
     grip_force_max_n: float = 30.0  # [N] the jaws slip above it
     push_damping_nspm: float = 200.0  # [N s/m] surge damping of the push (free-space approach speed ~F/d)
+    force_gain: float = 1.0  # [-] eq. 2's k_p
+    force_smoothing: float = 1.0  # [-] the low-pass weight per step of the F/T force fed to eq. 2 (1: raw)
+    # [rad] the arm's joint reference may lead the measured joints by at most this (the servo's windup clamp); the
+    # reference integrates eq. 11's rates. 0 (default): target = measured q + qd dt (no memory). Module docstring:
+    # 0.1 with grip_axial 1 holds the contact better but passes the oscillation's push to the wrist sensor, and the
+    # untuned RFDM-3 then aborts free turns under a 4.6-4.8 cm oscillation (16 trials: 11/16 against 14/16)
+    servo_lead_rad: float = 0.0
+    grip_axial: float = 0.0  # [0 / 1] the closed jaws also resist pulling the tip off the bar along the axis
     grasp_stiffness: float = 20.0
     grasp_torque_max_nm: float = 3.0
     # tactical
@@ -165,6 +186,9 @@ class MissionConfig:
         validation.check_int("max_retries", self.max_retries, 0)
         for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction"):
             validation.check_real(name, getattr(self, name), 0.0, 1.0)
+        for name in ("use_rfdm", "use_ekf", "use_force_control", "recovery", "tutor", "record"):
+            if getattr(self, name) not in (True, False):  # 0 / 1 allowed (a traced switch's value)
+                raise ValueError(f"{name}: expected a bool (or 0 / 1), got {getattr(self, name)!r}")
         if not -1 <= self.broken_thruster < 5:
             raise ValueError(f"broken_thruster: expected -1 (none) or 0-4, got {self.broken_thruster}")
 
@@ -177,10 +201,16 @@ class MissionConfig:
         return int(round(self.horizon_s / self.dt))
 
 
-STATIC_FIELDS = ("valves", "horizon_s", "timestep", "substeps", "camera_period_steps", "use_rfdm", "tutor", "use_ekf",
-                 "use_force_control", "broken_thruster", "recovery", "record")
+STATIC_FIELDS = ("valves", "horizon_s", "timestep", "substeps", "camera_period_steps", "tutor", "record")
 """The fields that shape the compiled program; every other (numeric) field is a traced input, so configs that
-differ only in numbers share one compilation (:func:`missions`)."""
+differ only in numbers share one compilation (:func:`missions`). The ablation switches ``use_rfdm``, ``use_ekf``,
+``use_force_control``, ``recovery`` and ``broken_thruster`` are traced too (booleans as float32 0 / 1, selected by
+``jnp.where`` with both branches computed), so every ablation runs the main program."""
+
+
+def switch(value):
+    """``()`` bool array of an ablation switch: a Python bool or a traced float32 0 / 1 (:data:`STATIC_FIELDS`)."""
+    return jnp.asarray(value, jnp.float32) > 0.5
 
 
 def split_config(config: MissionConfig):
@@ -191,7 +221,7 @@ def split_config(config: MissionConfig):
         if f.name in STATIC_FIELDS:
             continue
         value = getattr(config, f.name)
-        dtype = jnp.int32 if isinstance(f.default, int) else jnp.float32
+        dtype = jnp.int32 if isinstance(f.default, int) and not isinstance(f.default, bool) else jnp.float32
         numbers[f.name] = jax.tree.map(lambda v: jnp.asarray(v, dtype), value)
         defaults[f.name] = f.default
     return dataclasses.replace(config, **defaults), numbers
@@ -241,9 +271,7 @@ def sample_conditions(key, config: MissionConfig) -> Conditions:
     lo, hi = config.oscillation_hz
     heading = 2 * np.pi * jax.random.uniform(k[5], ())
     speed = config.current_max_mps * jax.random.uniform(k[6], ())
-    health = jnp.ones(5)
-    if config.broken_thruster >= 0:
-        health = health.at[config.broken_thruster].set(0.0)
+    health = jnp.where(jnp.arange(5) == config.broken_thruster, 0.0, 1.0)  # -1: none broken
     f_lo, f_hi = config.friction_range_nm
     return Conditions(
         start_eta=start,
@@ -305,7 +333,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, raw_p=mean0[:3], raw_v=jnp.zeros(3),
                  age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, grip=jnp.zeros((), bool), mode=i0, timer=z0, vidx=i0, retries=i0, evidence=i0, turned=i0, blocked=i0,
                  wrong=i0, status=i0, valve0=z0, vstart=z0, vstarted=jnp.zeros((), bool), roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
-                 deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key)
+                 deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key,
+                 qref=s.observation[12:16].astype(f32), grip_x=z0, f_grip=jnp.zeros(3, f32), f_law=z0)
 
     def body(cr, step_index):
         s = cr["world"]
@@ -330,9 +359,12 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         z_imu = acc + config.imu_std * jax.random.normal(k_imu, (3,))
         ft_noise = jnp.concatenate([jnp.full(3, config.ft_std_n), jnp.full(3, config.ft_torque_std_nm)])
         wrench = plant.ft_ned(ix, d, ft_site) + ft_noise * jax.random.normal(k_ft, (6,))
-        force = wrench[:3]
+        # the jaws' force on the bar passes the wrist sensor: the reading (the gripper's push on its
+        # surroundings, +x into the panel) carries minus the grip force applied to the tip last step
+        force = wrench[:3] - cr["f_grip"]
         torque = wrench[3:].at[0].add(cr["grasp"])
         normal = force[0]  # the wrist pushes the gripper along +x (into the panel) against the contact
+        f_law = (1 - config.force_smoothing) * cr["f_law"] + config.force_smoothing * normal  # eq. 2's F_act
         # gamma (chapter eq. 3) on the F/T reading low-passed (the sensor's filter, ~0.2 s): an impact spike
         # of one or two steps is not a sustained force
         wrench_f = (1 - config.ft_smoothing) * cr["wrench_f"] + config.ft_smoothing * jnp.concatenate([force, torque])
@@ -342,7 +374,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])
         raw_p = jnp.where(received, z_cam, cr["raw_p"])
         age = jnp.where(received, 0.0, cr["age"] + dt)
-        p_hat, v_hat = (mean[:3], mean[3:6]) if config.use_ekf else (raw_p, raw_v)
+        use_ekf = switch(config.use_ekf)
+        p_hat, v_hat = jnp.where(use_ekf, mean[:3], raw_p), jnp.where(use_ekf, mean[3:6], raw_v)
         # -- layer 2
         ref = cr["dmp"].position
         mode = cr["mode"]
@@ -375,7 +408,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         turned = valve_angles[valve] - cr["vstart"] >= 0.95 * config.turn_angle_rad
         # layer 2's retract request in contact: r below the threshold for abort_hold_s (debounced)
         low = jnp.where(r < config.abort_threshold, cr["low"] + dt, 0.0)
-        abort_rfdm = (low >= config.abort_hold_s) if config.use_rfdm else jnp.zeros((), bool)
+        abort_rfdm = (low >= config.abort_hold_s) & switch(config.use_rfdm)
         abort = ((mode == op.TURN) & (abort_rfdm | (timer > config.turn_timeout_s))) | (
             (mode == op.PUSH) & (abort_rfdm | (timer > config.push_timeout_s)))
         pushed = contact & (timer >= config.push_s)
@@ -413,27 +446,29 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         ref = dmp.position
         target = jnp.concatenate([ref[:3] + valve_hat, ref[3:4]])
         in_contact = (new_mode == op.PUSH) | (new_mode == op.TURN)
-        surge = None
-        if config.use_force_control:
-            push = execution.hybrid_push(config.desired_force_n, normal, gains.force_gain) - config.push_damping_nspm * nu[0]
-            surge_cmd = push * jnp.cos(eta[5])
-        else:
-            target = target.at[0].add(jnp.where(in_contact, config.push_depth_m, 0.0))
+        use_force = switch(config.use_force_control)
+        push = execution.hybrid_push(config.desired_force_n, f_law, config.force_gain) - config.push_damping_nspm * nu[0]
+        surge_cmd = push * jnp.cos(eta[5])
+        # the ablation: a position push push_depth_m into the handle
+        target = target.at[0].add(jnp.where(in_contact & ~use_force, config.push_depth_m, 0.0))
         integral, w = execution.vehicle_wrench(gains, cr["integral"], eta, nu, target, dt=dt)
-        if config.use_force_control:
-            w = w.at[0].set(jnp.where(in_contact, surge_cmd, w[0]))
-            integral = integral.at[0].set(jnp.where(in_contact, 0.0, integral[0]))
+        w = w.at[0].set(jnp.where(in_contact & use_force, surge_cmd, w[0]))
+        integral = integral.at[0].set(jnp.where(in_contact & use_force, 0.0, integral[0]))
         thrust = execution.allocate(world.vehicle.configuration, w, c.health, config.recovery)
         yaw_r = execution.yaw_matrix(eta[5])
-        tip_body = jax.lax.stop_gradient(plant.arm_tip_body(q))
+        # the joint reference (eq. 11's rates integrated, kept within servo_lead_rad of the measured joints): the
+        # servos hold it with their stiffness against the contact (with target = q + qd dt the arm had no memory
+        # and yielded to every impact along the masked push axis: the tip drifted 5-12 cm off the handle)
+        q_base = jnp.clip(cr["qref"], q - config.servo_lead_rad, q + config.servo_lead_rad)
+        tip_body = jax.lax.stop_gradient(plant.arm_tip_body(q_base))
         # in contact the arm holds the tip on the handle's axis (lateral target 0 in the valve frame, from the
         # estimate) stiffly (kp = contact_arm_kp: the servo target is the tip target itself)
         tip_ref = jnp.where(in_contact, ref[4:7] * jnp.array([1.0, 0.0, 0.0]), ref[4:7])
         tip_target_body = yaw_r.T @ (tip_ref + valve_hat - eta[:3])
         ee_vel_body = yaw_r.T @ (dmp.velocity[4:7] - dmp.velocity[0:3]) * jnp.where(in_contact, 0.0, 1.0)
-        mask = jnp.where(in_contact & config.use_force_control, jnp.array([0.0, 1.0, 1.0]), jnp.ones(3))
+        mask = jnp.where(in_contact & use_force, jnp.array([0.0, 1.0, 1.0]), jnp.ones(3))
         roll = jnp.where(new_mode == op.TURN, cr["roll"] + config.roll_rate * dt, jnp.where(in_contact, cr["roll"], 0.0))
-        joints, _ = execution.arm_targets(gains, q, tip_body, tip_target_body, ee_vel_body, 0.0, dt, mask,
+        joints, _ = execution.arm_targets(gains, q_base, tip_body, tip_target_body, ee_vel_body, 0.0, dt, mask,
                                           kp=jnp.where(in_contact, config.contact_arm_kp, gains.arm_kp))
         joints = joints.at[3].set(ref[7] + roll)
         # grasp torque (module docstring)
@@ -454,10 +489,10 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         # the valve axis while pushing / turning; the jaws hold the tip on the axis laterally (a damped
         # spring on the tip's y, z offset, saturated at grip_force_max_n), released on the retract
         grip = in_contact & (cr["grip"] | (contact & (lateral < config.capture_radius_m)))
-        f_lat = -config.grip_stiffness_npm * p_true - config.grip_damping_nspm * vel
-        f_lat = f_lat * jnp.array([0.0, 1.0, 1.0])
-        f_lat = f_lat * jnp.minimum(1.0, config.grip_force_max_n / (jnp.linalg.norm(f_lat) + 1e-9))
-        f_lat = jnp.where(grip, f_lat, 0.0)
+        grip_x = jnp.where(grip & ~cr["grip"], p_true[0], cr["grip_x"])  # the grasp point along the axis
+        f_lat = jnp.where(grip, execution.grip_force(p_true, vel, grip_x, config.grip_stiffness_npm,
+                                                     config.grip_damping_nspm, config.grip_force_max_n,
+                                                     config.grip_axial), 0.0)
         qfrc = qfrc + plant.tip_jacobian(constants.model, ix, d) @ plant.to_ned(f_lat).astype(f32)
         s_new = s.replace(info=dict(s.info, qfrc_external=qfrc))
         s_new = step_world(s_new, jnp.concatenate([thrust, joints]).astype(s.observation.dtype))
@@ -474,7 +509,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                    mode=jnp.where(all_done, op.DONE, new_mode).astype(jnp.int32), timer=timer, vidx=vidx,
                    retries=retries, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
                    valve0=valve0, vstart=vstart, vstarted=vstarted, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),
-                   deviation=deviation, done=done_now, time=cr["time"] + dt, prev_tip=tip, prev_vel=vel, grasp=tau, key=key)
+                   deviation=deviation, done=done_now, time=cr["time"] + dt, prev_tip=tip, prev_vel=vel, grasp=tau, key=key,
+                   qref=joints.astype(f32), grip_x=grip_x, f_grip=f_lat.astype(f32), f_law=f_law)
         del retries_valve_reset
         out = jax.tree.map(lambda a, b: jnp.where(cr["done"], a, b), cr, new)
         trace = None
@@ -483,7 +519,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                          p_hat=p_hat, camera=z_cam, received=received, normal_force=normal, gamma=gamma,
                          valve_angle=valve_angles[valve], phase=cr["dmp"].phase, reference=cr["dmp"].position,
                          pose=layer1.observe_pose8(ix, world, s, TargetFrame(position=handle, yaw=jnp.zeros((), f32))),
-                         movement=move, grip=grip, valve_vel=valve_vel, force=force, ft_torque=torque, wrench_f=wrench_f, tip_vel=vel, v_hat=v_hat, torque=tau, inputs2=inputs2, inputs3=inputs3, near=near,
+                         movement=move, grip=grip, f_grip=f_lat, valve_vel=valve_vel, force=force, ft_torque=torque, wrench_f=wrench_f, tip_vel=vel, v_hat=v_hat, torque=tau, inputs2=inputs2, inputs3=inputs3, near=near,
                          active=(~cr["done"]) & (mode != op.RETRACT))
         return out, trace
 

@@ -46,7 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_int
+from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_float, positive_int
 from experiments.valve_mission import cause_counts, skill_and_rfdms
 from vjax.io import save_figure, write_csv, write_json
 from vjax.mission import mission as M
@@ -204,7 +204,7 @@ def main(argv=None):
                              "chain = its final pose is carried")
     parser.add_argument("--blocked", type=int, default=1, choices=range(5),
                         help="valves blocked in each segment (a new random set at every re-configuration)")
-    parser.add_argument("--horizon-per-valve-s", type=float, default=90.0, help="each segment's horizon per valve")
+    parser.add_argument("--horizon-per-valve-s", type=positive_float, default=90.0, help="each segment's horizon per valve")
     args = parse_args(parser, argv)
     progress = Progress("persistent_autonomy")
     parts = Parts(args, __file__, progress)

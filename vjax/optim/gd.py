@@ -10,7 +10,9 @@ give a non-finite point, that step is not taken: the iterate goes back to the la
 and gradient were finite and the step from there is halved (and stays halved), so that a step into a
 region where the objective fails is retried shorter instead of ending the search. Each such step is
 counted in ``result.status.skipped_steps`` and sets ``status.diverged``; a start whose own gradient is
-not finite leaves nothing to step from, and every step is then reported as skipped.
+not finite leaves nothing to step from, and every step is then reported as skipped. (With the Armijo
+rule below, a trial point whose value is not finite is simply rejected by the line search; a step is
+skipped, and the next search halved, only when the accepted point's gradient is not finite.)
 
 Step rules (``step_rule``, ``method="sgd"`` only). ``"fixed"`` is eq. 3 with ``alpha = learning_rate`` at
 every step. ``"armijo"`` is the same update, theta <- P(theta - alpha_k grad J(theta)) (P the projection
@@ -34,9 +36,11 @@ plus one value per trial, all counted in ``evaluations``; the budget is ``1 + nu
 (max_backtracks + 2)``. The search is a ``lax.while_loop`` (jit and vmap work; reverse-mode
 differentiation through ``run`` does not, unlike the fixed rule's scan).
 
-Why a rule: with J summed over N samples its curvature grows with N and changes along the path; a
-fixed alpha that is stable at the start can be above 2 / L (L the largest Hessian eigenvalue) near
-the minimum, where the fixed rule then oscillates instead of converging (docs/benchmarks.md, issue 16).
+Why a rule: with J summed over N samples its curvature grows with N and changes along the path, and
+a fixed alpha above 2 / L (L the largest Hessian eigenvalue) makes the iterates oscillate in the
+steepest direction instead of converging. On the RFDM-2 objective of the simulated human tutor's
+session (N = 4800) the hand-set alpha = 1 / N is above 2 / L (0.65 / N to 0.78 / N at its iterates 300 to 15000), while
+the Armijo steps follow the curvature (docs/benchmarks.md, issue 16).
 """
 
 from __future__ import annotations

@@ -632,11 +632,13 @@ def plot(out, world, config, tested, test_valves, methods, repeats, curves, summ
     axes[2].axhline(0.0, color="k", lw=0.7)
     axes[0].set_ylabel("F/T force [N]")
     axes[0].set_yscale("symlog", linthresh=1.0)
-    axes[0].set_ylim(bottom=0.0)
+    top = max(limit, float(np.max(np.asarray(traj["ft_peak"])[[final_row, 0], 0]))) * 1.5
+    axes[0].set_ylim(0.0, top)
     axes[1].set_ylabel("handle contact\nnormal force [N]")
     axes[2].set_ylabel("end-effector to\nhandle gap [m]")
     axes[2].set_xlabel("time [s]")
-    for a in axes:
+    axes[0].legend(fontsize=6, loc="upper left", ncol=2)
+    for a in axes[1:]:
         a.legend(fontsize=6.5)
     axes[0].set_title(f"Forces and gap, test world 1 (valve {int(test_valves[0]) + 1})", fontsize=9)
     fig.tight_layout()

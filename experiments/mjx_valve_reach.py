@@ -42,7 +42,6 @@ printed). The search is stored under ``--out``/parts (resumed by a rerun with th
 
 from __future__ import annotations
 
-import math
 import os
 import resource
 import sys
@@ -55,7 +54,7 @@ import optax
 from evosax.algorithms import CMA_ES, Open_ES
 
 from experiments.common import (Parts, Progress, base_parser, bounded, cli, compiler_options, format_table,
-                                parse_args, positive_float, positive_int)
+                                parse_args, positive_float, positive_int, wilson_interval)
 from vjax.auv.params import THRUSTER_NAMES
 from vjax.io import save_figure, write_csv, write_json
 from vjax.sim import World, WorldConfig, make_params_batch
@@ -74,19 +73,6 @@ OPENES_LEARNING_RATE = 0.1  # Adam on the mean (experiments/mjx_fault_recovery.p
 
 
 # ------------------------------------------------------------------------------------ statistics
-def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95 % for the default ``z``); (nan, nan) for 0
-    trials. The same formula as experiments/valve_mission.py's (kept here: importing that module loads
-    the whole mission stack)."""
-    if trials <= 0:
-        return float("nan"), float("nan")
-    p = successes / trials
-    denominator = 1 + z * z / trials
-    centre = (p + z * z / (2 * trials)) / denominator
-    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
 def rate(success) -> dict:
     success = np.asarray(success, bool)
     n, k = int(success.size), int(success.sum())

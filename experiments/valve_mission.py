@@ -50,7 +50,6 @@ if __name__ == "__main__" and not os.environ.get("MUJOCO_GL") and not os.environ
     os.environ["MUJOCO_GL"] = "egl"  # MuJoCo reads it when first imported (below): headless OpenGL for the frames
 
 import dataclasses
-import math
 import time
 
 import jax
@@ -59,7 +58,7 @@ import numpy as np
 
 from experiments import mission_figures as mf
 from experiments.common import (Parts, Progress, base_parser, bounded, cli, format_table, parse_args,
-                                positive_float, positive_int)
+                                positive_float, positive_int, wilson_interval)
 from experiments.mission_figures import plot_curves, plot_episode  # noqa: F401 (public names of this module)
 from vjax import validation
 from vjax.fuzzy import rfdm
@@ -111,17 +110,6 @@ HANDMADE = (
 
 
 # ------------------------------------------------------------------------------------------ statistics
-
-
-def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95 % for the default ``z``); (nan, nan) for 0 trials."""
-    if trials <= 0:
-        return float("nan"), float("nan")
-    p = successes / trials
-    denominator = 1 + z * z / trials
-    centre = (p + z * z / (2 * trials)) / denominator
-    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def rate(success) -> dict:

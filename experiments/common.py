@@ -177,7 +177,10 @@ def compiler_options(quick: bool) -> dict | None:
     backend's optimisation level 0, which halves the compile time of these scan-heavy programs (for
     example 3.1 -> 1.6 CPU s for a Modified Price run) and about doubles their run time (0.36 -> 0.62
     s): a good trade where the budgets are small and compiling is most of the time (an experiment
-    uses it only for such programs). None otherwise (full mode, or an accelerator: XLA's defaults).
+    uses it only for such programs). Not for MJX programs with contacts: there level 0 made the run
+    about 600x slower (experiments/mjx_valve_reach.py: 8 episodes of 0.5 s, 84 s vs 0.13 s at the
+    default level, with a compile only ~30 % shorter), so those compile at XLA's defaults. None
+    otherwise (full mode, or an accelerator: XLA's defaults).
     Every evaluation agrees with the default compilation to rounding; a chaotic search (CMA-ES with a
     small population, say) can still take another path from such a difference."""
     if quick and jax.default_backend() == "cpu":

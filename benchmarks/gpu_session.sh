@@ -42,7 +42,7 @@ elif [ "$phase" = 1 ]; then
 elif [ "$phase" = 3 ]; then  # the 1,000-trial mission (issue 12) and the MJX searches (issue 11)
   step "${VM_LIMIT:-330}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-270}" --out "$OUT/valve_mission"
   step "${MJXFR_LIMIT:-110}" mjx_fault_recovery python3 -m experiments.mjx_fault_recovery --timing-only --out "$OUT/mjx_fault_recovery_timing"
-  step "${REACH_LIMIT:-140}" valve_reach python3 -m experiments.mjx_valve_reach ${REACH_ARGS:-} --out "$OUT/mjx_valve_reach"
+  step "${REACH_LIMIT:-140}" valve_reach python3 -m experiments.mjx_valve_reach ${REACH_ARGS:---generations 6 --repeats 2} --out "$OUT/mjx_valve_reach"
 else
   step "${FR_LIMIT:-170}" fault_recovery python3 -m experiments.fault_recovery --out "$OUT/fault_recovery"
   step "${TUNING_LIMIT:-300}" fuzzy_tuning_human python3 -m experiments.fuzzy_tuning --tutor human --rfdm 2 --restarts 8 --out "$OUT/fuzzy_tuning_human"

@@ -250,11 +250,12 @@ def test_ablation_switches_are_traced_and_share_the_compiled_program(skill, runs
                               use_force_control=False, recovery=True)
     out = jax.tree.map(np.asarray, M.missions(keys, flipped, model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned(), cond))
     assert M._missions_jit._cache_size() == compiled
-    tr = out.trace  # (after a trial ends its steps repeat the final state, for which the same relations hold)
-    np.testing.assert_array_equal(tr["decision"][tr["mode"] != op.RETRACT], 1.0)
+    tr = out.trace
+    live = np.concatenate([np.ones((3, 1), bool), np.diff(tr["time"], axis=1) > 0], axis=1)  # before each trial ended
+    np.testing.assert_array_equal(tr["decision"][live & (tr["mode"] != op.RETRACT)], 1.0)
     assert (tr["mode"] == op.PUSH).any(axis=1).all()  # every trial reached the valve
     for i in range(3):
-        assert tr["received"][i].sum() > 20
+        assert tr["received"][i][live[i]].sum() > 20
         last = np.maximum.accumulate(np.where(tr["received"][i], np.arange(tr["received"].shape[1]), -1))
-        k = np.nonzero(last >= 0)[0]
+        k = np.nonzero(live[i] & (last >= 0))[0]
         np.testing.assert_allclose(tr["p_hat"][i][k], tr["camera"][i][last[k]], atol=1e-6)

@@ -201,10 +201,10 @@ class MissionConfig:
         return int(round(self.horizon_s / self.dt))
 
 
-STATIC_FIELDS = ("valves", "horizon_s", "timestep", "substeps", "camera_period_steps", "tutor", "record")
+STATIC_FIELDS = ("valves", "horizon_s", "timestep", "substeps", "camera_period_steps", "record")
 """The fields that shape the compiled program; every other (numeric) field is a traced input, so configs that
 differ only in numbers share one compilation (:func:`missions`). The ablation switches ``use_rfdm``, ``use_ekf``,
-``use_force_control``, ``recovery`` and ``broken_thruster`` are traced too (booleans as float32 0 / 1, selected by
+``use_force_control``, ``recovery``, ``broken_thruster`` and ``tutor`` are traced too (booleans as float32 0 / 1, selected by
 ``jnp.where`` with both branches computed), so every ablation runs the main program."""
 
 
@@ -259,7 +259,7 @@ class Outcome(NamedTuple):
     valves_blocked: jax.Array   # () int reported blocked
     blocked_correct: jax.Array  # () bool: every blocked report was a locked valve
     time_s: jax.Array           # () [s] until done (or the horizon)
-    retries: jax.Array          # () int
+    retries: jax.Array          # () int: retries over the whole mission (max_retries bounds each valve's)
     trace: dict | None = None
 
 
@@ -331,7 +331,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     z0 = jnp.zeros((), f32)
     i0 = jnp.zeros((), jnp.int32)
     carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, raw_p=mean0[:3], raw_v=jnp.zeros(3),
-                 age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, grip=jnp.zeros((), bool), mode=i0, timer=z0, vidx=i0, retries=i0, evidence=i0, turned=i0, blocked=i0,
+                 age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, grip=jnp.zeros((), bool), mode=i0, timer=z0, vidx=i0, retries=i0, retries_total=i0, evidence=i0, turned=i0, blocked=i0,
                  wrong=i0, status=i0, valve0=z0, vstart=z0, vstarted=jnp.zeros((), bool), roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
                  deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key,
                  qref=s.observation[12:16].astype(f32), grip_x=z0, f_grip=jnp.zeros(3, f32), f_law=z0)
@@ -392,9 +392,9 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         inputs2 = layer2.rfdm2_inputs(move, age / config.delay_scale)
         inputs3 = layer2.rfdm3_inputs(dist / config.distance_scale, move, gamma)
         r = layer2.decide(rfdm2, rfdm3, inputs2, inputs3, near, config.use_rfdm)
-        if config.tutor:
-            r = jnp.where(near, human_policy_3(inputs3[0], inputs3[1], inputs3[2]),
-                          human_policy_2(inputs2[0], inputs2[1]))
+        r_tutor = jnp.where(near, human_policy_3(inputs3[0], inputs3[1], inputs3[2]),
+                            human_policy_2(inputs2[0], inputs2[1]))
+        r = jnp.where(switch(config.tutor), r_tutor, r)
         # -- operational events
         contact = op.contact_detected(normal, config.contact_threshold_n)
         timer = cr["timer"] + dt
@@ -420,6 +420,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         status = jnp.where(abort, tactical.valve_status(False, give_up, evidence), cr["status"])
         status = jnp.where((mode == op.TURN) & turned, tactical.TURNED, status)
         retries = jnp.where(abort, retries, cr["retries"])
+        retries_total = cr["retries_total"] + (retries - cr["retries"])  # over the mission (Outcome.retries)
         evidence = jnp.where(abort, evidence, cr["evidence"])
         finished = (mode == op.RETRACT) & home & (status != tactical.PENDING)
         last = cr["vidx"] >= n_valves - 1
@@ -432,7 +433,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         wrong = cr["wrong"] + jnp.where(finished & (status == tactical.BLOCKED) & (c.locked[valve] < 0.5), 1, 0)
         vidx, _ = strategic.next_valve(cr["vidx"], jnp.where(finished, status, 0), n_valves)
         evidence = jnp.where(finished, 0, evidence)
-        retries_valve_reset = finished
+        retries = jnp.where(finished, 0, retries)  # max_retries bounds each valve's attempts
         status = jnp.where(finished, tactical.PENDING, status)
         all_done = finished & last
         # -- layer 1: the DMP (advances in approach under r, frozen in contact, backward in retract)
@@ -441,8 +442,16 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         shift = handles[valves[vidx]] - handle  # a new valve: the same skill in its frame
         dmp = dmp.replace(position=dmp.position - jnp.where(finished, 1.0, 0.0) * jnp.concatenate(
             [shift, jnp.zeros(1), shift, jnp.zeros(1)]))
+        # ... and the estimates of the tip relative to the valve move with it (the panel's layout is known:
+        # the new valve's estimate is the old one's shifted by the layout offset), the EKF's mean and the
+        # held camera sample alike; without it the filter starts the next valve off by the valve spacing
+        # and loses the handle from view
+        shift_now = jnp.where(finished, 1.0, 0.0) * shift
+        mean = mean.at[:3].add(-shift_now)
+        raw_p = raw_p - shift_now
+        p_exec = p_hat - shift_now  # this step's estimate in the new valve's frame
         # -- execution
-        valve_hat = tip - p_hat  # the estimated valve frame origin (NED; the robot knows its own tip)
+        valve_hat = tip - p_exec  # the estimated valve frame origin (NED; the robot knows its own tip)
         ref = dmp.position
         target = jnp.concatenate([ref[:3] + valve_hat, ref[3:4]])
         in_contact = (new_mode == op.PUSH) | (new_mode == op.TURN)
@@ -507,15 +516,14 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         done_now = failed | all_done
         new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move, valve_vel=valve_vel, wrench_f=wrench_f, low=low, grip=grip,
                    mode=jnp.where(all_done, op.DONE, new_mode).astype(jnp.int32), timer=timer, vidx=vidx,
-                   retries=retries, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
+                   retries=retries, retries_total=retries_total, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
                    valve0=valve0, vstart=vstart, vstarted=vstarted, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),
                    deviation=deviation, done=done_now, time=cr["time"] + dt, prev_tip=tip, prev_vel=vel, grasp=tau, key=key,
                    qref=joints.astype(f32), grip_x=grip_x, f_grip=f_lat.astype(f32), f_law=f_law)
-        del retries_valve_reset
         out = jax.tree.map(lambda a, b: jnp.where(cr["done"], a, b), cr, new)
         trace = None
         if config.record:
-            trace = dict(time=cr["time"], qpos=d.qpos, mode=mode, decision=jnp.where(mode == op.RETRACT, -1.0, r), p_true=p_true,
+            trace = dict(time=cr["time"], qpos=d.qpos, valve_index=cr["vidx"], mode=mode, decision=jnp.where(mode == op.RETRACT, -1.0, r), p_true=p_true,
                          p_hat=p_hat, camera=z_cam, received=received, normal_force=normal, gamma=gamma,
                          valve_angle=valve_angles[valve], phase=cr["dmp"].phase, reference=cr["dmp"].position,
                          pose=layer1.observe_pose8(ix, world, s, TargetFrame(position=handle, yaw=jnp.zeros((), f32))),
@@ -531,7 +539,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     success = (cause == NONE) & (n_turned == n_valves)
     del free_valves
     return Outcome(success=success, cause=cause, valves_turned=n_turned, valves_blocked=final["blocked"],
-                   blocked_correct=final["wrong"] == 0, time_s=final["time"], retries=final["retries"], trace=trace)
+                   blocked_correct=final["wrong"] == 0, time_s=final["time"], retries=final["retries_total"], trace=trace)
 
 
 def _check(config, model, rfdm2, rfdm3):

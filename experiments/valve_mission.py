@@ -17,8 +17,10 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
 * ``no_rfdm`` (plain DMP, decision 1), ``no_ekf`` (raw camera), ``no_force_control`` (position push);
 * ``broken_thruster`` (the right surge thruster's health 0, allocation unaware of it) and
   ``broken_thruster_recovery`` (the health-aware re-allocation, ``MissionConfig.recovery``). The thruster
-  is broken through the conditions' ``health`` (not ``MissionConfig.broken_thruster``, a static field):
-  ``broken_thruster`` runs the main program;
+  is broken through the conditions' ``health``. The ablation switches are traced config numbers
+  (:data:`vjax.mission.mission.STATIC_FIELDS`), so every condition runs one program: in runs of more than
+  ``RECORD_MAX`` trials the main one; in smaller runs (whose SHARED conditions are recorded) the ablations
+  share one unrecorded program;
 * ``beyond``: the main program with the current and oscillation ranges doubled (the same draws scaled),
   for the degradation curve beyond the nominal ranges;
 * ``episode``: a few trials re-run with ``record=True`` for the episode figures, with :data:`HANDMADE` rows
@@ -51,6 +53,7 @@ if __name__ == "__main__" and not os.environ.get("MUJOCO_GL") and not os.environ
 
 import dataclasses
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -63,13 +66,13 @@ from experiments.mission_figures import plot_curves, plot_episode  # noqa: F401 
 from vjax import validation
 from vjax.fuzzy import rfdm
 from vjax.io import write_csv, write_json
-from vjax.mission import layer1
+from vjax.mission import layer1, layer3
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 from vjax.mission import plant
 
 QUICK_TIME = ("4 trials, only the conditions of the main program (main, paper, broken_thruster, beyond: one "
-              "compilation, about 100 CPU s); --only adds the other ablations (one compilation each)")
+              "compilation, about 100 CPU s); --only adds the other ablations (one more compilation, shared by them)")
 PAPER_SUCCESS = 0.80  # Carrera et al. 2014 / Kormushev et al. §3: 80 % of the valve turns in the real tank (4 valves)
 GOAL = 0.90  # issue 12: at least 90 % under the paper's conditions
 BROKEN_THRUSTER = 1  # the right (starboard) surge thruster, as experiments/fault_recovery.py
@@ -360,6 +363,9 @@ def main(argv=None):
     parser.add_argument("--budget-s", type=positive_float, default=None,
                         help="start no new condition when the seconds spent plus the dearest condition computed so far "
                              "(compile + run) exceed this (rerun the same command to finish the rest)")
+    parser.add_argument("--rfdm", type=Path, default=None,
+                        help="the tuned RFDM-2 / RFDM-3 of layer 3 (experiments/mission_tuning.py's rfdm_tuned.json); "
+                             "default: the untuned RFDMs")
     parser.add_argument("--frames", type=bounded(int, 0, 64), default=8,
                         help="rendered frames of the plotted episode (0: none)")
     args = parse_args(parser, argv)
@@ -371,7 +377,13 @@ def main(argv=None):
     selected = args.only or (SHARED if args.quick else tuple(CONDITIONS) + ("episode",))
     record_main = trials <= RECORD_MAX
     model, demo_times, demos = layer1.recorded_skill()
-    rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
+    if args.rfdm is None:
+        rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
+        rfdm_label = "untuned RFDM-2 / RFDM-3 (vjax.fuzzy.rfdm)"
+    else:
+        rfdm2, rfdm3 = layer3.load_tuned_rfdms(args.rfdm)
+        rfdm_label = f"tuned RFDM-2 / RFDM-3 (layer 3, {args.rfdm})"
+    rfdm_key = repr([np.asarray(leaf).tolist() for leaf in jax.tree.leaves((rfdm2, rfdm3))])  # parts keyed by the values
     keys, base = trial_inputs(args.seed, trials, config)
     beyond_config = dataclasses.replace(config, current_max_mps=config.current_max_mps * BEYOND,
                                         oscillation_max_m=config.oscillation_max_m * BEYOND)
@@ -432,7 +444,7 @@ def main(argv=None):
     skipped = []
     part_settings = dict(trials=trials, valves=config.valves, horizon_s=config.horizon_s, xla=options,
                          device=jax.devices()[0].device_kind, analysis=mf.ANALYSIS_VERSION,
-                         trace_fields=TRACE_FIELDS)
+                         trace_fields=TRACE_FIELDS, rfdm=rfdm_key)
     for name in order:
         if name not in selected and not parts.path(name).exists():
             continue
@@ -513,7 +525,7 @@ def main(argv=None):
                "randomisation": {k: getattr(config, k) for k in ("start_std_m", "start_yaw_std", "oscillation_max_m",
                                                                    "oscillation_hz", "current_max_mps", "dropout_max",
                                                                    "friction_range_nm", "blocked_probability")},
-               "trials_with_blocked_valve": int((~free).sum()), "rfdm": "untuned RFDM-2 / RFDM-3 (vjax.fuzzy.rfdm)",
+               "trials_with_blocked_valve": int((~free).sum()), "rfdm": rfdm_label,
                "broken_thruster": BROKEN_THRUSTER}
     per = {name: summarise(name, rec, free_by_name[name]) for name, rec in records.items()}
     keys_out = ("success_rate", "interval", "failure_causes", "free_valves", "correct_outcome", "compile_s", "run_s",
@@ -553,9 +565,9 @@ def main(argv=None):
     if skipped:
         notes.append("Not run in this call (--budget-s, --only, or quick mode's one-program default): "
                      + ", ".join(skipped) + "; run the same command again (with --only NAME ...) to compute them.")
-    notes.append("A thruster is broken through the trial conditions' health (MissionConfig.broken_thruster is a "
-                 "static field): broken_thruster runs the main program; each other ablation is its own program "
-                 "(use_rfdm / use_ekf / use_force_control / recovery are static), compiled once.")
+    notes.append("Every condition runs the main program: the ablation switches (use_rfdm / use_ekf / "
+                 "use_force_control / recovery) are traced config numbers and a thruster is broken through the trial "
+                 "conditions' health, so each condition costs its run time only (quick mode runs the SHARED ones).")
     notes.append("success_rate counts a trial with a blocked mission valve as not turned (cause blocked_valve "
                  "when reported). paper_comparison compares the paper condition (no current, fixed panel, valves "
                  "free) with the paper's 80 % and the 90 % goal; the randomised-disturbance (main) rows stand beside "
@@ -614,7 +626,7 @@ def main(argv=None):
                                                                          "success", "handmade")}
         summary["retract_resume"]["plotted"].update(conditions=how, outcome=outcome)
         mf.plot_retract_resume(out, retract["episode"], seg,
-                               f"Retract and resume driven by the untuned RFDM (2013 Fig. 5): {how} ({outcome})\n"
+                               f"Retract and resume driven by the {'untuned' if args.rfdm is None else 'tuned'} RFDM (2013 Fig. 5): {how} ({outcome})\n"
                                f"largest retraction {seg['start_s']:.1f}-{seg['end_s']:.1f} s: r down to "
                                f"{seg['min_decision']:.2f}, {seg['retreat_s']:.1f} s of the learned motion undone (tip "
                                f"reference {seg['retreat_m'] * 100:.1f} cm back along its path); progress again at "

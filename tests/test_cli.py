@@ -271,10 +271,14 @@ def test_ctrl_c_stops_the_parallel_experiments(tmp_path):
             "reproduce.EXPERIMENTS = {'a': (fake_experiments.slow, []), 'b': (fake_experiments.slow, [])}\n"
             f"sys.exit(common.cli(reproduce.main, ['--jobs', '2', '--out', {str(out)!r}]))\n")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(folder), str(ROOT)]))
-    parent = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
     import signal
     import time
+
+    # SIGINT at its default in the child: a shell's background job (``pytest ... &``) inherits SIGINT ignored,
+    # and Python then leaves it ignored, so the Ctrl-C below would never arrive
+    parent = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     started = [out / "a" / "started", out / "b" / "started"]
     deadline = time.monotonic() + 120

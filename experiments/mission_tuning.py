@@ -43,7 +43,8 @@ from vjax.mission import layer3
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 
-QUICK_TIME = "4 + 4 trials x 60 s, 1000 Adam steps: two mission compilations (tutor is a static field), about 5 CPU min"
+QUICK_TIME = ("4 + 4 trials x 60 s, 1000 Adam steps: one mission compilation (the tutor switch is traced); "
+              "about 5 CPU min measured with two compilations, before that")
 PAPER_SUCCESS = 0.80  # Carrera et al. 2014: 80 % of the tank's valve turns
 TRACE_FIELDS = ("time", "mode", "decision", "inputs2", "inputs3", "near", "active")
 OUTCOME_FIELDS = ("success", "cause", "valves_turned", "valves_blocked", "blocked_correct", "time_s", "retries")
@@ -331,7 +332,7 @@ def main(argv=None):
         "Samples: RFDM-2 = active & not near, RFDM-3 = active & near (near: within near_m of the valve or in "
         "contact); RETRACT steps (decision fixed at -1) and steps after the mission's end are excluded.",
         "The RFDMs are traced inputs of the mission program: untuned and tuned run the same compiled program "
-        "on the same held-out keys and conditions; the supervised program (tutor=True) is the other one.",
+        "on the same held-out keys and conditions, and so do the supervised missions (tutor=True: a traced switch).",
         "The 2013 paper tuned RFDM-2 to a human tutor on a real arm and reported surface RMSEs; there is no "
         "paper number for mission success after tuning. The tank's 80 % (2014) was with hand-set decisions.",
     ]

@@ -604,18 +604,25 @@ def _episode(world: World, config: ReachConfig, steps: int, record: bool, theta,
 
 
 # ------------------------------------------------------------------------------------ batches
-def batch_episodes(world: World, thetas, world_params: WorldParams, scenarios: ReachScenario,
-                   config: ReachConfig | None = None, record: bool = False) -> ReachResult:
-    """Every policy ``thetas (P, D)`` in every world (``world_params`` and ``scenarios`` with a leading axis
-    ``W``): a :class:`ReachResult` of shape ``(P, W)``, one ``vmap`` over worlds inside one over policies.
-    Traceable (validated where concrete)."""
+def _check_batch(world, config, thetas, world_params, rows: str):
+    """The checks both batch entry points share: ``(config or its default, thetas' leading shape)``;
+    ``rows`` names thetas' leading axis in the message."""
     check_world(world)
     config = ReachConfig() if config is None else config
     validation.check_instance("config", config, ReachConfig)
     lead = validate_theta(thetas)
     if len(lead) != 1:
-        raise ValueError(f"thetas: expected shape (P, {NUM_PARAMETERS}), got shape {np.shape(thetas)}")
+        raise ValueError(f"thetas: expected shape ({rows}, {NUM_PARAMETERS}), got shape {np.shape(thetas)}")
     world.validate_params(world_params)
+    return config, lead
+
+
+def batch_episodes(world: World, thetas, world_params: WorldParams, scenarios: ReachScenario,
+                   config: ReachConfig | None = None, record: bool = False) -> ReachResult:
+    """Every policy ``thetas (P, D)`` in every world (``world_params`` and ``scenarios`` with a leading axis
+    ``W``): a :class:`ReachResult` of shape ``(P, W)``, one ``vmap`` over worlds inside one over policies.
+    Traceable (validated where concrete)."""
+    config, lead = _check_batch(world, config, thetas, world_params, "P")
     worlds = validation.check_shape("world_params.health", world_params.health, (None, 5), "(W, 5): W worlds")[0]
     batch = validate_scenario(world, scenario=scenarios)
     if batch != (worlds,):
@@ -636,13 +643,7 @@ def paired_episodes(world: World, thetas, world_params: WorldParams, scenarios: 
     flat form of :func:`batch_episodes`: one compiled program of N episodes can serve a search (a
     generation's policies, each in its training worlds) and an evaluation (other policies, other worlds)
     alike, since the pairing is data, not shape. Traceable (validated where concrete)."""
-    check_world(world)
-    config = ReachConfig() if config is None else config
-    validation.check_instance("config", config, ReachConfig)
-    lead = validate_theta(thetas)
-    if len(lead) != 1:
-        raise ValueError(f"thetas: expected shape (N, {NUM_PARAMETERS}), got shape {np.shape(thetas)}")
-    world.validate_params(world_params)
+    config, lead = _check_batch(world, config, thetas, world_params, "N")
     validation.check_shape("world_params.health", world_params.health, (lead[0], 5), "(N, 5): one world per policy")
     if validate_scenario(world, scenarios) != lead:
         raise ValueError(f"scenarios: expected the batch shape {lead} of thetas, got "

@@ -38,7 +38,6 @@ checked against the mission's own counts (``Outcome.valves_turned`` / ``valves_b
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 
@@ -59,7 +58,7 @@ VALVES = (0, 1, 2, 3)
 TANK_VALVES = 29  # the PANDORA tank mission: 29 valves turned
 TANK_HOURS = 3.0  # "in over 3 hours"
 SWITCH_M = 0.1  # [m] a jump of the tip-to-handle vector above this is a move to the next valve (handles >= 0.25 m apart)
-TRACE_FIELDS = ("time", "mode", "valve_angle", "p_true")
+TRACE_FIELDS = ("time", "mode", "valve_angle", "p_true", "valve_index")
 
 
 def segment_inputs(seed: int, segments: int, config: M.MissionConfig, blocked: int):
@@ -84,16 +83,27 @@ def final_eta(qpos_last) -> np.ndarray:
 def reconstruct(trace: dict, handles: np.ndarray, valves, turn_angle: float, locked) -> tuple[list, list, list]:
     """Per-valve and per-attempt events of one segment's trace (module docstring).
 
-    ``trace``: ``time (T,)``, ``mode (T,)``, ``valve_angle (T,)``, ``p_true (T, 3)``; ``handles (4, 3)``
-    NED; ``locked (4,)``. Returns ``(valve_rows, attempt_rows, problems)``: a dict per valve the segment
-    reached (valve, status turned / blocked / failed, blocked_correct, t_start, t_end, attempts) and per
-    attempt (valve, attempt, t_start, t_contact, t_end, result turned / aborted / unfinished), and the
-    inconsistencies found (e.g. a jump that matches no handle pair)."""
+    ``trace``: ``time (T,)``, ``mode (T,)``, ``valve_angle (T,)``, ``p_true (T, 3)`` (tip minus the
+    current valve's handle) and ``valve_index (T,)`` (the strategic level's position in ``valves``);
+    ``handles (4, 3)`` NED; ``locked (4,)``. The valve windows are where ``valve_index`` changes; the
+    jump of ``p_true`` there is checked against the handles' offset (a trace without ``valve_index``
+    falls back to the jumps alone). Returns ``(valve_rows, attempt_rows, problems)``: a dict per valve
+    the segment reached (valve, status turned / blocked / failed, blocked_correct, t_start, t_end,
+    attempts) and per attempt (valve, attempt, t_start, t_contact, t_end, result turned / aborted /
+    unfinished), and the inconsistencies found (a jump that matches no handle pair, a valve switch
+    without a jump)."""
     t, mode, angle, p = (np.asarray(trace[k]) for k in ("time", "mode", "valve_angle", "p_true"))
     end = int(np.argmax(mode == op.DONE)) if (mode == op.DONE).any() else mode.size
     t, mode, angle, p = t[:end], mode[:end], angle[:end], p[:end]
     problems = []
     jumps = np.flatnonzero(np.linalg.norm(np.diff(p, axis=0), axis=1) > SWITCH_M) + 1  # first step of a new valve
+    if "valve_index" in trace:
+        index = np.asarray(trace["valve_index"])[:end]
+        switches = np.flatnonzero(np.diff(index) != 0) + 1
+        for step in sorted(set(switches.tolist()) ^ set(jumps.tolist())):
+            what = "a valve switch without a jump" if step in switches else "a jump without a valve switch"
+            problems.append(f"{what} of the tip-to-handle vector at t = {t[step]:.2f} s")
+        jumps = switches
     for j, step in enumerate(jumps):
         if j + 1 < len(valves):
             expected = handles[valves[j]] - handles[valves[j + 1]]

@@ -124,18 +124,59 @@ def human_policy_2(movement, delay):
     return jnp.clip(intent - stale * (intent + 0.7), -1.0, 1.0)
 
 
-def human_policy_3(distance, movement, gamma):
+FORCE_THRESHOLD = 0.45
+"""The centre of :func:`human_policy_3`'s force switch in the offline fuzzy-tuning sessions (issue 16;
+``experiments/fuzzy_tuning.py``), where the force level is the closed loop's own model."""
+FORCE_SCALE = 0.08  # the width of that switch (the logistic's scale in gamma)
+
+
+def human_policy_3(distance, movement, gamma, force_threshold=FORCE_THRESHOLD):
     """The human's intent for RFDM-3 (distance, movement, force level in [0, 1]) -> [-1, 1].
 
     Far away keep approaching unless the oscillation is big; near the valve react to small oscillations;
-    a rising force retracts.
+    a rising force retracts: the retract weight is ``sigmoid((gamma - force_threshold) / FORCE_SCALE)``
+    (``force_threshold`` a scalar or broadcastable array, traced values allowed; the default is the
+    offline sessions' :data:`FORCE_THRESHOLD`, the mission's tutor uses :func:`expert_force_threshold`).
     """
     threshold = 0.12 + 0.5 * distance
     calm = 1.0 - _logistic(movement, threshold, 0.05)
     wild = _logistic(movement, threshold + 0.3, 0.06)
     intent = calm - wild
-    pushed = _logistic(gamma, 0.45, 0.08)
+    pushed = _logistic(gamma, force_threshold, FORCE_SCALE)
     return jnp.clip(intent - pushed * (intent + 1.0), -1.0, 1.0)
+
+
+def turn_gammas(desired_force_n, beta, force_max_n, friction_nm, damping_nms, roll_rate, torque_max_nm):
+    """``(free, blocked)``: the force level (chapter eq. 3, gamma = (|F| + beta |T|) / F_max, read clipped
+    to [0, 1] as the RFDM-3 input) while turning a valve, from the contact's physics.
+
+    The arm pushes with ``desired_force_n`` (|F|, chapter eq. 2's F_des) and turns the grasped valve at
+    ``roll_rate`` [rad/s]; a free valve resists with its Coulomb friction plus viscous damping,
+    |T| = ``friction_nm`` + ``damping_nms`` x ``roll_rate`` [N m]; a blocked one makes the grasp torque
+    saturate, |T| = ``torque_max_nm`` (the jaw slips above it). Plain numbers in, floats out.
+    """
+    free = (desired_force_n + beta * (friction_nm + damping_nms * roll_rate)) / force_max_n
+    blocked = (desired_force_n + beta * torque_max_nm) / force_max_n
+    return min(float(free), 1.0), min(float(blocked), 1.0)
+
+
+def expert_force_threshold(free_gamma: float, blocked_gamma: float, abort_command: float) -> float:
+    """The :func:`human_policy_3` ``force_threshold`` of an expert who knows the force of a free turn
+    (``free_gamma``) and of a blocked valve (``blocked_gamma``, both from :func:`turn_gammas`): it retracts
+    midway between them. "Retracts" is the robot's own meaning of it: with the calm intent (+1) the
+    command ``1 - 2 sigmoid((gamma - c) / FORCE_SCALE)`` reaches the mission's ``abort_command`` (its
+    abort threshold on the decision, in (-1, 1)) at gamma = (free + blocked) / 2, so
+    ``c = (free + blocked) / 2 - FORCE_SCALE * logit((1 - abort_command) / 2)``.
+
+    Raises ValueError unless 0 <= free_gamma < blocked_gamma and -1 < abort_command < 1.
+    """
+    free_gamma, blocked_gamma, abort_command = float(free_gamma), float(blocked_gamma), float(abort_command)
+    if not (math.isfinite(free_gamma) and math.isfinite(blocked_gamma) and 0.0 <= free_gamma < blocked_gamma):
+        raise ValueError(f"free_gamma / blocked_gamma: expected 0 <= free < blocked, got {free_gamma}, {blocked_gamma}")
+    if not -1.0 < abort_command < 1.0:
+        raise ValueError(f"abort_command: expected a number in (-1, 1), got {abort_command}")
+    p = (1.0 - abort_command) / 2.0
+    return 0.5 * (free_gamma + blocked_gamma) - FORCE_SCALE * math.log(p / (1.0 - p))
 
 
 def human_intent(inputs):

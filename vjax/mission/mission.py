@@ -76,7 +76,7 @@ from vjax.dmp.rollout import initial_state, validate_model
 from vjax.estimation.ekf import EKFParams
 from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES
 from vjax.fuzzy.tsk import TSKParams, validate_params as validate_tsk
-from vjax.tutor import human_policy_2, human_policy_3
+from vjax.tutor import expert_force_threshold, human_policy_2, human_policy_3, turn_gammas
 from vjax.mission import execution, layer1, layer2, operational as op, plant, sensing, strategic, tactical
 
 CAUSES = ("none", "collision", "force_limit", "lost_valve", "timeout", "blocked_valve", "false_blocked", "diverged")
@@ -168,6 +168,14 @@ class MissionConfig:
     # ablations
     use_rfdm: bool = True
     tutor: bool = False  # layer 3: the tutor's command (vjax.tutor.human_policy_2/3) is the decision
+    # [-] the tutor's force threshold (human_policy_3's force_threshold; with the offline sessions' 0.45 the tutor
+    # aborted free turns, which read gamma 0.46-0.75 here). An expert supervising this robot knows the force of a free turn: vjax.tutor.turn_gammas
+    # from the push desired_force_n, beta, force_max_n, the top of friction_range_nm plus the world's valve damping
+    # (1 N m s/rad, vjax.sim.env World.default_params) at roll_rate, and of a blocked valve (grasp_torque_max_nm);
+    # vjax.tutor.expert_force_threshold makes its calm command reach abort_threshold midway between the two
+    tutor_gamma_threshold: float = expert_force_threshold(
+        *turn_gammas(desired_force_n, beta, force_max_n, friction_range_nm[1], 1.0, roll_rate, grasp_torque_max_nm),
+        abort_threshold)
     use_ekf: bool = True
     use_force_control: bool = True
     broken_thruster: int = -1
@@ -181,6 +189,7 @@ class MissionConfig:
                      "turn_angle_rad", "roll_rate", "force_max_n", "movement_scale", "delay_scale",
                      "distance_scale", "grasp_torque_max_nm"):
             validation.check_real(name, getattr(self, name), 0.0, None, lo_open=True)
+        validation.check_real("tutor_gamma_threshold", self.tutor_gamma_threshold)
         validation.check_int("substeps", self.substeps, 1)
         validation.check_int("camera_period_steps", self.camera_period_steps, 1)
         validation.check_int("max_retries", self.max_retries, 0)
@@ -392,7 +401,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         inputs2 = layer2.rfdm2_inputs(move, age / config.delay_scale)
         inputs3 = layer2.rfdm3_inputs(dist / config.distance_scale, move, gamma)
         r = layer2.decide(rfdm2, rfdm3, inputs2, inputs3, near, config.use_rfdm)
-        r_tutor = jnp.where(near, human_policy_3(inputs3[0], inputs3[1], inputs3[2]),
+        r_tutor = jnp.where(near, human_policy_3(inputs3[0], inputs3[1], inputs3[2], config.tutor_gamma_threshold),
                             human_policy_2(inputs2[0], inputs2[1]))
         r = jnp.where(switch(config.tutor), r_tutor, r)
         # -- operational events

@@ -285,7 +285,7 @@ def main(argv=None):
         rows_t = []
         for k in range(segments):
             i = trial * segments + k
-            trace = {f: np.asarray(rec["trace"][f][i]) for f in TRACE_FIELDS}
+            trace = {f: np.asarray(rec["trace"][f][i]) for f in TRACE_FIELDS if f in rec["trace"]}  # older parts: no valve_index
             v, a, p = reconstruct(trace, handles, VALVES, config.turn_angle_rad, locked[i])
             for r in v + a:
                 r.update(trial=trial, segment=k)

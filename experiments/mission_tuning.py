@@ -3,7 +3,9 @@ mission world while the panel oscillates, and the tuned systems evaluated in mis
 Ahmadzadeh et al. 2013 §VI, Kormushev et al., "Robot Learning for Persistent Autonomy" §3.7).
 
 1. ``supervised``: N missions with ``MissionConfig(tutor=True, record=True)``: the tutor's command
-   (:func:`vjax.tutor.human_policy_2` / ``_3`` on the robot's perceived inputs) is the decision; the
+   (:func:`vjax.tutor.human_policy_2` / ``_3`` on the robot's perceived inputs, the latter with the
+   mission's force threshold ``MissionConfig.tutor_gamma_threshold``: an expert who knows the force of a
+   free turn and of a blocked valve, :func:`vjax.tutor.expert_force_threshold`) is the decision; the
    conditions are :func:`vjax.mission.mission.sample_conditions`' (panel oscillation amplitude, frequency
    and phase -- the 2013 disturbance --, start pose, current, drop-outs, friction, blocked valves).
 2. ``tune``: :func:`vjax.mission.layer3.tune_in_mission` on their traces (Adam on eq. 4 from the untuned
@@ -42,9 +44,11 @@ from vjax.io import save_figure, write_csv, write_json
 from vjax.mission import layer3
 from vjax.mission import mission as M
 from vjax.mission import operational as op
+from vjax.mission import plant
+from vjax.tutor import FORCE_SCALE, FORCE_THRESHOLD, turn_gammas
 
 QUICK_TIME = ("4 + 4 trials x 60 s, 1000 Adam steps: one mission compilation (the tutor switch is traced); "
-              "about 5 CPU min measured with two compilations, before that")
+              "measured 2 min 58 s wall on 2 shared CPU cores (/usr/bin/time; 108 s of it the compilation)")
 PAPER_SUCCESS = 0.80  # Carrera et al. 2014: 80 % of the tank's valve turns
 TRACE_FIELDS = ("time", "mode", "decision", "inputs2", "inputs3", "near", "active")
 OUTCOME_FIELDS = ("success", "cause", "valves_turned", "valves_blocked", "blocked_correct", "time_s", "retries")
@@ -86,10 +90,11 @@ def params_record(p: TSKParams) -> dict:
             "outputs": np.asarray(p.outputs).tolist()}
 
 
-def label_check(trace: dict) -> float:
+def label_check(trace: dict, force_threshold: float) -> float:
     """max |recorded decision - the tutor's label| over the active steps of a supervised trace (0 up to
-    rounding when the recorded decision is the tutor's command)."""
-    s = layer3.mission_samples(trace)
+    rounding when the recorded decision is the tutor's command, i.e. when ``force_threshold`` is the one the
+    supervised missions ran with)."""
+    s = layer3.mission_samples(trace, force_threshold)
     y = np.where(np.asarray(s["w2"]) > 0, np.asarray(s["y2"]), np.asarray(s["y3"]))
     active = np.asarray(trace["active"]).reshape(-1)
     d = np.asarray(trace["decision"]).reshape(-1)
@@ -109,10 +114,14 @@ def tutor_in_contact(trace: dict, abort_threshold: float) -> dict:
             "contact_steps": int(contact.sum())}
 
 
+def _num(value, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
 # ------------------------------------------------------------------------------------------------ figures
 
 
-def plot_surfaces(out, untuned, tuned, samples: dict) -> None:
+def plot_surfaces(out, untuned, tuned, samples: dict, force_threshold: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -122,13 +131,13 @@ def plot_surfaces(out, untuned, tuned, samples: dict) -> None:
     axis = np.linspace(0, 1, n)
     g2 = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)  # (movement, delay)
     fig, axes = plt.subplots(3, 3, figsize=(13, 11), constrained_layout=True)
-    panels = [("RFDM-2", g2, lambda x: layer3.tutor_targets(x, np.zeros((len(x), 3)))[0],
+    panels = [("RFDM-2", g2, lambda x: layer3.tutor_targets(x, np.zeros((len(x), 3)), force_threshold)[0],
                rfdm.RFDM2_RULES, 0, ("relative movement", "sensor delay"), (0, 1), samples["x2"])]
     for gamma in (0.1, 0.6):
         g3 = np.stack([*np.meshgrid(axis, axis, indexing="ij"), np.full((n, n), gamma)], -1).reshape(-1, 3)
         near = samples["x3"][np.abs(samples["x3"][:, 2] - gamma) < 0.15]
         panels.append((f"RFDM-3, gamma = {gamma:g}", g3,
-                       lambda x: layer3.tutor_targets(np.zeros((len(x), 2)), x)[1], rfdm.RFDM3_RULES, 1,
+                       lambda x: layer3.tutor_targets(np.zeros((len(x), 2)), x, force_threshold)[1], rfdm.RFDM3_RULES, 1,
                        ("distance", "relative movement"), (0, 1), near))
     for row, (title, grid, tutor, rules, which, labels, cols, pts) in enumerate(panels):
         surfaces = [("untuned", np.asarray(tsk_output(untuned[which], rules, grid))),
@@ -154,7 +163,7 @@ def plot_surfaces(out, untuned, tuned, samples: dict) -> None:
     plt.close(fig)
 
 
-def plot_traces(out, heldout: dict, trial: int, untuned, tuned, own: dict, info: dict) -> None:
+def plot_traces(out, heldout: dict, trial: int, untuned, tuned, own: dict, info: dict, force_threshold: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -188,7 +197,7 @@ def plot_traces(out, heldout: dict, trial: int, untuned, tuned, own: dict, info:
         m = tr["mode"][k]
         stop = int(np.argmax(m == op.DONE)) if (m == op.DONE).any() else m.size
         act = tr["active"][k][:stop]
-        s2, s3 = layer3.tutor_targets(tr["inputs2"][k][:stop], tr["inputs3"][k][:stop])
+        s2, s3 = layer3.tutor_targets(tr["inputs2"][k][:stop], tr["inputs3"][k][:stop], force_threshold)
         label = np.where(tr["near"][k][:stop], np.asarray(s3), np.asarray(s2))
         line, = ax.plot(tr["time"][k][:stop], np.where(act, tr["decision"][k][:stop], np.nan), lw=1,
                         label=f"{name} RFDM's decision in its own mission")
@@ -230,6 +239,7 @@ def main(argv=None):
     iterations = args.iterations or (1000 if args.quick else 3000)
     base = M.MissionConfig(valves=(args.valve,), horizon_s=horizon, record=True)
     supervised_cfg = dataclasses.replace(base, tutor=True)
+    threshold = supervised_cfg.tutor_gamma_threshold  # the tutor's force threshold (derived in MissionConfig)
     model, untuned2, untuned3 = skill_and_rfdms()
     fit_keys, fit_cond = trial_inputs(args.seed, trials, base)
     eval_keys, eval_cond = trial_inputs(args.seed, trials, base, HELDOUT_STREAM)
@@ -260,14 +270,14 @@ def main(argv=None):
                  f"(compile {t1 - t0:.1f} s, run {run_s:.1f} s)")
         return record
 
-    settings = dict(trials=trials, horizon_s=horizon, valve=args.valve, device=device)
+    settings = dict(trials=trials, horizon_s=horizon, valve=args.valve, device=device, tutor_gamma_threshold=threshold)
     sup = parts.get("supervised", lambda: run_missions("supervised", supervised_cfg, fit_keys, fit_cond,
                                                        untuned2, untuned3), **settings)
     traces = as_trace(sup)
 
     def tune():
         t0 = time.perf_counter()
-        r2, r3, info = layer3.tune_in_mission(traces, iterations, args.learning_rate)
+        r2, r3, info = layer3.tune_in_mission(traces, iterations, args.learning_rate, force_threshold=threshold)
         return {"rfdm2": params_record(r2), "rfdm3": params_record(r3), "info": info, "tune_s": time.perf_counter() - t0}
 
     tuned_rec = parts.get("tune", tune, iterations=iterations, learning_rate=args.learning_rate, **settings)
@@ -297,9 +307,9 @@ def main(argv=None):
     held_trace = as_trace(heldout)
     rmse = {}
     for name, pair in (("untuned", untuned), ("tuned", reloaded)):
-        fit2, fit3 = layer3.decision_rmse(*pair, traces)
-        held2, held3 = layer3.decision_rmse(*pair, held_trace)
-        own2, own3 = layer3.decision_rmse(*pair, as_trace(records[name]))
+        fit2, fit3 = layer3.decision_rmse(*pair, traces, threshold)
+        held2, held3 = layer3.decision_rmse(*pair, held_trace, threshold)
+        own2, own3 = layer3.decision_rmse(*pair, as_trace(records[name]), threshold)
         rmse[name] = {"fitting_samples": {"rfdm2": fit2, "rfdm3": fit3},
                       "heldout_supervised": {"rfdm2": held2, "rfdm3": held3},
                       "own_missions": {"rfdm2": own2, "rfdm3": own3}}
@@ -328,7 +338,7 @@ def main(argv=None):
     notes = [
         "The tutor is vjax.tutor.human_policy_2/3 acting at once and without noise (no reaction delay, no motor "
         "noise), so the fit needs no reaction alignment; its labels equal the recorded supervised decisions "
-        f"(max |difference| {label_check(traces):.2e} over the active steps).",
+        f"(max |difference| {label_check(traces, threshold):.2e} over the active steps).",
         "Samples: RFDM-2 = active & not near, RFDM-3 = active & near (near: within near_m of the valve or in "
         "contact); RETRACT steps (decision fixed at -1) and steps after the mission's end are excluded.",
         "The RFDMs are traced inputs of the mission program: untuned and tuned run the same compiled program "
@@ -337,15 +347,22 @@ def main(argv=None):
         "paper number for mission success after tuning. The tank's 80 % (2014) was with hand-set decisions.",
     ]
     contact = tutor_in_contact(traces, base.abort_threshold)
+    in_contact = {name: tutor_in_contact(as_trace(rec), base.abort_threshold) for name, rec in records.items()}
+    damping = float(np.asarray(plant.make_world(base.timestep, base.substeps).default_params().valve_damping_nms)[args.valve])
+    free, blocked = turn_gammas(base.desired_force_n, base.beta, base.force_max_n, base.friction_range_nm[1], damping,
+                                base.roll_rate, base.grasp_torque_max_nm)
+    retract = threshold + FORCE_SCALE * float(np.log((1 - base.abort_threshold) / (1 + base.abort_threshold)))
+    notes.append(
+        f"The tutor's force threshold is {threshold:.3f} (MissionConfig.tutor_gamma_threshold, derived from the mission's "
+        f"physics; the offline sessions' tutor has {FORCE_THRESHOLD:g}): its calm command reaches the abort threshold "
+        f"({base.abort_threshold:g}) at gamma {retract:.2f}, midway between a free turn's {free:.2f} (top of the friction "
+        f"range) and a blocked valve's {blocked:.2f}. In the supervised missions the TURN steps read gamma "
+        f"{_num(contact['gamma_turn_median'], '.2f')} (median) and the tutor's command is below the abort threshold on "
+        f"{_num(contact['below_abort_fraction'], '.0%')} of the contact steps (in_contact in summary.json: the same "
+        "per decider in its own held-out missions).")
     if deciders["tutor"]["success_rate"] < deciders["untuned"]["success_rate"]:
-        notes.append(
-            "The tutor decides worse than the untuned RFDMs here: vjax.tutor.human_policy_3 retracts as gamma rises "
-            f"past ~0.45, while turning a free valve reads gamma {contact['gamma_turn_median']:.2f} (median over the "
-            f"supervised TURN steps); its command is below the abort threshold ({base.abort_threshold:g}) on "
-            f"{contact['below_abort_fraction']:.0%} of the contact steps, so it aborts free turns (false blocked, "
-            "timeouts). The tuned RFDMs reproduce the tutor (the RMSEs above) and inherit that: layer 3 can only be "
-            "as good as its tutor. A tutor whose force threshold is above the free-turn level is needed (vjax.tutor "
-            "/ mission.py, not this experiment).")
+        notes.append("The tutor decides worse than the untuned RFDMs on these held-out trials; the tuned RFDMs reproduce "
+                     "the tutor (the RMSEs above), so layer 3 can only be as good as its tutor.")
     if trials < 30:
         notes.append(f"{trials} trials per decider: the Wilson intervals are wide; the quick run shows the path, "
                      "not a result.")
@@ -353,7 +370,9 @@ def main(argv=None):
                "device": device, "wall_s": wall, "deciders": deciders, "decision_rmse": rmse,
                "surface_rmse_tuned_vs_untuned": surf,
                "fit": {k: v for k, v in info.items() if not k.startswith("history")}, "tune_s": tuned_rec["tune_s"],
-               "heldout_blocked_trials": int(locked.sum()), "tutor_in_contact": contact, "rfdm_file": str(out / "rfdm_tuned.json"),
+               "heldout_blocked_trials": int(locked.sum()), "tutor_in_contact": contact, "in_contact": in_contact,
+               "tutor_gamma_threshold": threshold, "free_turn_gamma": free, "blocked_gamma": blocked,
+               "tutor_retract_gamma": retract, "rfdm_file": str(out / "rfdm_tuned.json"),
                "paper_success_rate": PAPER_SUCCESS, "paper_table": rows, "notes": notes}
     write_json(out / "summary.json", summary)
     header = ["decider", "trial", "success", "cause", "valves_turned", "valves_blocked", "time_s", "retries", "locked",
@@ -366,11 +385,11 @@ def main(argv=None):
                              int(locked[i]), round(float(eval_cond.oscillation_m[i]), 4),
                              round(float(eval_cond.oscillation_hz[i]), 4)])
     write_csv(out / "trials.csv", header, csv_rows)
-    s = layer3.mission_samples(traces)
+    s = layer3.mission_samples(traces, threshold)
     samples = {"x2": np.asarray(s["x2"])[np.asarray(s["w2"]) > 0], "x3": np.asarray(s["x3"])[np.asarray(s["w3"]) > 0]}
-    plot_surfaces(out, untuned, reloaded, samples)
+    plot_surfaces(out, untuned, reloaded, samples, threshold)
     pick = int(np.argmax(np.asarray(heldout["success"], bool))) if np.any(heldout["success"]) else 0
-    plot_traces(out, held_trace, pick, untuned, reloaded, {n: records[n] for n in ("untuned", "tuned")}, info)
+    plot_traces(out, held_trace, pick, untuned, reloaded, {n: records[n] for n in ("untuned", "tuned")}, info, threshold)
     progress(f"wrote {out / 'summary.json'}, {out / 'rfdm_tuned.json'} (wall {wall:.1f} s)")
     return 0
 

@@ -1,6 +1,7 @@
 """Layer 3 of the mission (vjax.mission.layer3): the weighted, jit-safe fit recovers a known TSK from its
 samples whatever the masked-out samples hold; tune_in_mission uses exactly the samples of each RFDM; the
-tuned-RFDM file round-trips and malformed files are refused. No MJX mission is compiled here."""
+tuned-RFDM file round-trips and malformed files are refused; the mission tutor's force threshold is derived
+from the mission's physics. No MJX mission is compiled here."""
 
 import json
 import math
@@ -14,7 +15,10 @@ from vjax.apprenticeship import comparison_grid, surface_rmse
 from vjax.fuzzy import rfdm
 from vjax.fuzzy.tsk import to_vector, tsk_output
 from vjax.mission import layer3
-from vjax.tutor import human_policy_2, human_policy_3
+from vjax.mission.mission import MissionConfig
+from vjax.tutor import FORCE_SCALE, expert_force_threshold, human_policy_2, human_policy_3, turn_gammas
+
+THRESHOLD = MissionConfig().tutor_gamma_threshold  # the mission tutor's force threshold (the layer-3 default)
 
 
 def _synthetic_trace(key, trials=2, steps=150):
@@ -65,7 +69,7 @@ def test_mission_samples_masks_and_targets_are_jit_safe():
     x3 = np.asarray(trace["inputs3"]).reshape(-1, 3)[active & near]
     np.testing.assert_allclose(np.asarray(eager["y2"])[active & ~near], np.asarray(human_policy_2(x2[:, 0], x2[:, 1])), atol=1e-6)
     np.testing.assert_allclose(np.asarray(eager["y3"])[active & near],
-                               np.asarray(human_policy_3(x3[:, 0], x3[:, 1], x3[:, 2])), atol=1e-6)
+                               np.asarray(human_policy_3(x3[:, 0], x3[:, 1], x3[:, 2], THRESHOLD)), atol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +91,7 @@ def test_tune_in_mission_fits_each_rfdm_on_its_own_samples(tuned_on_synthetic):
     x3 = np.asarray(trace["inputs3"])[active & near]
     rmse2 = math.sqrt(np.mean((np.asarray(tsk_output(r2, rfdm.RFDM2_RULES, x2)) - np.asarray(human_policy_2(x2[:, 0], x2[:, 1]))) ** 2))
     rmse3 = math.sqrt(np.mean((np.asarray(tsk_output(r3, rfdm.RFDM3_RULES, x3))
-                               - np.asarray(human_policy_3(x3[:, 0], x3[:, 1], x3[:, 2]))) ** 2))
+                               - np.asarray(human_policy_3(x3[:, 0], x3[:, 1], x3[:, 2], THRESHOLD))) ** 2))
     assert info["rmse2"] == pytest.approx(rmse2, rel=1e-4)
     assert info["rmse3"] == pytest.approx(rmse3, rel=1e-4)
     assert layer3.decision_rmse(r2, r3, trace) == pytest.approx((rmse2, rmse3), rel=1e-4)
@@ -112,6 +116,71 @@ def test_tune_in_mission_refuses_bad_traces():
         layer3.tune_in_mission(dict(trace, inputs3=trace["inputs3"][..., :2]))
     with pytest.raises(ValueError, match="RFDM-3 samples"):
         layer3.tune_in_mission(dict(trace, near=jnp.zeros_like(trace["near"])))
+
+
+def test_mission_threshold_is_the_default_of_layer3_and_its_targets_follow_it():
+    assert layer3.MISSION_THRESHOLD == THRESHOLD
+    trace = _synthetic_trace(jax.random.PRNGKey(4), steps=40)
+    mission, offline = layer3.mission_samples(trace), layer3.mission_samples(trace, 0.45)
+    w3 = np.asarray(mission["w3"]) > 0
+    x3 = np.asarray(mission["x3"])[w3]
+    np.testing.assert_allclose(np.asarray(offline["y3"])[w3], np.asarray(human_policy_3(x3[:, 0], x3[:, 1], x3[:, 2])),
+                               atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(offline["y2"]), np.asarray(mission["y2"]))  # RFDM-2's tutor: no force
+    # the offline threshold (0.45) retracts harder: on every sample with some force its command is lower
+    assert np.all(np.asarray(offline["y3"])[w3] <= np.asarray(mission["y3"])[w3] + 1e-6)
+    assert np.mean(np.asarray(offline["y3"])[w3] < np.asarray(mission["y3"])[w3] - 0.1) > 0.3
+    with pytest.raises(ValueError, match="force_threshold"):
+        layer3.tune_in_mission(trace, iterations=1, force_threshold=float("nan"))
+
+
+def test_mission_tutor_threshold_is_derived_from_the_mission_physics():
+    """The default is computed from the config (free turn at the top of the friction range with the world's
+    valve damping, blocked valve at the grasp torque's saturation), and the tutor's calm command crosses the
+    abort threshold midway between the two: above it for every free friction, below it for a blocked valve."""
+    from vjax.mission import plant
+
+    c = MissionConfig()
+    damping = np.asarray(plant.make_world(c.timestep, c.substeps).default_params().valve_damping_nms)
+    assert np.all(damping == damping[0])  # the mission's valves share one damping (the world's default)
+    lo, hi = c.friction_range_nm
+    free, blocked = turn_gammas(c.desired_force_n, c.beta, c.force_max_n, hi, float(damping[0]), c.roll_rate,
+                                c.grasp_torque_max_nm)
+    assert free == pytest.approx((8.0 + 10.0 * (1.0 + 1.0 * 0.6)) / 30.0)  # chapter eq. 3 with the defaults
+    assert blocked == 1.0  # (8 + 10 x 3) / 30 > 1, read clipped
+    assert THRESHOLD == pytest.approx(expert_force_threshold(free, blocked, c.abort_threshold), abs=1e-12)
+
+    def calm_command(gamma):  # the tutor with intent +1 (human_policy_3's force term alone)
+        return 1.0 - 2.0 * jax.nn.sigmoid((gamma - THRESHOLD) / FORCE_SCALE)
+
+    # the retract point (calm command = abort threshold) lies between the free-turn and the blocked gamma
+    retract = THRESHOLD + FORCE_SCALE * math.log((1 - c.abort_threshold) / (1 + c.abort_threshold))
+    assert free < retract < blocked
+    assert retract == pytest.approx(0.5 * (free + blocked), abs=1e-12)
+    assert float(calm_command(retract)) == pytest.approx(c.abort_threshold, abs=1e-6)
+    frictions = np.linspace(lo, hi, 9)
+    free_all = [turn_gammas(c.desired_force_n, c.beta, c.force_max_n, f, float(damping[0]), c.roll_rate,
+                            c.grasp_torque_max_nm)[0] for f in frictions]
+    assert all(float(calm_command(g)) > c.abort_threshold for g in free_all)
+    assert float(calm_command(blocked)) < c.abort_threshold
+    # the policy itself (distance 0, no movement) agrees: no abort on a free turn, abort on a blocked valve
+    r = np.asarray(human_policy_3(jnp.zeros(2), jnp.zeros(2), jnp.array([free, blocked]), THRESHOLD))
+    assert r[0] > c.abort_threshold > r[1]
+    # with the offline sessions' threshold the same tutor would abort the free turn
+    assert float(human_policy_3(0.0, 0.0, free)) < c.abort_threshold
+
+
+def test_mission_config_validates_the_tutor_threshold():
+    from vjax.mission import mission as M
+
+    with pytest.raises(ValueError, match="tutor_gamma_threshold"):
+        MissionConfig(tutor_gamma_threshold=float("nan"))
+    with pytest.raises(TypeError, match="tutor_gamma_threshold"):
+        MissionConfig(tutor_gamma_threshold="0.7")
+    static, numbers = M.split_config(MissionConfig(tutor_gamma_threshold=0.6))  # traced: one program for all
+    assert static.tutor_gamma_threshold == THRESHOLD
+    assert numbers["tutor_gamma_threshold"].dtype == jnp.float32
+    assert float(numbers["tutor_gamma_threshold"]) == pytest.approx(0.6)
 
 
 # ------------------------------------------------------------------------------------------- the file

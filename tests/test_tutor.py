@@ -182,3 +182,42 @@ def test_save_and_load_round_trip(tmp_path, sessions):
     for field in dataclasses.fields(tutor.TutorSession):
         np.testing.assert_array_equal(getattr(loaded, field.name), getattr(s, field.name))
     assert [p.name for p in path.parent.iterdir()] == ["session.npz"]  # no temporary file left
+
+
+def _old_human_policy_3(distance, movement, gamma):
+    """human_policy_3 as it was before its force threshold became a parameter (issue 16's tutor), verbatim."""
+    sig = jax.nn.sigmoid
+    threshold = 0.12 + 0.5 * distance
+    calm = 1.0 - sig((movement - threshold) / 0.05)
+    wild = sig((movement - (threshold + 0.3)) / 0.06)
+    intent = calm - wild
+    pushed = sig((gamma - 0.45) / 0.08)
+    return jnp.clip(intent - pushed * (intent + 1.0), -1.0, 1.0)
+
+
+def test_human_policy_3_threshold_default_is_the_old_policy_and_shifts_the_force_switch():
+    x = jax.random.uniform(jax.random.key(5), (500, 3))
+    old = np.asarray(_old_human_policy_3(x[:, 0], x[:, 1], x[:, 2]))
+    np.testing.assert_array_equal(np.asarray(tutor.human_policy_3(x[:, 0], x[:, 1], x[:, 2])), old)
+    np.testing.assert_array_equal(np.asarray(tutor.human_intent(x)), old)  # the offline sessions' tutor
+    assert tutor.FORCE_THRESHOLD == 0.45
+    # the threshold moves the force switch only: gamma and threshold shifted together give the same command
+    shifted = tutor.human_policy_3(x[:, 0], x[:, 1], x[:, 2] + 0.25, 0.45 + 0.25)
+    np.testing.assert_allclose(np.asarray(shifted), old, atol=1e-6)
+    # traced thresholds work (the mission's is a traced config field)
+    jitted = jax.jit(tutor.human_policy_3)(x[:, 0], x[:, 1], x[:, 2], jnp.float32(0.45))
+    np.testing.assert_allclose(np.asarray(jitted), old, atol=1e-6)
+
+
+def test_turn_gammas_and_expert_force_threshold_analytic():
+    free, blocked = tutor.turn_gammas(8.0, 10.0, 30.0, 0.5, 2.0, 0.25, 1.0)
+    assert free == pytest.approx((8 + 10 * (0.5 + 0.5)) / 30)
+    assert blocked == pytest.approx(18 / 30)
+    assert tutor.turn_gammas(8.0, 10.0, 30.0, 5.0, 0.0, 0.6, 3.0) == (1.0, 1.0)  # both read clipped at 1
+    c = tutor.expert_force_threshold(0.4, 0.8, -0.5)
+    # the calm command 1 - 2 sigmoid((gamma - c) / scale) equals the abort command at the midpoint 0.6
+    assert 1 - 2 / (1 + math.exp(-(0.6 - c) / tutor.FORCE_SCALE)) == pytest.approx(-0.5, abs=1e-12)
+    assert tutor.expert_force_threshold(0.4, 0.8, 0.0) == pytest.approx(0.6)  # command 0: the switch's centre
+    for args in ((0.8, 0.4, -0.5), (float("nan"), 0.8, -0.5), (0.4, 0.8, -1.0), (0.4, 0.8, 1.0)):
+        with pytest.raises(ValueError):
+            tutor.expert_force_threshold(*args)

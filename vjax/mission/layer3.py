@@ -20,7 +20,11 @@ into the objective or its gradient.
 Targets (:func:`tutor_targets`): the tutor's policy evaluated on the recorded inputs. In a supervised
 mission these are exactly the commands that drove the robot (the recorded ``decision`` outside RETRACT);
 on the trace of an unsupervised mission they are the tutor's labels of the states the robot itself
-visited (the DAgger form of apprenticeship).
+visited (the DAgger form of apprenticeship). The RFDM-3 tutor's force threshold is the mission's
+(``force_threshold``, default ``MissionConfig.tutor_gamma_threshold``, derived there from the force level
+of a free turn and of a blocked valve, :func:`vjax.tutor.expert_force_threshold`): with the offline
+sessions' 0.45 (:data:`vjax.tutor.FORCE_THRESHOLD`) the tutor aborted free turns, which read gamma
+0.46-0.75 in the mission, and the RFDMs tuned on it inherited that.
 
 What is not reproduced here: the human's reaction delay and motor noise (:class:`vjax.tutor.HumanTutor`);
 this tutor reacts at once and without noise, so no reaction alignment (:mod:`vjax.apprenticeship`) is needed.
@@ -44,10 +48,15 @@ from vjax import validation
 from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES, rfdm2_untuned, rfdm3_untuned
 from vjax.fuzzy.tsk import RuleBase, TSKParams, _tsk_output, from_vector, make_params, to_vector, validate_params
 from vjax.io import read_json, write_json
+from vjax.mission.mission import MissionConfig
 from vjax.tutor import human_policy_2, human_policy_3
 
 FILE_FORMAT = "vjax.mission.layer3.rfdm_tuned"
 FILE_VERSION = 1
+MISSION_THRESHOLD = MissionConfig.tutor_gamma_threshold
+"""The mission tutor's force threshold (:attr:`vjax.mission.mission.MissionConfig.tutor_gamma_threshold`'s default,
+derived from the mission's physics there): the default of every ``force_threshold`` below. Pass the config's own
+value for missions run with another one."""
 SAFE_INPUT = 0.5  # replaces masked-out inputs (any finite value in [0, 1] would do: their weight is 0)
 
 
@@ -60,12 +69,13 @@ class FitInfo(NamedTuple):
     samples: jax.Array          # () sum of the weights (the number of samples for 0/1 masks)
 
 
-def tutor_targets(inputs2, inputs3):
+def tutor_targets(inputs2, inputs3, force_threshold: float = MISSION_THRESHOLD):
     """The tutor's commands for RFDM-2 inputs ``(..., 2)`` and RFDM-3 inputs ``(..., 3)`` (both in [0, 1]):
-    ``(y2 (...), y3 (...))`` in [-1, 1] (:func:`vjax.tutor.human_policy_2` / ``_3``)."""
+    ``(y2 (...), y3 (...))`` in [-1, 1] (:func:`vjax.tutor.human_policy_2` / ``_3``, the latter with the
+    mission's ``force_threshold``, ``MissionConfig.tutor_gamma_threshold``)."""
     inputs2, inputs3 = jnp.asarray(inputs2), jnp.asarray(inputs3)
     return (human_policy_2(inputs2[..., 0], inputs2[..., 1]),
-            human_policy_3(inputs3[..., 0], inputs3[..., 1], inputs3[..., 2]))
+            human_policy_3(inputs3[..., 0], inputs3[..., 1], inputs3[..., 2], force_threshold))
 
 
 def weighted_objective(params: TSKParams, rules: RuleBase, inputs, targets, weights):
@@ -161,11 +171,12 @@ def check_traces(traces) -> tuple[int, ...]:
     return lead
 
 
-def mission_samples(traces):
+def mission_samples(traces, force_threshold: float = MISSION_THRESHOLD):
     """The fitting samples of recorded missions (module docstring), flattened over trials and steps:
     ``dict(x2 (M, 2), w2 (M,), y2 (M,), x3 (M, 3), w3 (M,), y3 (M,))`` with ``M`` = trials x steps, the
     weights 1 for a sample of that RFDM and 0 otherwise, masked-out inputs replaced by ``SAFE_INPUT``,
-    the targets the tutor's commands (:func:`tutor_targets`). Static shapes: usable under ``jit``."""
+    the targets the tutor's commands (:func:`tutor_targets` with ``force_threshold``, the supervised
+    missions' ``MissionConfig.tutor_gamma_threshold``). Static shapes: usable under ``jit``."""
     check_traces(traces)
     active = jnp.asarray(traces["active"]).reshape(-1).astype(bool)
     near = jnp.asarray(traces["near"]).reshape(-1).astype(bool)
@@ -175,21 +186,23 @@ def mission_samples(traces):
     m3 = active & near & jnp.all(jnp.isfinite(x3), axis=1)
     x2 = jnp.where(m2[:, None], x2, SAFE_INPUT)
     x3 = jnp.where(m3[:, None], x3, SAFE_INPUT)
-    y2, y3 = tutor_targets(x2, x3)
+    y2, y3 = tutor_targets(x2, x3, force_threshold)
     return dict(x2=x2, w2=m2.astype(jnp.float32), y2=y2, x3=x3, w3=m3.astype(jnp.float32), y3=y3)
 
 
-def decision_rmse(rfdm2: TSKParams, rfdm3: TSKParams, traces) -> tuple[float, float]:
-    """``(rmse2, rmse3)``: each RFDM's output against the tutor's commands on the samples of recorded
-    missions that it decides (:func:`mission_samples`); NaN where there are none."""
+def decision_rmse(rfdm2: TSKParams, rfdm3: TSKParams, traces,
+                  force_threshold: float = MISSION_THRESHOLD) -> tuple[float, float]:
+    """``(rmse2, rmse3)``: each RFDM's output against the tutor's commands (``force_threshold`` as in
+    :func:`mission_samples`) on the samples of recorded missions that it decides; NaN where there are none."""
     validate_params(rfdm2, RFDM2_RULES, "rfdm2")
     validate_params(rfdm3, RFDM3_RULES, "rfdm3")
-    s = mission_samples(traces)
+    s = mission_samples(traces, force_threshold)
     return (float(weighted_rmse(rfdm2, RFDM2_RULES, s["x2"], s["y2"], s["w2"])),
             float(weighted_rmse(rfdm3, RFDM3_RULES, s["x3"], s["y3"], s["w3"])))
 
 
-def tune_in_mission(traces, iterations: int = 3000, learning_rate: float = 0.02, min_samples: int = 10):
+def tune_in_mission(traces, iterations: int = 3000, learning_rate: float = 0.02, min_samples: int = 10,
+                    force_threshold: float = MISSION_THRESHOLD):
     """RFDM-2 and RFDM-3 tuned on the inputs recorded in supervised missions, from the untuned systems.
 
     ``traces``: the ``Outcome.trace`` of :func:`vjax.mission.mission.missions` run with
@@ -197,11 +210,14 @@ def tune_in_mission(traces, iterations: int = 3000, learning_rate: float = 0.02,
     (N, T)``, ``active (N, T)``). Returns ``(rfdm2, rfdm3, info)``, ``info`` a dict of plain numbers:
     ``samples2/3``, ``objective2/3`` (final weighted mean of eq. 4), ``start_objective2/3``, ``grad_norm2/3``,
     ``rmse2/3`` and ``untuned_rmse2/3`` (on the fitting samples), ``history2/3`` (the objective every
-    ``iterations // 50`` steps). Raises ValueError for malformed traces or fewer than ``min_samples``
-    samples for either RFDM (nothing to fit)."""
+    ``iterations // 50`` steps). ``force_threshold``: the tutor's (the supervised missions'
+    ``MissionConfig.tutor_gamma_threshold``; the targets are its commands). Raises ValueError for malformed
+    traces, a non-finite ``force_threshold`` or fewer than ``min_samples`` samples for either RFDM (nothing
+    to fit)."""
     check_traces(traces)
     validation.check_int("min_samples", min_samples, 1)
-    s = mission_samples(traces)
+    validation.check_real("force_threshold", force_threshold)
+    s = mission_samples(traces, force_threshold)
     info = {}
     tuned = []
     for tag, rules, start in (("2", RFDM2_RULES, rfdm2_untuned()), ("3", RFDM3_RULES, rfdm3_untuned())):

@@ -15,8 +15,10 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
   nominal. Its success rate is the one compared with the paper's 80 % and the 90 % goal (``paper_comparison``);
   numbers only, so it runs the main program;
 * ``no_rfdm`` (plain DMP, decision 1), ``no_ekf`` (raw camera), ``no_force_control`` (position push);
-* ``broken_thruster`` (the right surge thruster's health 0, allocation unaware of it) and
-  ``broken_thruster_recovery`` (the health-aware re-allocation, ``MissionConfig.recovery``). The thruster
+* ``broken_thruster`` (the right surge thruster's health 0, allocation unaware of it),
+  ``broken_thruster_recovery`` (the learned recovery policy, ``MissionConfig.recovery`` 1:
+  :mod:`vjax.mission.recovery`, trained by ``python -m vjax.mission.recovery``) and
+  ``broken_thruster_reallocation`` (the health-aware re-allocation, ``recovery`` 2). The thruster
   is broken through the conditions' ``health``. The ablation switches are traced config numbers
   (:data:`vjax.mission.mission.STATIC_FIELDS`), so every condition runs one program: in runs of more than
   ``RECORD_MAX`` trials the main one; in smaller runs (whose SHARED conditions are recorded) the ablations
@@ -90,10 +92,12 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
     "no_ekf": ({"use_ekf": False}, False, "the EKF (raw camera position and finite-difference velocity)"),
     "no_force_control": ({"use_force_control": False}, False, "hybrid force/motion (position push into the handle)"),
     "broken_thruster": ({}, True, "a thruster (right surge broken, allocation unaware)"),
-    "broken_thruster_recovery": ({"recovery": True}, True, "a thruster, with the health-aware re-allocation"),
+    "broken_thruster_recovery": ({"recovery": 1}, True, "a thruster, with the learned recovery policy"),
+    "broken_thruster_reallocation": ({"recovery": 2}, True, "a thruster, with the health-aware re-allocation"),
     "beyond": ({}, False, f"nothing: current and oscillation ranges x{BEYOND:g} (degradation curve)"),
 }
-ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery")
+ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
+             "broken_thruster_reallocation")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
 # movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
 # 0.94 - 1.9 m for a movement m in [0, 1] with a fresh camera (Table I: Small -> Forward, Medium -> Stop, Big ->

@@ -1,0 +1,95 @@
+"""The mission's learned fault-recovery policy (vjax.mission.recovery) and the traced recovery switch
+(vjax.mission.execution.vehicle_thrust): no mission is compiled here."""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vjax.auv.params import cola2_params
+from vjax.mission import execution, layer1
+from vjax.mission import mission as M
+from vjax.mission import recovery as R
+
+BROKEN = np.array([1.0, 0.0, 1.0, 1.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def configuration():
+    return np.asarray(cola2_params().configuration, float)
+
+
+def _inputs():
+    eta = jnp.array([0.3, -0.1, 0.6, 0.0, 0.0, 0.12])
+    nu = jnp.array([0.05, -0.02, 0.0, 0.0, 0.0, 0.03])
+    target = jnp.array([0.6, 0.0, 0.65, 0.0])
+    wrench = jnp.array([12.0, -3.0, 5.0, 1.5])
+    valve = jnp.array([1.89, 0.0, 0.725])
+    return wrench, eta, nu, target, valve
+
+
+def test_reallocation_weights_reproduce_the_health_aware_allocation(configuration):
+    """The search's start W0 gives the pseudo-inverse of B diag(h) (thruster 1 dead) on thrusters 0, 4, and the
+    heave pair the pseudo-inverse of its (Z, M) columns for M = 0 (independent NumPy least squares)."""
+    wrench, eta, nu, target, valve = _inputs()
+    phi = R.features(wrench, R.body_errors(eta, target), nu, R.bearing(eta, valve), 0.0)
+    got = np.asarray(R.policy_thrust(R.reallocation_weights(configuration), configuration, wrench, phi))
+    b = configuration[[0, 1, 2, 5]] * BROKEN
+    want = np.linalg.lstsq(b, np.asarray(wrench), rcond=None)[0]
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    assert got[1] == 0.0
+
+
+def test_body_errors_and_bearing():
+    eta = jnp.array([1.0, 2.0, 0.0, 0.0, 0.0, np.pi / 2])
+    np.testing.assert_allclose(np.asarray(R.body_errors(eta, jnp.array([1.0, 3.0, 0.0, np.pi / 2 + 0.1]))),
+                               [1.0, 0.0, 0.1], atol=1e-6)  # 1 m east is straight ahead when facing east
+    np.testing.assert_allclose(float(R.bearing(eta, jnp.array([2.0, 3.0, 0.0]))), -np.pi / 4, atol=1e-6)
+
+
+def test_traced_recovery_switch_selects_policy_reallocation_or_none(configuration):
+    wrench, eta, nu, target, valve = _inputs()
+    w = R.learned_weights()
+    f = jax.jit(lambda mode, h: execution.vehicle_thrust(configuration, wrench, h, mode, eta, nu, target, valve, 0.0))
+    h = jnp.asarray(BROKEN)
+    np.testing.assert_allclose(np.asarray(f(0.0, h)), np.asarray(execution.allocate(configuration, wrench, h, False)),
+                               atol=1e-5)
+    np.testing.assert_allclose(np.asarray(f(2.0, h)), np.asarray(execution.allocate(configuration, wrench, h, True)),
+                               atol=1e-5)
+    phi = R.features(wrench, R.body_errors(eta, target), nu, R.bearing(eta, valve), 0.0)
+    want = np.asarray(R.policy_thrust(w, configuration, wrench, phi))
+    np.testing.assert_allclose(np.asarray(f(1.0, h)), want, rtol=1e-5, atol=1e-4)
+    assert float(f(1.0, h)[1]) == 0.0
+    # the policy was trained for thruster 1: with every thruster healthy the switch re-allocates (= the plain pinv)
+    np.testing.assert_allclose(np.asarray(f(1.0, jnp.ones(5))),
+                               np.asarray(execution.allocate(configuration, wrench, jnp.ones(5), False)), atol=1e-4)
+
+
+def test_recovery_validation(tmp_path):
+    with pytest.raises(ValueError, match="recovery"):
+        M.MissionConfig(recovery=3)
+    assert M.MissionConfig(recovery=2).recovery == 2
+    with pytest.raises(ValueError, match="path"):
+        R.learned_weights(str(tmp_path / "none.npz"))
+    with pytest.raises(ValueError, match="weights"):
+        R.check_weights(np.zeros((2, 3)))
+
+
+@pytest.mark.skipif(not os.environ.get("VJAX_SLOW"), reason="~30 s on 2 CPU cores (the episode's compile): VJAX_SLOW=1")
+def test_learned_policy_holds_the_camera_on_the_valve_in_the_onboard_model():
+    """On held-out on-board episodes (seed 7; one substep per control step, for a cheap compile), the health-aware re-allocation turns the vehicle
+    past the camera's 0.52 rad half field of view (the surge-yaw coupling of thruster 0); the learned policy keeps
+    the heading inside it."""
+    skill, _, _ = layer1.recorded_skill()
+    task = R.TrainingTask(batch=2, horizon_s=24.0, substeps=1)
+    params = cola2_params()
+    cond = R.sample_training_conditions(jax.random.PRNGKey(7), task)
+    w = jnp.asarray(R.learned_weights())
+    run = jax.jit(jax.vmap(lambda s, c, o, p: R.episode_cost(w, skill, task, params, s, c, o, p, record=True)[1]["eta"],
+                           in_axes=(0, 0, 0, None)))
+    yaw_realloc = np.abs(np.asarray(run(*cond, False))[:, :, 5]).max(axis=1)
+    yaw_learned = np.abs(np.asarray(run(*cond, True))[:, :, 5]).max(axis=1)
+    assert (yaw_realloc > 0.52).all(), yaw_realloc
+    assert (yaw_learned < 0.45).all(), yaw_learned

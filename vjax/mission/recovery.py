@@ -1,0 +1,357 @@
+"""The mission's learned fault-recovery policy (Kormushev et al., "Robot Learning for Persistent Autonomy" §4,
+"fault recovery": model-based direct policy search; state-feedback policies on the functional thrusters, found by
+optimisation in the on-board model, then run in closed loop).
+
+**Why a policy.** With the right surge thruster (1) dead, the horizontal plane has two thrusters: the port
+surge thruster 0 gives ``(X, N) = (-u0, -0.2432 u0)`` (COLA2 configuration matrix) and the sway thruster 4 gives
+``Y = u4`` and, in that matrix, no yaw moment at all. Free-floating, every surge force comes with a yaw moment in a
+fixed ratio; integrating m u' + d_u(u) = X and I r' + d_r(r) = 0.2432 X from rest to rest gives
+``psi = 0.97 x + 3.96 int u^2 dt - 8 int r^2 dt`` (COLA2's damping): the heading follows the distance surged,
+about 0.75-1 rad per metre, and no allocation of a (X, Y, N) wrench can change that (the linearised system is
+not controllable in (x, psi)). Two things can: the sway direction turns with the heading (swaying while turned
+moves the vehicle along the panel normal), and, in contact, the tip held on the handle gives the sway force a
+lever of ~1.3 m about the tip.
+
+**Policy.** A linear state-feedback map (the chapter's "linear function of the state"), saturated:
+``(u0, u4) = u_max clip(W phi, -1, 1)``, ``W (2, F)``, on :func:`features`: the station keeper's wrench (which
+carries the hybrid push in contact), the body-frame pose errors and velocities, the bearing of the estimated
+valve from the vehicle's camera axis, and the same errors gated by the contact flag. The heave thrusters stay
+with the original controller (the chapter: "the heave movement ... is always controlled by its original
+controller"): the pseudo-inverse of their columns for (Z, M = 0). The broken thruster gets no command.
+
+**On-board model and search** (:func:`episode_cost`, :func:`train`): the pure-JAX Fossen model of
+:mod:`vjax.auv` (COLA2 parameters: 180 kg, the arm included) with the mission's control step, station keeper,
+DMP (the recorded 8-DoF skill, decision 1), hybrid push (chapter eq. 2) and a simple contact: the tip rigidly on
+the vehicle at the arm's grasp pose (the arm absorbs small lateral / vertical offsets), a one-sided spring on the
+handle face and, once the tip touches within the capture radius, the jaws' saturated lateral spring. Randomised
+per episode as the mission draws its trials: start pose, ocean current, the panel oscillation's fictitious force.
+The cost keeps the camera on the valve (bearing well inside the 0.52 rad half field of view, an extra price per
+second outside it), the tip near the DMP's reference and, in contact, the grip and the push. CMA-ES
+(:class:`vjax.optim.CMAES`) from the health-aware re-allocation's gains (so the search starts at the re-allocation).
+
+The trained weights are an artefact (:data:`POLICY_FILE`, written by ``python -m vjax.mission.recovery``, seed 0),
+loaded by :func:`learned_weights`. Units: m, rad, s, N. Frames: NED world, FRD body.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vjax import validation
+from vjax.auv import fossen, thrusters
+from vjax.auv.params import VehicleParams, cola2_params, rigid_body_mass_matrix
+from vjax.mission import execution
+
+TRAINED_THRUSTER = 1  # the right (starboard) surge thruster, as experiments/fault_recovery.py
+WORKING = (0, 4)  # the horizontal thrusters the policy drives with thruster 1 dead (port surge, sway)
+HEAVE = (2, 3)
+U_MAX = 100.0  # [N] the policy's output scale (the thrusters saturate at +95.1 / -104.7 N)
+FEATURES = ("X/100", "Y/100", "N/25", "ex", "ey", "epsi", "u", "v", "r", "bearing", "c", "c ey", "c epsi", "c r")
+NUM_FEATURES = len(FEATURES)
+POLICY_FILE = __file__.rsplit("/", 1)[0] + "/recovery_policy.npz"
+
+
+def body_errors(eta, target):
+    """``(3,)`` the station keeper's body-frame errors (x, y [m], yaw [rad]) of ``target (4,)`` (x, y, z, yaw NED)
+    from ``eta (6,)``, as :func:`vjax.mission.execution.vehicle_wrench` computes them."""
+    c, s = jnp.cos(eta[5]), jnp.sin(eta[5])
+    dx, dy = target[0] - eta[0], target[1] - eta[1]
+    return jnp.stack([c * dx + s * dy, -s * dx + c * dy, execution.wrap(target[3] - eta[5])])
+
+
+def bearing(eta, valve_ned):
+    """``()`` [rad] the valve's horizontal bearing from the vehicle's forward (camera) axis."""
+    return execution.wrap(jnp.arctan2(valve_ned[1] - eta[1], valve_ned[0] - eta[0]) - eta[5])
+
+
+def features(wrench, error, nu, bearing_rad, contact):
+    """phi ``(NUM_FEATURES,)`` (:data:`FEATURES`): ``wrench (4,)`` the station keeper's (X, Y, Z, N) [N, N m]
+    (the push in contact), ``error (3,)`` :func:`body_errors`, ``nu (6,)`` body velocity, ``bearing_rad ()``,
+    ``contact ()`` 0 / 1 (the operational level's push or turn)."""
+    c = jnp.asarray(contact, wrench.dtype)
+    return jnp.stack([wrench[0] / 100.0, wrench[1] / 100.0, wrench[3] / 25.0, error[0], error[1], error[2],
+                      nu[0], nu[1], nu[5], bearing_rad, c, c * error[1], c * error[2], c * nu[5]])
+
+
+def reallocation_weights(configuration) -> np.ndarray:
+    """``W (2, NUM_FEATURES)`` that reproduce the health-aware re-allocation (pinv of B diag(h), thruster 1 dead)
+    on the working horizontal thrusters: the search's starting point."""
+    b = np.asarray(configuration, float)[[0, 1, 5]][:, list(WORKING)]  # (X, Y, N) x (u0, u4)
+    p = np.linalg.pinv(b)  # (2, 3)
+    w = np.zeros((2, NUM_FEATURES))
+    w[:, 0] = p[:, 0] * 100.0 / U_MAX
+    w[:, 1] = p[:, 1] * 100.0 / U_MAX
+    w[:, 2] = p[:, 2] * 25.0 / U_MAX
+    return w
+
+
+def policy_thrust(weights, configuration, wrench, phi):
+    """Thruster commands ``(5,)`` [N]: thrusters 0 and 4 from the policy ``weights (2, F)`` on ``phi (F,)``, the
+    heave thrusters by the pseudo-inverse of their (Z, M) columns for (Z = wrench[2], M = 0), thruster 1 none."""
+    u = U_MAX * jnp.clip(jnp.asarray(weights, phi.dtype) @ phi, -1.0, 1.0)
+    b = jnp.asarray(configuration, phi.dtype)[jnp.asarray([2, 4])][:, jnp.asarray(HEAVE)]
+    heave = jnp.linalg.pinv(b)[:, 0] * wrench[2]
+    out = jnp.zeros(5, phi.dtype)
+    return out.at[jnp.asarray(WORKING)].set(u).at[jnp.asarray(HEAVE)].set(heave)
+
+
+def check_weights(weights) -> None:
+    validation.check_array("weights", weights, (2, NUM_FEATURES),
+                           what=f"the policy's gains: thrusters {WORKING} x features {FEATURES}")
+    validation.check_finite("weights", weights)
+
+
+@functools.lru_cache(maxsize=4)
+def _load(path: str) -> np.ndarray:
+    data = np.load(path)
+    w = np.asarray(data["weights"], np.float32)
+    check_weights(w)
+    return w
+
+
+def learned_weights(path: str = POLICY_FILE) -> np.ndarray:
+    """The trained ``W (2, F)`` stored at ``path`` (:func:`train`, ``python -m vjax.mission.recovery``).
+    Raises ``ValueError`` naming the file when it is missing (train it first)."""
+    try:
+        return _load(path)
+    except FileNotFoundError:
+        raise ValueError(f"path: no learned recovery policy at {path!r}; train it with "
+                         f"`python -m vjax.mission.recovery`") from None
+
+
+# ------------------------------------------------------------------------------------- on-board model
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingTask:
+    """Static settings of the on-board training episodes (module docstring). Weights of the cost per second."""
+
+    horizon_s: float = 32.0
+    contact_s: float = 6.0  # [s] the push + turn after the DMP's end / the first contact
+    dt: float = 0.05  # the mission's control step
+    substeps: int = 2
+    batch: int = 16
+    start_std_m: float = 0.08
+    start_yaw_std: float = 0.05
+    current_max_mps: float = 0.1
+    oscillation_max_m: float = 0.05
+    oscillation_hz: tuple = (0.05, 0.25)
+    desired_force_n: float = 8.0
+    push_damping_nspm: float = 200.0
+    face_m: float = -0.02  # [m] the handle's face along the valve axis (valve frame)
+    contact_stiffness: float = 3000.0
+    contact_damping: float = 200.0
+    capture_radius_m: float = 0.035
+    grip_stiffness: float = 1000.0
+    grip_damping: float = 60.0
+    grip_max_n: float = 30.0
+    arm_lateral_m: float = 0.12  # [m] how far the arm's slew / shoulder move the tip off the grasp pose
+    bearing_soft: float = 0.3  # [rad] the camera cost starts here
+    fov_half: float = 0.52
+    w_bearing: float = 20.0
+    w_lost: float = 5.0
+    w_tip: float = 2.0
+    w_grip: float = 3.0
+    w_force: float = 0.5
+    w_collision: float = 50.0
+    w_yaw: float = 20.0
+    yaw_soft: float = 0.4  # [rad] the heading off the valve axis the cost starts at (the gripper along the axis)
+    valve_ned: tuple = (1.89, 0.0, 0.725)  # valve 1's handle (vjax.mission.plant.valve_handles_ned)
+    panel_north_m: float = 2.0  # the panel's face (vjax.sim.mjcf.WorldConfig.panel_pos_ned)
+    bow_m: float = 0.75  # vjax.mission.mission.BOW_M
+    clearance_m: float = 0.05  # MissionConfig.collision_clearance_m
+
+    @property
+    def num_steps(self) -> int:
+        return int(round(self.horizon_s / self.dt))
+
+
+def _rotation(psi):
+    return fossen.rotation_matrix(jnp.zeros_like(psi), jnp.zeros_like(psi), psi)
+
+
+def sample_training_conditions(key, task: TrainingTask, dtype=jnp.float32):
+    """``(start_eta (B, 6), current (B, 3), osc (B, 3): amplitude [m], frequency [Hz], phase [rad])``."""
+    k = jax.random.split(key, 6)
+    b = task.batch
+    start = jnp.concatenate([task.start_std_m * jax.random.normal(k[0], (b, 3)), jnp.zeros((b, 2)),
+                             task.start_yaw_std * jax.random.normal(k[1], (b, 1))], axis=1)
+    heading = 2 * np.pi * jax.random.uniform(k[2], (b,))
+    speed = task.current_max_mps * jax.random.uniform(k[3], (b,))
+    current = jnp.stack([speed * jnp.cos(heading), speed * jnp.sin(heading), jnp.zeros(b)], axis=1)
+    lo, hi = task.oscillation_hz
+    u = jax.random.uniform(k[4], (b, 3))
+    osc = jnp.stack([task.oscillation_max_m * u[:, 0], lo + (hi - lo) * u[:, 1], 2 * np.pi * u[:, 2]], axis=1)
+    return start.astype(dtype), current.astype(dtype), osc.astype(dtype)
+
+
+def episode_cost(weights, model, task: TrainingTask, params: VehicleParams, start_eta, current, osc,
+                 use_policy=True, record: bool = False):
+    """One on-board episode (module docstring) from ``start_eta (6,)`` (NED, the mission's start) in a current
+    ``(3,)`` [m/s] with the panel oscillation ``osc (3,)``: ``cost ()`` or, with ``record``, ``(cost, trace)``,
+    trace a dict of ``(T, ...)`` arrays (``eta``, ``bearing``, ``contact``, ``grip``, ``force``, ``tip``).
+    ``use_policy`` False runs the health-aware re-allocation instead (the comparison)."""
+    from vjax.dmp.rollout import initial_state
+    from vjax.mission import layer2, plant
+
+    f32 = start_eta.dtype
+    gains = execution.Gains()
+    dt, h = task.dt, task.dt / task.substeps
+    valve = jnp.asarray(task.valve_ned, f32)
+    health = jnp.ones(5, f32).at[TRAINED_THRUSTER].set(0.0)
+    minv = jnp.linalg.inv(rigid_body_mass_matrix(params) + params.added_mass).astype(f32)
+    grasp = jnp.asarray(plant.arm_tip_body(jnp.asarray(plant.GRASP_ARM, f32)), f32)
+    folded_tip = jnp.asarray(plant.arm_tip_body(jnp.asarray((0.0, 0.0, 0.0, 0.0), f32)), f32)
+    w_osc = 2 * np.pi * osc[1]
+    m_eff = jnp.asarray(float(params.mass_kg) + np.diag(np.asarray(params.added_mass))[:3], f32)
+    osc_dir = jnp.stack([jnp.ones((), f32), 0.5 * jnp.cos(osc[2]), jnp.zeros((), f32)])
+    final_phase = jnp.exp(-model.alpha * model.duration)
+    tip0 = start_eta[:3] + _rotation(start_eta[5]) @ folded_tip
+    pose0 = jnp.concatenate([start_eta[:3] - valve, start_eta[5:6], tip0 - valve, jnp.zeros(1, f32)])
+    weights = jnp.asarray(weights, f32)
+
+    def tip_of(eta, tip_ref_ned, contact):
+        rot = _rotation(eta[5])
+        want = rot.T @ (tip_ref_ned - eta[:3]) - grasp
+        lim = jnp.asarray([0.0, task.arm_lateral_m, task.arm_lateral_m], f32)
+        body = grasp + jnp.clip(want * jnp.asarray([0.0, 1.0, 1.0], f32), -lim, lim)
+        return body, eta[:3] + rot @ body
+
+    def body(carry, _):
+        state, integral, dmp, contact, grip, timer, f_act, cost = carry
+        eta, nu = state["eta"], state["nu"]
+        ref = dmp.position
+        target = jnp.concatenate([ref[:3] + valve, ref[3:4]])
+        tip_ref = ref[4:7] + valve
+        integral, w = execution.vehicle_wrench(gains, integral, eta, nu, target, dt=dt)
+        push = execution.hybrid_push(task.desired_force_n, f_act, gains.force_gain) - task.push_damping_nspm * nu[0]
+        w = w.at[0].set(jnp.where(contact, push * jnp.cos(eta[5]), w[0]))
+        integral = integral.at[0].set(jnp.where(contact, 0.0, integral[0]))
+        err = body_errors(eta, target)
+        beta = bearing(eta, valve)
+        phi = features(w, err, nu, beta, contact)
+        thrust_cmd = jnp.where(use_policy, policy_thrust(weights, params.configuration, w, phi),
+                               execution.allocate(params.configuration, w, health, True))
+        # the arm's lateral target in contact is the valve axis (mission: tip_ref * (1, 0, 0))
+        tip_ref_now = jnp.where(contact, jnp.stack([tip_ref[0], valve[1], valve[2]]), tip_ref)
+
+        def sub(sc, _):
+            eta, nu, thrust, f_ax, grip_f = sc
+            rot = _rotation(eta[5])
+            tb, tip = tip_of(eta, tip_ref_now, contact)
+            p = tip - valve
+            vtip = rot @ (nu[:3] + jnp.cross(nu[3:], tb))
+            pen = p[0] - task.face_m
+            fx = jnp.where(pen > 0, -task.contact_stiffness * pen - task.contact_damping * vtip[0], 0.0)
+            fx = jnp.minimum(fx, 0.0)
+            lat = -task.grip_stiffness * p[1:] - task.grip_damping * vtip[1:]
+            lat = lat * jnp.minimum(1.0, task.grip_max_n / (jnp.linalg.norm(lat) + 1e-9)) * grip
+            f_world = jnp.concatenate([fx[None], lat])
+            fb = rot.T @ f_world
+            ext = jnp.concatenate([fb, jnp.cross(tb, fb)])
+            t_now = timer[1]
+            f_osc = m_eff * osc[0] * w_osc ** 2 * jnp.sin(w_osc * t_now + osc[2]) * osc_dir
+            ext = ext + jnp.concatenate([rot.T @ f_osc, jnp.zeros(3, f32)])
+            force = thrusters.generalised_force(params, thrusters.delivered_thrust(thrust, health)) + ext
+            nu = nu + h * fossen.body_acceleration(params, eta, nu, force, current, minv)
+            eta = eta + h * (fossen.kinematics_matrix(eta) @ nu)
+            thrust = thrusters.lag_step(params, thrust, thrust_cmd, h)
+            return (eta, nu, thrust, -fx, grip_f), None
+
+        (eta_n, nu_n, thrust_n, f_ax, _), _ = jax.lax.scan(sub, (eta, nu, state["thrust"], 0.0, 0.0), None,
+                                                            length=task.substeps)
+        _, tip = tip_of(eta_n, tip_ref_now, contact)
+        p = tip - valve
+        touch = f_ax > 1.0
+        grip_n = jnp.where(contact & (grip | (touch & (jnp.linalg.norm(p[1:]) < task.capture_radius_m))), 1.0, 0.0)
+        dmp_n = layer2.advance_skill(model, dmp, jnp.ones((), f32), dt, ~contact)
+        at_end = (dmp.phase <= final_phase * 1.001) | (jnp.linalg.norm(ref[4:7] - model.attractors[-1, 4:7]) < 0.01)
+        contact_n = contact | at_end | touch
+        timer_n = jnp.stack([timer[0] + dt * contact_n, timer[1] + dt])
+        # -- cost per second
+        d3 = valve - eta_n[:3]
+        fwd = jnp.stack([jnp.cos(eta_n[5]), jnp.sin(eta_n[5]), jnp.zeros((), f32)])
+        angle = jnp.arccos(jnp.clip(jnp.dot(d3, fwd) / (jnp.linalg.norm(d3) + 1e-9), -1.0, 1.0))
+        c_cam = task.w_bearing * jnp.maximum(angle - task.bearing_soft, 0.0) ** 2 + task.w_lost * (angle > task.fov_half)
+        late = 1.0 - jnp.clip((dmp.phase - final_phase) / (1.0 - final_phase), 0.0, 1.0)  # 0 at the start, 1 at the end
+        tip_err = jnp.linalg.norm(tip - tip_ref)
+        c_tip = task.w_tip * late ** 2 * tip_err ** 2 / 0.05 ** 2 / (1 + tip_err ** 2 / 0.05 ** 2) * 4
+        c_contact = contact * (task.w_grip * (1 - grip_n) + task.w_force * ((f_ax - task.desired_force_n) / task.desired_force_n) ** 2)
+        bow = eta_n[0] + task.bow_m * jnp.cos(eta_n[5])
+        c_safe = (task.w_collision * (bow > task.panel_north_m - task.clearance_m)
+                  + task.w_yaw * jnp.maximum(jnp.abs(execution.wrap(eta_n[5])) - task.yaw_soft, 0.0) ** 2 / 0.1 ** 2)
+        step_cost = dt * (c_cam + c_tip + c_contact + c_safe)
+        finished = timer[0] >= task.contact_s
+        step_cost = jnp.where(finished, 0.0, step_cost)
+        finite = jnp.all(jnp.isfinite(eta_n)) & jnp.all(jnp.isfinite(nu_n))
+        eta_n = jnp.where(finite, eta_n, eta)
+        nu_n = jnp.where(finite, nu_n, jnp.zeros_like(nu))
+        step_cost = jnp.where(finite, step_cost, 100.0)
+        new = (dict(eta=eta_n, nu=nu_n, thrust=thrust_n), integral, dmp_n, contact_n, grip_n > 0.5, timer_n,
+               f_ax, cost + step_cost)
+        trace = dict(eta=eta_n, bearing=angle, contact=contact_n, grip=grip_n, force=f_ax, tip=p, ref=ref) if record else None
+        return new, trace
+
+    state = dict(eta=start_eta, nu=jnp.zeros(6, f32), thrust=jnp.zeros(5, f32))
+    carry = (state, jnp.zeros(4, f32), initial_state(model, pose0), jnp.zeros((), bool), jnp.zeros((), bool),
+             jnp.zeros(2, f32), jnp.zeros((), f32), jnp.zeros((), f32))
+    final, trace = jax.lax.scan(body, carry, None, length=task.num_steps)
+    # a contact never reached / held costs what it would have cost to wait it out
+    missing = jnp.maximum(task.contact_s - final[5][0], 0.0) * (task.w_grip + task.w_force)
+    cost = final[7] + missing
+    return (cost, trace) if record else cost
+
+
+def batch_cost(weights_flat, model, task: TrainingTask, params, conditions, use_policy=True):
+    """The mean :func:`episode_cost` over a batch of conditions (:func:`sample_training_conditions`)."""
+    w = weights_flat.reshape(2, NUM_FEATURES)
+    start, current, osc = conditions
+    costs = jax.vmap(lambda s, c, o: episode_cost(w, model, task, params, s, c, o, use_policy))(start, current, osc)
+    return jnp.mean(costs)
+
+
+def train(key, model, task: TrainingTask = TrainingTask(), generations: int = 60, population: int = 16,
+          initial_std: float = 0.3, params: VehicleParams | None = None):
+    """CMA-ES over ``W`` (flattened) on :func:`batch_cost` with one fixed batch of conditions drawn from ``key``
+    (common random numbers), from :func:`reallocation_weights`. Returns ``(weights (2, F), result)`` with the
+    optimiser's :class:`vjax.optim.OptimiserResult`."""
+    from vjax.optim import CMAES
+    validation.check_key("key", key)
+    validation.check_int("generations", generations, 1)
+    validation.check_int("population", population, 2)
+    params = cola2_params() if params is None else params
+    k_cond, k_opt = jax.random.split(key)
+    conditions = sample_training_conditions(k_cond, task)
+    x0 = jnp.asarray(reallocation_weights(params.configuration).ravel(), jnp.float32)
+    objective = jax.jit(jax.vmap(lambda x: batch_cost(x, model, task, params, conditions)))
+    result = CMAES(population_size=population, initial_std=initial_std).run(k_opt, objective, x0, generations)
+    return np.asarray(result.best_x, np.float32).reshape(2, NUM_FEATURES), result
+
+
+TRAINING = dict(seed=0, generations=80, population=16, initial_std=0.3)  # what POLICY_FILE was trained with
+
+
+def train_and_save(path: str = POLICY_FILE, **settings):
+    """:func:`train` on the recorded skill (:func:`vjax.mission.layer1.recorded_skill`) with :data:`TRAINING`
+    (``settings`` override it) and store the weights at ``path``. Returns ``(weights, result)``."""
+    from vjax.mission import layer1
+    s = dict(TRAINING, **settings)
+    skill, _, _ = layer1.recorded_skill()
+    w, res = train(jax.random.PRNGKey(s["seed"]), skill, generations=s["generations"], population=s["population"],
+                   initial_std=s["initial_std"])
+    np.savez(path, weights=w, features=np.array(FEATURES), best_value=float(res.best_value),
+             **{k: np.asarray(v) for k, v in s.items()})
+    _load.cache_clear()
+    return w, res
+
+
+if __name__ == "__main__":
+    import time
+    t0 = time.time()
+    _w, _res = train_and_save()
+    print(f"trained in {time.time() - t0:.0f} s: best cost {float(_res.best_value):.3f} -> {POLICY_FILE}")

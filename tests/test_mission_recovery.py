@@ -77,7 +77,8 @@ def test_recovery_validation(tmp_path):
         R.check_weights(np.zeros((2, 3)))
 
 
-@pytest.mark.skipif(not os.environ.get("VJAX_SLOW"), reason="~30 s on 2 CPU cores (the episode's compile): VJAX_SLOW=1")
+@pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",
+                    reason="~30 s on 2 CPU cores (the episode's compile); VJAX_SLOW_TESTS=1 runs it")
 def test_learned_policy_holds_the_camera_on_the_valve_in_the_onboard_model():
     """On held-out on-board episodes (seed 7; one substep per control step, for a cheap compile), the health-aware re-allocation turns the vehicle
     past the camera's 0.52 rad half field of view (the surge-yaw coupling of thruster 0); the learned policy keeps

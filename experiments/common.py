@@ -16,6 +16,7 @@ import warnings
 from pathlib import Path
 
 import jax
+import numpy as np
 
 import vjax
 from vjax.io import load_part, source_fingerprint, store_part
@@ -315,3 +316,12 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -
     centre = (p + z * z / (2 * trials)) / denominator
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def success_rate(success) -> dict:
+    """``{success_rate, interval, n, successes}`` of a boolean array: the fraction, its 95 % Wilson
+    interval (:func:`wilson_interval`) and the counts; rate and interval nan for an empty array."""
+    success = np.asarray(success, bool)
+    n, k = int(success.size), int(success.sum())
+    return {"success_rate": k / n if n else float("nan"), "interval": list(wilson_interval(k, n)), "n": n,
+            "successes": k}

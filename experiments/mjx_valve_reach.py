@@ -54,7 +54,8 @@ import optax
 from evosax.algorithms import CMA_ES, Open_ES
 
 from experiments.common import (Parts, Progress, base_parser, bounded, cli, compiler_options, format_table,
-                                parse_args, positive_float, positive_int, wilson_interval)
+                                parse_args, positive_float, positive_int)
+from experiments.common import success_rate as rate
 from vjax.auv.params import THRUSTER_NAMES
 from vjax.io import save_figure, write_csv, write_json
 from vjax.sim import World, WorldConfig, make_params_batch
@@ -73,12 +74,6 @@ OPENES_LEARNING_RATE = 0.1  # Adam on the mean (experiments/mjx_fault_recovery.p
 
 
 # ------------------------------------------------------------------------------------ statistics
-def rate(success) -> dict:
-    success = np.asarray(success, bool)
-    n, k = int(success.size), int(success.sum())
-    return {"success_rate": k / n if n else None, "interval95": list(wilson_interval(k, n)), "n": n, "successes": k}
-
-
 # ------------------------------------------------------------------------------------ strategies
 class Search:
     """One method's ``repeats`` searches, vmapped over repeats: evosax's ask / tell as jitted programs,
@@ -451,7 +446,7 @@ def main(argv=None):
                                            reach.decode(jnp.asarray(policies[final_row]), config).items()},
                                **final}
     summary["success_rate"] = final["success_rate"]
-    summary["success_rate_interval95"] = final["interval95"]
+    summary["success_rate_interval95"] = final["interval"]
     summary["success_rate_episodes"] = final["n"]
     summary["ft_raw_peak_median_n"] = final["ft_raw_peak_median_n"]
     summary["ft_filtered_peak_median_n"] = final["ft_filtered_peak_median_n"]
@@ -489,7 +484,7 @@ def table(summary, methods):
     t = summary["task"]
 
     def ci(r):
-        lo, hi = r["interval95"]
+        lo, hi = r["interval"]
         return f"{r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}]"
 
     header = ["policy", "success [95% CI]", "n", "calm", "contact", "F/T low-passed peak N", "F/T raw peak N",

@@ -63,7 +63,8 @@ import numpy as np
 
 from experiments import mission_figures as mf
 from experiments.common import (Parts, Progress, base_parser, bounded, cli, format_table, parse_args,
-                                positive_float, positive_int, wilson_interval)
+                                positive_float, positive_int)
+from experiments.common import success_rate as rate
 from experiments.mission_figures import plot_curves, plot_episode  # noqa: F401 (public names of this module)
 from vjax import validation
 from vjax.fuzzy import rfdm
@@ -117,13 +118,6 @@ HANDMADE = (
 
 
 # ------------------------------------------------------------------------------------------ statistics
-
-
-def rate(success) -> dict:
-    """``{success_rate, interval, n}`` of a boolean array (rate nan for none)."""
-    success = np.asarray(success, bool)
-    n, k = int(success.size), int(success.sum())
-    return {"success_rate": k / n if n else float("nan"), "interval": list(wilson_interval(k, n)), "n": n}
 
 
 def cause_counts(cause) -> dict:

@@ -172,10 +172,15 @@ def test_valve_mission_statistics_against_scipy_and_by_hand():
     from scipy.stats import binomtest
 
     from experiments import valve_mission as vm
+    from experiments.common import success_rate, wilson_interval
 
     for k, n in ((0, 7), (3, 16), (800, 1000), (16, 16)):
         ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-        assert vm.wilson_interval(k, n) == pytest.approx((ci.low, ci.high), abs=1e-9)
+        assert wilson_interval(k, n) == pytest.approx((ci.low, ci.high), abs=1e-9)
+        rate = success_rate(np.arange(n) < k)
+        assert (rate["successes"], rate["n"]) == (k, n) and rate["success_rate"] == pytest.approx(k / n)
+        assert rate["interval"] == pytest.approx([ci.low, ci.high], abs=1e-9)
+    assert math.isnan(success_rate([])["success_rate"])
     causes = [0, 4, 4, 5, 1, 0]
     names = vm.M.CAUSES
     assert vm.cause_counts(causes) == {names[0]: 2, names[1]: 1, names[4]: 2, names[5]: 1}

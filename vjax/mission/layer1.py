@@ -22,7 +22,7 @@ import numpy as np
 
 from vjax import arm
 from vjax.dmp.frames import TargetFrame, pose8_to_frame
-from vjax.dmp.model import DMPConfig, DMPModel, fit_dmp
+from vjax.dmp.model import DMPConfig, DMPModel, fit_dmp, wrap_angle
 from vjax.mission import execution, plant
 from vjax.validation import check_int, check_key, check_real
 
@@ -61,6 +61,22 @@ def final_pose_valve_frame(standoff_m: float) -> np.ndarray:
     """``(8,)`` the demonstrations' end pose in the valve frame: vehicle (x, y, z, yaw), tip (x, y, z), roll."""
     tip = np.array([-standoff_m, 0.0, 0.0])
     return np.concatenate([tip - grasp_pose_offset(), [0.0], tip, [0.0]])
+
+
+def yaw_lever_m() -> float:
+    """[m/rad] the tip's horizontal distance from the vehicle's origin with the arm at GRASP_ARM: a yaw error
+    of e rad moves the tip sideways by about this times e (the length scale of :func:`tracking_error`)."""
+    return float(np.linalg.norm(grasp_pose_offset()[:2]))
+
+
+def tracking_error(reference, pose, lever_m):
+    """``(7,)`` [m] the executed 8-DoF ``pose`` minus the DMP's ``reference`` (both ``(8,)``, valve frame,
+    :func:`final_pose_valve_frame`'s layout): vehicle x, y, z [m], the wrapped yaw error times ``lever_m``
+    [m/rad] (:func:`yaw_lever_m`: the tip's sideways displacement it causes), tip x, y, z [m]. The wrist roll is
+    left out (the roll servo tracks its reference; it is not a motion of the vehicle). The error of Ijspeert et
+    al. 2013's phase stopping (§3.2; :func:`vjax.mission.layer2.phase_stop`)."""
+    d = pose - reference
+    return jnp.concatenate([d[:3], lever_m * wrap_angle(d[3:4]), d[4:7]])
 
 
 def _min_jerk(u):

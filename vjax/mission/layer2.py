@@ -6,6 +6,11 @@ al., "Robot Learning for Persistent Autonomy" §3.7 (RFDM-3: distance, relative 
 phase rate, s' = -alpha r s (:func:`vjax.dmp.rollout.advance_phase`): +1 advances along the learned path,
 0 waits, -1 retracts along it.
 
+Phase stopping (:func:`phase_stop`; Ijspeert, Nakanishi, Hoffmann, Pastor & Schaal, "Dynamical movement
+primitives: learning attractor models for motor behaviors", Neural Computation 25(2), 2013, §3.2): the rate is
+divided by 1 + alpha_e ||y_actual - y_reference||^2, so the phase waits for an executed pose that lags the
+reference (a crippled vehicle) instead of running to its end; the error is :func:`vjax.mission.layer1.tracking_error`.
+
 Inputs (normalised to [0, 1]): relative movement = |low-pass(v_tip_nav - v_hat)| / ``movement_scale``
 (2013: the relative movement between valve and end-effector that the robot did not cause, i.e. the
 valve's velocity as the robot sees it: its own tip velocity from navigation in the ocean frame minus the
@@ -38,6 +43,17 @@ def decide(rfdm2, rfdm3, inputs2, inputs3, near, use_rfdm):
     r3 = _tsk_output(rfdm3, RFDM3_RULES, inputs3)
     r = jnp.clip(jnp.where(near, r3, r2), -1.0, 1.0)
     return jnp.where(jnp.asarray(use_rfdm, jnp.float32) > 0.5, r, jnp.ones((), inputs2.dtype))
+
+
+def phase_stop(rate, error, gain):
+    """The decision rate ``()`` slowed by the tracking ``error`` ``(E,)`` [m]: rate / (1 + gain ||error||^2).
+
+    Ijspeert et al. 2013 (Neural Computation 25(2), §3.2, phase stopping): tau s' = -alpha_s s / (1 + alpha_e
+    ||y_actual - y_reference||^2); here on the decision-modulated phase s' = -alpha r s (:mod:`vjax.dmp.rollout`),
+    i.e. the implicit time t' = r / (1 + alpha_e ||e||^2). ``gain`` ``()`` [1/m^2] >= 0 is alpha_e: 0 returns
+    ``rate`` unchanged (bit for bit); the factor is in (0, 1], so the coupling slows the phase (towards 0 for a
+    large error), forward or backward (the retraction, r = -1), and never reverses it."""
+    return rate / (1.0 + gain * jnp.sum(jnp.square(error)))
 
 
 def advance_skill(model, dmp_state, decision, dt: float, active):

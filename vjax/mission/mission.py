@@ -106,6 +106,10 @@ class MissionConfig:
     roll_rate: float = 0.6
     turn_timeout_s: float = 8.0
     home_fraction: float = 0.5
+    # [1/m^2] Ijspeert et al. 2013's phase stopping (§3.2, layer2.phase_stop): the DMP's phase rate is divided by
+    # 1 + phase_stop_gain ||e||^2, e the executed pose minus the reference in the estimated valve frame (layer1.
+    # tracking_error: vehicle x, y, z, yaw times the tip's lever arm, tip x, y, z [m]); 0: off (the old phase)
+    phase_stop_gain: float = 0.0
     # grasp model
     capture_radius_m: float = 0.035
     grip_stiffness_npm: float = 1000.0  # [N/m] the closed jaws' lateral hold on the bar
@@ -194,6 +198,7 @@ class MissionConfig:
         validation.check_int("substeps", self.substeps, 1)
         validation.check_int("camera_period_steps", self.camera_period_steps, 1)
         validation.check_int("max_retries", self.max_retries, 0)
+        validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
         for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction"):
             validation.check_real(name, getattr(self, name), 0.0, 1.0)
         if self.recovery not in execution.RECOVERY_MODES:  # False / True are 0 / 1
@@ -329,6 +334,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         return world.step(state, action, constants)
 
     final_phase = jnp.exp(-model.alpha * model.duration)
+    yaw_lever = layer1.yaw_lever_m()
     home_phase = jnp.exp(-model.alpha * model.duration * (1.0 - config.home_fraction))
     free_valves = 1.0 - c.locked
 
@@ -449,8 +455,13 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         retries = jnp.where(finished, 0, retries)  # max_retries bounds each valve's attempts
         status = jnp.where(finished, tactical.PENDING, status)
         all_done = finished & last
-        # -- layer 1: the DMP (advances in approach under r, frozen in contact, backward in retract)
+        # -- layer 1: the DMP (advances in approach under r, frozen in contact, backward in retract), its rate
+        # slowed while the executed pose lags the reference (phase stopping; the robot's estimate: vehicle =
+        # eta - valve_hat with valve_hat = tip - p_hat, tip = p_hat, in this valve's frame, yaw 0)
         decision = jnp.where(mode == op.RETRACT, -1.0, r)
+        executed = jnp.concatenate([eta[:3] - (tip - p_hat), eta[5:6], p_hat, q[3:4]])
+        decision = layer2.phase_stop(decision, layer1.tracking_error(ref, executed, yaw_lever),
+                                     config.phase_stop_gain)
         dmp = layer2.advance_skill(model, cr["dmp"], decision, dt, (mode == op.APPROACH) | (mode == op.RETRACT))
         shift = handles[valves[vidx]] - handle  # a new valve: the same skill in its frame
         dmp = dmp.replace(position=dmp.position - jnp.where(finished, 1.0, 0.0) * jnp.concatenate(

@@ -66,10 +66,11 @@ def test_rfdm_driven_skill_is_differentiable(skill):
         final, _ = jax.lax.scan(body, initial_state(model, start), move)
         return jnp.sum(final.position[4:7] ** 2)
 
-    g = jax.grad(loss)(theta0)
+    g = jax.jit(jax.grad(loss))(theta0)
     direction = jnp.zeros_like(theta0).at[-3].set(1.0)  # the Forward output constant
     eps = 1e-2
-    fd = (loss(theta0 + eps * direction) - loss(theta0 - eps * direction)) / (2 * eps)
+    plus, minus = jax.jit(jax.vmap(loss))(jnp.stack([theta0 + eps * direction, theta0 - eps * direction]))
+    fd = (plus - minus) / (2 * eps)  # both points in one compiled program (CI time)
     assert np.isfinite(np.asarray(g)).all()
     np.testing.assert_allclose(float(g @ direction), float(fd), rtol=0.05, atol=1e-5)
     assert abs(float(fd)) > 1e-4  # the output constant moves the skill

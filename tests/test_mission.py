@@ -28,7 +28,7 @@ def _skill_path(model, start, decisions, dt=0.05):
 
     def body(s, r):
         s = layer2.advance_skill(model, s, r, dt, jnp.ones((), bool))
-        return s, s.position
+        return s, (s.position, s.phase)
 
     return jax.lax.scan(body, state, decisions)
 
@@ -37,8 +37,9 @@ def test_decision_minus_one_retracts_along_the_8dof_path(skill):
     model, poses = skill
     start = jnp.asarray(poses[0, 0])
     n = 200
-    forward_state, forward = _skill_path(model, start, jnp.ones(n))
-    back_state, back = _skill_path(model, start, jnp.concatenate([jnp.ones(n), -jnp.ones(n)]))
+    # one scan: its first n steps (+1) are the forward path, the same computation as a separate n-step scan
+    back_state, (back, phases) = _skill_path(model, start, jnp.concatenate([jnp.ones(n), -jnp.ones(n)]))
+    forward, forward_phase = back[:n], phases[n - 1]
     # +1 advanced: the tip got near the handle (valve-frame origin), far from the start
     assert float(jnp.linalg.norm(forward[-1, 4:7])) < 0.5 * float(jnp.linalg.norm(start[4:7]))
     # -1 comes back along the path: each retracting point lies near the forward path
@@ -46,7 +47,7 @@ def test_decision_minus_one_retracts_along_the_8dof_path(skill):
     ret = np.asarray(back[n + 20:, 4:7])
     gaps = np.min(np.linalg.norm(ret[:, None] - fwd[None], axis=-1), axis=1)
     assert gaps.max() < 0.05, gaps.max()
-    assert float(back_state.phase) > float(forward_state.phase) * 5  # the phase ran backward
+    assert float(back_state.phase) > float(forward_phase) * 5  # the phase ran backward
 
 
 def test_rfdm_driven_skill_is_differentiable(skill):

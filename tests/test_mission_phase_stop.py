@@ -89,7 +89,7 @@ def test_the_phase_slows_and_is_never_reversed_forward_and_backward(skill):
 
 
 def test_config_field_validation_and_traced():
-    assert M.MissionConfig().phase_stop_gain >= 0.0
+    assert M.MissionConfig().phase_stop_gain == 0.0  # off by default: the old phase (MissionConfig's comment)
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="phase_stop_gain"):
             M.MissionConfig(phase_stop_gain=bad)

@@ -108,7 +108,13 @@ class MissionConfig:
     home_fraction: float = 0.5
     # [1/m^2] Ijspeert et al. 2013's phase stopping (§3.2, layer2.phase_stop): the DMP's phase rate is divided by
     # 1 + phase_stop_gain ||e||^2, e the executed pose minus the reference in the estimated valve frame (layer1.
-    # tracking_error: vehicle x, y, z, yaw times the tip's lever arm, tip x, y, z [m]); 0: off (the old phase)
+    # tracking_error: vehicle x, y, z, yaw times the tip's lever arm, tip x, y, z [m]); 0: off (the old phase, bit
+    # for bit). Off by default: nominal ||e|| is already 0.2-0.28 m at most (the vehicle PD's lag, mostly depth), and
+    # a broken thruster does not just lag, it fails to converge even on a stalled reference (e 0.5-2 m, growing), so
+    # stopping the phase turns false-blocked pushes into timeouts. Measured (seed 0; broken thruster 8 trials none /
+    # learned policy / re-allocation; main and paper 16): gain 0: 1/8, 1/8, 1/8; main 14/16, paper 16/16 (median
+    # 26.7 s). gain 8 (half speed at 0.35 m, 1.25x the largest nominal error): 2/8, 1/8, 0/8; 14/16, 16/16 (31.2 s).
+    # gain 25: 0/8, 0/8, 0/8; main 12/16 (3 false blocked), paper 16/16 (36.6 s)
     phase_stop_gain: float = 0.0
     # grasp model
     capture_radius_m: float = 0.035

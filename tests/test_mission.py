@@ -12,7 +12,7 @@ import pytest
 from vjax.dmp.rollout import initial_state
 from vjax.fuzzy import rfdm
 from vjax.fuzzy.tsk import from_vector, to_vector
-from vjax.mission import execution, layer1, layer2, plant
+from vjax.mission import execution, layer1, layer2, plant, strategic
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 
@@ -225,6 +225,32 @@ def test_grip_force_holds_laterally_and_resists_only_a_pull_off():
     slip = execution.grip_force(jnp.array([gx - 0.05, 0.03, 0.0]), jnp.zeros(3), gx, k, c, fmax)
     np.testing.assert_allclose(float(jnp.linalg.norm(slip)), fmax, rtol=1e-5)
     np.testing.assert_allclose(float(slip[0] / slip[1]), -0.05 / 0.03, rtol=1e-5)  # saturated along the spring
+
+
+def test_next_valve_moves_the_skill_and_the_estimates_into_the_new_valves_frame():
+    """At a valve switch the tip-to-valve estimates become tip - new handle (the persistent-autonomy run lost the
+    handle when the EKF stayed in the previous valve's frame); the velocities, yaw and roll are unchanged."""
+    handles = np.asarray(plant.valve_handles_ned(plant.make_world()), np.float32)
+    old, new = handles[1], handles[2]
+    tip = np.array([4.1, -0.2, 3.3], np.float32)
+    p_hat = (tip - old + np.array([0.01, -0.02, 0.005])).astype(np.float32)  # an estimate with its error
+    mean = jnp.concatenate([jnp.asarray(p_hat), jnp.array([0.1, -0.05, 0.02, 0.0, 0.0, 0.0])])
+    raw_p = jnp.asarray(tip - old)
+    position = jnp.array([-1.2, 0.1, 0.3, 0.05, -0.3, 0.02, 0.01, 0.4])
+    step = jax.jit(strategic.to_next_valve_frame)
+    pos1, mean1, raw1, p1 = step(True, jnp.asarray(new - old), position, mean, raw_p, jnp.asarray(p_hat))
+    error = p_hat - (tip - old)
+    np.testing.assert_allclose(np.asarray(p1), tip - new + error, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(mean1[:3]), tip - new + error, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(raw1), tip - new, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(mean1[3:]), np.asarray(mean[3:]))  # velocities unchanged
+    moved = np.asarray(position) - np.asarray(pos1)
+    np.testing.assert_allclose(moved[[0, 1, 2]], new - old, atol=1e-6)
+    np.testing.assert_allclose(moved[[4, 5, 6]], new - old, atol=1e-6)
+    assert moved[3] == 0.0 and moved[7] == 0.0  # yaw and wrist roll in the valve frame unchanged
+    same = step(False, jnp.asarray(new - old), position, mean, raw_p, jnp.asarray(p_hat))
+    for a, b in zip(same, (position, mean, raw_p, p_hat)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_traced_recovery_switch_selects_the_health_aware_allocation():

@@ -469,17 +469,10 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         decision = layer2.phase_stop(decision, layer1.tracking_error(ref, executed, yaw_lever),
                                      config.phase_stop_gain)
         dmp = layer2.advance_skill(model, cr["dmp"], decision, dt, (mode == op.APPROACH) | (mode == op.RETRACT))
-        shift = handles[valves[vidx]] - handle  # a new valve: the same skill in its frame
-        dmp = dmp.replace(position=dmp.position - jnp.where(finished, 1.0, 0.0) * jnp.concatenate(
-            [shift, jnp.zeros(1), shift, jnp.zeros(1)]))
-        # ... and the estimates of the tip relative to the valve move with it (the panel's layout is known:
-        # the new valve's estimate is the old one's shifted by the layout offset), the EKF's mean and the
-        # held camera sample alike; without it the filter starts the next valve off by the valve spacing
-        # and loses the handle from view
-        shift_now = jnp.where(finished, 1.0, 0.0) * shift
-        mean = mean.at[:3].add(-shift_now)
-        raw_p = raw_p - shift_now
-        p_exec = p_hat - shift_now  # this step's estimate in the new valve's frame
+        # a new valve: the same skill and the estimates (EKF mean, held camera sample) in its frame
+        position, mean, raw_p, p_exec = strategic.to_next_valve_frame(
+            finished, handles[valves[vidx]] - handle, dmp.position, mean, raw_p, p_hat)
+        dmp = dmp.replace(position=position)
         # -- execution
         valve_hat = tip - p_exec  # the estimated valve frame origin (NED; the robot knows its own tip)
         ref = dmp.position

@@ -281,7 +281,8 @@ def test_lowpass_weight_and_bad_signals():
 def test_experiment_wilson_interval_matches_scipy():
     """experiments/mjx_valve_reach's success interval is the Wilson score interval (scipy's binomtest)."""
     stats = pytest.importorskip("scipy.stats")
-    from experiments.mjx_valve_reach import random_currents, wilson_interval
+    from experiments.common import wilson_interval
+    from experiments.mjx_valve_reach import random_currents
 
     for k, n in ((0, 18), (7, 18), (18, 18), (3, 40)):
         ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")

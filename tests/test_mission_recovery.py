@@ -1,5 +1,5 @@
 """The mission's learned fault-recovery policy (vjax.mission.recovery) and the traced recovery switch
-(vjax.mission.execution.vehicle_thrust): no mission is compiled here."""
+(vjax.mission.recovery.vehicle_thrust): no mission is compiled here."""
 
 import os
 
@@ -52,7 +52,7 @@ def test_body_errors_and_bearing():
 def test_traced_recovery_switch_selects_policy_reallocation_or_none(configuration):
     wrench, eta, nu, target, valve = _inputs()
     w = R.learned_weights()
-    f = jax.jit(lambda mode, h: execution.vehicle_thrust(configuration, wrench, h, mode, eta, nu, target, valve, 0.0))
+    f = jax.jit(lambda mode, h: R.vehicle_thrust(configuration, wrench, h, mode, eta, nu, target, valve, 0.0))
     h = jnp.asarray(BROKEN)
     np.testing.assert_allclose(np.asarray(f(0.0, h)), np.asarray(execution.allocate(configuration, wrench, h, False)),
                                atol=1e-5)

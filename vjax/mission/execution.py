@@ -3,11 +3,10 @@ targets (Kormushev et al., "Robot Learning for Persistent Autonomy" §2, executi
 
 * **Vehicle**: a PD(+I) station keeper on (x, y, z, yaw) with the errors in the body frame, its wrench
   ``(X, Y, Z, N)`` [N, N m] allocated to the 5 thrusters by the pseudo-inverse of the configuration
-  matrix (:func:`vjax.auv.controller.allocation_matrix`). The fault-recovery switch
-  (:func:`vehicle_thrust`, ``MissionConfig.recovery``): 0 none (the unaware allocation), 1 the learned recovery
-  policy of :mod:`.recovery` (state feedback on the working thrusters, found by CMA-ES in the on-board Fossen
-  model; where the thruster it was trained for is not the broken one, the re-allocation), 2 the health-aware
-  re-allocation, the pseudo-inverse of B diag(health) (the broken thruster's column removed).
+  matrix (:func:`vjax.auv.controller.allocation_matrix`). With ``health_aware``
+  (:func:`allocate`) the pseudo-inverse of B diag(health) instead (the broken thruster's column removed), the
+  re-allocation of the fault-recovery switch; the switch itself (``MissionConfig.recovery``: none, the learned
+  policy, the re-allocation) is :func:`vjax.mission.recovery.vehicle_thrust`.
 * **Arm**: Carrera et al. 2014 eq. 11, qdot = J+ xdot with the joint limits of :mod:`vjax.arm`; the
   Cartesian command is the skill's end-effector velocity minus the vehicle's (§III-F) plus a
   proportional correction of the tip error, all in the vehicle body frame (FRD); the joint targets of
@@ -83,28 +82,6 @@ def allocate(configuration, wrench, health, health_aware):
     aware = b * jnp.where(health > 0.05, health, 0.0)[None, :]
     b = jnp.where(jnp.asarray(health_aware, jnp.float32) > 0.5, aware, b)
     return matmul(jnp.linalg.pinv(b), wrench)
-
-
-RECOVERY_MODES = (0, 1, 2)  # none, the learned policy, the health-aware re-allocation
-
-
-def vehicle_thrust(configuration, wrench, health, recovery, eta, nu, target, valve_ned, contact, weights=None):
-    """Thruster commands ``(5,)`` [N] under the recovery switch ``recovery`` (a Python number or a traced 0 / 1 / 2,
-    :data:`RECOVERY_MODES`; every branch computed, selected by ``jnp.where``): 0 ``allocate(.., False)``, 2
-    ``allocate(.., True)``, 1 the learned policy (:func:`vjax.mission.recovery.policy_thrust` with ``weights (2, F)``,
-    default :func:`vjax.mission.recovery.learned_weights`) where the thruster it was trained for is broken
-    (health < 0.05), else the re-allocation. ``wrench (4,)`` the station keeper's (X, Y, Z, N) (the push in
-    contact), ``eta, nu (6,)``, ``target (4,)`` its set-point (x, y, z, yaw NED), ``valve_ned (3,)`` the estimated
-    valve, ``contact ()`` the push / turn modes."""
-    from vjax.mission import recovery as rec
-    weights = rec.learned_weights() if weights is None else weights
-    mode = jnp.asarray(recovery, jnp.float32)
-    unaware = allocate(configuration, wrench, health, False)
-    aware = allocate(configuration, wrench, health, True)
-    phi = rec.features(wrench, rec.body_errors(eta, target), nu, rec.bearing(eta, valve_ned), contact)
-    learned = rec.policy_thrust(weights, configuration, wrench, phi.astype(wrench.dtype))
-    learned = jnp.where(health[rec.TRAINED_THRUSTER] < 0.05, learned, aware)
-    return jnp.where(mode > 1.5, aware, jnp.where(mode > 0.5, learned, unaware))
 
 
 def hybrid_push(desired_n, measured_n, force_gain):

@@ -22,7 +22,7 @@ import numpy as np
 
 from vjax import arm
 from vjax.dmp.frames import TargetFrame, pose8_to_frame
-from vjax.dmp.model import DMPConfig, DMPModel, fit_dmp, wrap_angle
+from vjax.dmp.model import DMPConfig, fit_dmp, wrap_angle
 from vjax.mission import execution, plant
 from vjax.validation import check_int, check_key, check_real
 

@@ -78,7 +78,7 @@ from vjax.estimation.ekf import EKFParams
 from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES
 from vjax.fuzzy.tsk import TSKParams, validate_params as validate_tsk
 from vjax.tutor import expert_force_threshold, human_policy_2, human_policy_3, turn_gammas
-from vjax.mission import execution, layer1, layer2, operational as op, plant, sensing, strategic, tactical
+from vjax.mission import execution, layer1, layer2, operational as op, plant, recovery, sensing, strategic, tactical
 
 CAUSES = ("none", "collision", "force_limit", "lost_valve", "timeout", "blocked_valve", "false_blocked", "diverged")
 NONE, COLLISION, FORCE_LIMIT, LOST_VALVE, TIMEOUT, BLOCKED_VALVE, FALSE_BLOCKED, DIVERGED = range(8)
@@ -207,7 +207,7 @@ class MissionConfig:
         validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
         for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction"):
             validation.check_real(name, getattr(self, name), 0.0, 1.0)
-        if self.recovery not in execution.RECOVERY_MODES:  # False / True are 0 / 1
+        if self.recovery not in recovery.RECOVERY_MODES:  # False / True are 0 / 1
             raise ValueError(f"recovery: expected 0 / False (none), 1 / True (the learned policy) or 2 (the "
                              f"health-aware re-allocation), got {self.recovery!r}")
         for name in ("use_rfdm", "use_ekf", "use_force_control", "tutor", "record"):
@@ -486,8 +486,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         integral, w = execution.vehicle_wrench(gains, cr["integral"], eta, nu, target, dt=dt)
         w = w.at[0].set(jnp.where(in_contact & use_force, surge_cmd, w[0]))
         integral = integral.at[0].set(jnp.where(in_contact & use_force, 0.0, integral[0]))
-        # the recovery switch (0 none, 1 the learned policy, 2 the health-aware re-allocation; execution.vehicle_thrust)
-        thrust = execution.vehicle_thrust(world.vehicle.configuration, w, c.health, config.recovery, eta, nu, target,
+        # the recovery switch (0 none, 1 the learned policy, 2 the health-aware re-allocation; recovery.vehicle_thrust)
+        thrust = recovery.vehicle_thrust(world.vehicle.configuration, w, c.health, config.recovery, eta, nu, target,
                                           valve_hat, in_contact)
         yaw_r = execution.yaw_matrix(eta[5])
         # the joint reference (eq. 11's rates integrated, kept within servo_lead_rad of the measured joints): the

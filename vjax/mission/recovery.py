@@ -124,6 +124,27 @@ def learned_weights(path: str = POLICY_FILE) -> np.ndarray:
                          f"`python -m vjax.mission.recovery`") from None
 
 
+RECOVERY_MODES = (0, 1, 2)  # none, the learned policy, the health-aware re-allocation
+
+
+def vehicle_thrust(configuration, wrench, health, recovery, eta, nu, target, valve_ned, contact, weights=None):
+    """Thruster commands ``(5,)`` [N] under the recovery switch ``recovery`` (a Python number or a traced 0 / 1 / 2,
+    :data:`RECOVERY_MODES`; every branch computed, selected by ``jnp.where``): 0 ``execution.allocate(.., False)``, 2
+    ``execution.allocate(.., True)``, 1 the learned policy (:func:`policy_thrust` with ``weights (2, F)``,
+    default :func:`learned_weights`) where the thruster it was trained for is broken
+    (health < 0.05), else the re-allocation. ``wrench (4,)`` the station keeper's (X, Y, Z, N) (the push in
+    contact), ``eta, nu (6,)``, ``target (4,)`` its set-point (x, y, z, yaw NED), ``valve_ned (3,)`` the estimated
+    valve, ``contact ()`` the push / turn modes."""
+    weights = learned_weights() if weights is None else weights
+    mode = jnp.asarray(recovery, jnp.float32)
+    unaware = execution.allocate(configuration, wrench, health, False)
+    aware = execution.allocate(configuration, wrench, health, True)
+    phi = features(wrench, body_errors(eta, target), nu, bearing(eta, valve_ned), contact)
+    learned = policy_thrust(weights, configuration, wrench, phi.astype(wrench.dtype))
+    learned = jnp.where(health[TRAINED_THRUSTER] < 0.05, learned, aware)
+    return jnp.where(mode > 1.5, aware, jnp.where(mode > 0.5, learned, unaware))
+
+
 # ------------------------------------------------------------------------------------- on-board model
 
 

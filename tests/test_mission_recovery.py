@@ -94,3 +94,14 @@ def test_learned_policy_holds_the_camera_on_the_valve_in_the_onboard_model():
     yaw_learned = np.abs(np.asarray(run(*cond, True))[:, :, 5]).max(axis=1)
     assert (yaw_realloc > 0.52).all(), yaw_realloc
     assert (yaw_learned < 0.45).all(), yaw_learned
+
+
+def test_training_task_draws_the_missions_disturbances():
+    """The on-board training episodes use the mission's own randomisation and push (one source of truth: the
+    defaults of MissionConfig), so a change there cannot leave the policy trained on other conditions."""
+    task, config = R.TrainingTask(), M.MissionConfig()
+    shared = ("start_std_m", "start_yaw_std", "current_max_mps", "oscillation_max_m", "oscillation_hz",
+              "desired_force_n", "push_damping_nspm", "capture_radius_m", "dt")
+    assert {f: getattr(task, f) for f in shared if hasattr(config, f)} == {
+        f: getattr(config, f) for f in shared if hasattr(config, f)}
+    assert all(hasattr(config, f) for f in shared)

@@ -35,8 +35,9 @@ import time
 import jax
 import numpy as np
 
-from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_float, positive_int
-from experiments.valve_mission import cause_counts, rate, skill_and_rfdms
+from experiments.common import (Parts, Progress, base_parser, cli, format_table, parse_args, positive_float, positive_int,
+                                success_rate)
+from experiments.valve_mission import cause_counts, skill_and_rfdms
 from vjax.apprenticeship import comparison_grid, surface_rmse
 from vjax.fuzzy import rfdm
 from vjax.fuzzy.tsk import TSKParams, make_params, tsk_output
@@ -45,7 +46,7 @@ from vjax.mission import layer3
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 from vjax.mission import plant
-from vjax.tutor import FORCE_SCALE, FORCE_THRESHOLD, turn_gammas
+from vjax.tutor import FORCE_THRESHOLD, abort_gamma, turn_gammas
 
 QUICK_TIME = ("4 + 4 trials x 60 s, 1000 Adam steps: one mission compilation (the tutor switch is traced); "
               "measured 2 min 58 s wall on 2 shared CPU cores (/usr/bin/time; 108 s of it the compilation)")
@@ -318,7 +319,7 @@ def main(argv=None):
     deciders = {}
     for name, rec in records.items():
         success = np.asarray(rec["success"], bool)
-        deciders[name] = {**rate(success), "free_valve": rate(success[~locked]),
+        deciders[name] = {**success_rate(success), "free_valve": success_rate(success[~locked]),
                           "failure_causes": cause_counts(rec["cause"]),
                           "blocked_reported": int(np.sum(rec["valves_blocked"])),
                           "blocked_correct": bool(np.all(rec["blocked_correct"])),
@@ -351,7 +352,7 @@ def main(argv=None):
     damping = float(np.asarray(plant.make_world(base.timestep, base.substeps).default_params().valve_damping_nms)[args.valve])
     free, blocked = turn_gammas(base.desired_force_n, base.beta, base.force_max_n, base.friction_range_nm[1], damping,
                                 base.roll_rate, base.grasp_torque_max_nm)
-    retract = threshold + FORCE_SCALE * float(np.log((1 - base.abort_threshold) / (1 + base.abort_threshold)))
+    retract = abort_gamma(threshold, base.abort_threshold)
     notes.append(
         f"The tutor's force threshold is {threshold:.3f} (MissionConfig.tutor_gamma_threshold, derived from the mission's "
         f"physics; the offline sessions' tutor has {FORCE_THRESHOLD:g}): its calm command reaches the abort threshold "

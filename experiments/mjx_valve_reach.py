@@ -54,8 +54,7 @@ import optax
 from evosax.algorithms import CMA_ES, Open_ES
 
 from experiments.common import (Parts, Progress, base_parser, bounded, cli, compiler_options, format_table,
-                                parse_args, positive_float, positive_int)
-from experiments.common import success_rate as rate
+                                parse_args, positive_float, positive_int, success_rate)
 from vjax.auv.params import THRUSTER_NAMES
 from vjax.io import save_figure, write_csv, write_json
 from vjax.sim import World, WorldConfig, make_params_batch
@@ -190,7 +189,7 @@ def describe(episodes: dict) -> dict:
         return float(np.median(values)) if values.size else None
 
     contact = e["contact"].astype(bool)
-    return {**rate(e["success"]),
+    return {**success_rate(e["success"]),
             "contact_rate": float(contact.mean()),
             "force_limited_rate": None,  # filled by the caller (needs the limit)
             "ft_filtered_peak_median_n": median("max_ft_filtered_n"),

@@ -63,8 +63,7 @@ import numpy as np
 
 from experiments import mission_figures as mf
 from experiments.common import (Parts, Progress, base_parser, bounded, cli, format_table, parse_args,
-                                positive_float, positive_int)
-from experiments.common import success_rate as rate
+                                positive_float, positive_int, success_rate)
 from experiments.mission_figures import plot_curves, plot_episode  # noqa: F401 (public names of this module)
 from vjax import validation
 from vjax.fuzzy import rfdm
@@ -259,9 +258,9 @@ def summarise(name: str, record: dict, free) -> dict:
     success = np.asarray(record["success"], bool)
     cause = np.asarray(record["cause"], int)
     blocked_ok = (cause == M.BLOCKED_VALVE) & np.asarray(record["blocked_correct"], bool)
-    summary = {**rate(success), "failure_causes": cause_counts(cause)}
-    summary["free_valves"] = rate(success[free])
-    summary["correct_outcome"] = rate(success | blocked_ok)
+    summary = {**success_rate(success), "failure_causes": cause_counts(cause)}
+    summary["free_valves"] = success_rate(success[free])
+    summary["correct_outcome"] = success_rate(success | blocked_ok)
     summary["time_s_median_success"] = float(np.median(np.asarray(record["time_s"])[success])) if success.any() else None
     summary.update(compile_s=record["compile_s"], run_s=record["run_s"],
                    removed=CONDITIONS[name][2])
@@ -307,7 +306,7 @@ def binned_rates(values, success, edges) -> list:
     out = []
     for lo, hi in zip(edges[:-1], edges[1:]):
         mask = (values >= lo) & (values < hi) if hi != edges[-1] else (values >= lo) & (values <= hi)
-        r = rate(success[mask])
+        r = success_rate(success[mask])
         out.append({"lo": float(lo), "hi": float(hi), **r})
     return out
 

@@ -253,6 +253,15 @@ def test_next_valve_moves_the_skill_and_the_estimates_into_the_new_valves_frame(
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_next_valve_frame_rejects_wrong_shapes():
+    good = dict(finished=True, shift=jnp.zeros(3), dmp_position=jnp.zeros(8), mean=jnp.zeros(9), raw_p=jnp.zeros(3),
+                p_hat=jnp.zeros(3))
+    for name, bad in (("shift", jnp.zeros(2)), ("dmp_position", jnp.zeros(7)), ("mean", jnp.zeros(2)),
+                      ("raw_p", jnp.zeros((3, 1))), ("p_hat", jnp.zeros(4))):
+        with pytest.raises(ValueError, match=name):
+            strategic.to_next_valve_frame(**dict(good, **{name: bad}))
+
+
 def test_traced_recovery_switch_selects_the_health_aware_allocation():
     world = plant.make_world()
     health = jnp.array([1.0, 0.0, 1.0, 1.0, 1.0])

@@ -88,6 +88,23 @@ def test_the_phase_slows_and_is_never_reversed_forward_and_backward(skill):
         assert abs(float(slow) - 0.5) < abs(float(plain) - 0.5)
 
 
+def test_phase_stop_and_tracking_error_reject_bad_inputs():
+    with pytest.raises(ValueError, match="gain"):
+        layer2.phase_stop(1.0, jnp.zeros(7), -1.0)
+    with pytest.raises(ValueError, match="gain"):
+        layer2.phase_stop(1.0, jnp.zeros(7), float("nan"))
+    with pytest.raises(ValueError, match="error"):
+        layer2.phase_stop(1.0, jnp.zeros((2, 7)), 1.0)
+    with pytest.raises(ValueError, match="reference"):
+        layer1.tracking_error(jnp.zeros(7), jnp.zeros(8), 1.0)
+    with pytest.raises(ValueError, match="pose"):
+        layer1.tracking_error(jnp.zeros(8), jnp.zeros(9), 1.0)
+    with pytest.raises(ValueError, match="lever_m"):
+        layer1.tracking_error(jnp.zeros(8), jnp.zeros(8), 0.0)
+    # traced gains and errors pass (the mission's traced config): the checks are on concrete values only
+    assert float(jax.jit(layer2.phase_stop)(1.0, jnp.ones(7), 1.0)) == pytest.approx(1.0 / 8.0)
+
+
 def test_config_field_validation_and_traced():
     assert M.MissionConfig().phase_stop_gain == 0.0  # off by default: the old phase (MissionConfig's comment)
     for bad in (-1.0, float("nan"), float("inf")):

@@ -73,6 +73,17 @@ def test_recovery_validation(tmp_path):
     assert M.MissionConfig(recovery=2).recovery == 2
     with pytest.raises(ValueError, match="path"):
         R.learned_weights(str(tmp_path / "none.npz"))
+    configuration = cola2_params().configuration
+    wrench, eta, nu, target, valve = _inputs()
+    good = dict(configuration=configuration, wrench=wrench, health=jnp.asarray(BROKEN), recovery=1, eta=eta, nu=nu,
+                target=target, valve_ned=valve, contact=0.0)
+    for name, bad, match in (("health", jnp.array([1.0, 1.5, 1.0, 1.0, 1.0]), "health"),
+                             ("health", jnp.ones(4), "health"), ("recovery", 3, "recovery"),
+                             ("wrench", jnp.zeros(6), "wrench"), ("eta", jnp.zeros(3), "eta")):
+        with pytest.raises(ValueError, match=match):
+            R.vehicle_thrust(**dict(good, **{name: bad}))
+    with pytest.raises(ValueError, match="phi"):
+        R.policy_thrust(R.learned_weights(), configuration, wrench, jnp.zeros(R.NUM_FEATURES + 1))
     with pytest.raises(ValueError, match="weights"):
         R.check_weights(np.zeros((2, 3)))
 

@@ -221,3 +221,10 @@ def test_turn_gammas_and_expert_force_threshold_analytic():
     for args in ((0.8, 0.4, -0.5), (float("nan"), 0.8, -0.5), (0.4, 0.8, -1.0), (0.4, 0.8, 1.0)):
         with pytest.raises(ValueError):
             tutor.expert_force_threshold(*args)
+    assert tutor.abort_gamma(c, -0.5) == pytest.approx(0.6, abs=1e-12)  # the inverse: where the expert aborts
+    good = dict(desired_force_n=8.0, beta=10.0, force_max_n=30.0, friction_nm=0.5, damping_nms=2.0, roll_rate=0.25,
+                torque_max_nm=1.0)
+    for name, bad in (("force_max_n", 0.0), ("friction_nm", -0.1), ("damping_nms", float("nan")),
+                      ("roll_rate", -1.0), ("beta", float("inf"))):
+        with pytest.raises(ValueError, match=name):
+            tutor.turn_gammas(**dict(good, **{name: bad}))

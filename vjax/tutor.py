@@ -72,6 +72,7 @@ from vjax.dmp.model import DMPModel
 from vjax.fuzzy import rfdm as rfdm_lib
 from vjax.fuzzy.tsk import RuleBase, TSKParams, tsk_output
 from vjax.io import atomic_open
+from vjax.validation import check_real
 
 TUTORS = ("human", "tsk")
 
@@ -153,8 +154,13 @@ def turn_gammas(desired_force_n, beta, force_max_n, friction_nm, damping_nms, ro
     The arm pushes with ``desired_force_n`` (|F|, chapter eq. 2's F_des) and turns the grasped valve at
     ``roll_rate`` [rad/s]; a free valve resists with its Coulomb friction plus viscous damping,
     |T| = ``friction_nm`` + ``damping_nms`` x ``roll_rate`` [N m]; a blocked one makes the grasp torque
-    saturate, |T| = ``torque_max_nm`` (the jaw slips above it). Plain numbers in, floats out.
+    saturate, |T| = ``torque_max_nm`` (the jaw slips above it). Plain numbers in, floats out; ValueError
+    naming the argument for a negative or non-finite one (``force_max_n`` must be > 0).
     """
+    for name, value in (("desired_force_n", desired_force_n), ("beta", beta), ("friction_nm", friction_nm),
+                        ("damping_nms", damping_nms), ("roll_rate", roll_rate), ("torque_max_nm", torque_max_nm)):
+        check_real(name, value, 0.0, None)
+    check_real("force_max_n", force_max_n, 0.0, None, lo_open=True)
     free = (desired_force_n + beta * (friction_nm + damping_nms * roll_rate)) / force_max_n
     blocked = (desired_force_n + beta * torque_max_nm) / force_max_n
     return min(float(free), 1.0), min(float(blocked), 1.0)
@@ -173,10 +179,23 @@ def expert_force_threshold(free_gamma: float, blocked_gamma: float, abort_comman
     free_gamma, blocked_gamma, abort_command = float(free_gamma), float(blocked_gamma), float(abort_command)
     if not (math.isfinite(free_gamma) and math.isfinite(blocked_gamma) and 0.0 <= free_gamma < blocked_gamma):
         raise ValueError(f"free_gamma / blocked_gamma: expected 0 <= free < blocked, got {free_gamma}, {blocked_gamma}")
+    return 0.5 * (free_gamma + blocked_gamma) - _abort_offset(abort_command)
+
+
+def abort_gamma(force_threshold: float, abort_command: float) -> float:
+    """The force level at which :func:`human_policy_3`'s calm command (+1) with ``force_threshold`` reaches
+    ``abort_command`` (in (-1, 1)): the inverse of :func:`expert_force_threshold`, whose result retracts at
+    (free + blocked) / 2."""
+    return float(force_threshold) + _abort_offset(abort_command)
+
+
+def _abort_offset(abort_command: float) -> float:
+    """FORCE_SCALE x logit((1 - a) / 2): how far above the switch centre the calm command reaches ``a``."""
+    abort_command = float(abort_command)
     if not -1.0 < abort_command < 1.0:
         raise ValueError(f"abort_command: expected a number in (-1, 1), got {abort_command}")
     p = (1.0 - abort_command) / 2.0
-    return 0.5 * (free_gamma + blocked_gamma) - FORCE_SCALE * math.log(p / (1.0 - p))
+    return FORCE_SCALE * math.log(p / (1.0 - p))
 
 
 def human_intent(inputs):

@@ -24,7 +24,7 @@ from vjax import arm
 from vjax.dmp.frames import TargetFrame, pose8_to_frame
 from vjax.dmp.model import DMPConfig, fit_dmp, wrap_angle
 from vjax.mission import execution, plant
-from vjax.validation import check_int, check_key, check_real
+from vjax.validation import check_int, check_key, check_range, check_real, check_shape
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +75,9 @@ def tracking_error(reference, pose, lever_m):
     [m/rad] (:func:`yaw_lever_m`: the tip's sideways displacement it causes), tip x, y, z [m]. The wrist roll is
     left out (the roll servo tracks its reference; it is not a motion of the vehicle). The error of Ijspeert et
     al. 2013's phase stopping (§3.2; :func:`vjax.mission.layer2.phase_stop`)."""
+    check_shape("reference", reference, (8,), "the DMP's 8-DoF pose")
+    check_shape("pose", pose, (8,), "the executed 8-DoF pose")
+    check_range("lever_m", lever_m, 0.0, None, lo_open=True)
     d = pose - reference
     return jnp.concatenate([d[:3], lever_m * wrap_angle(d[3:4]), d[4:7]])
 

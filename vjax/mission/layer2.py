@@ -23,6 +23,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from vjax import validation
 from vjax.dmp.rollout import RolloutConfig, step as dmp_step
 from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES
 from vjax.fuzzy.tsk import _tsk_output
@@ -52,7 +53,10 @@ def phase_stop(rate, error, gain):
     ||y_actual - y_reference||^2); here on the decision-modulated phase s' = -alpha r s (:mod:`vjax.dmp.rollout`),
     i.e. the implicit time t' = r / (1 + alpha_e ||e||^2). ``gain`` ``()`` [1/m^2] >= 0 is alpha_e: 0 returns
     ``rate`` unchanged (bit for bit); the factor is in (0, 1], so the coupling slows the phase (towards 0 for a
-    large error), forward or backward (the retraction, r = -1), and never reverses it."""
+    large error), forward or backward (the retraction, r = -1), and never reverses it. ValueError for an
+    ``error`` that is not 1-D or a concrete ``gain`` that is negative or not finite (traced values pass)."""
+    validation.check_shape("error", error, (None,), "(E,): the tracking error [m]")
+    validation.check_range("gain", gain, 0.0, None)
     return rate / (1.0 + gain * jnp.sum(jnp.square(error)))
 
 

@@ -78,6 +78,7 @@ from vjax.estimation.ekf import EKFParams
 from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES
 from vjax.fuzzy.tsk import TSKParams, validate_params as validate_tsk
 from vjax.tutor import expert_force_threshold, human_policy_2, human_policy_3, turn_gammas
+from vjax.sim.env import VALVE_DAMPING_NMS
 from vjax.mission import execution, layer1, layer2, operational as op, plant, recovery, sensing, strategic, tactical
 
 CAUSES = ("none", "collision", "force_limit", "lost_valve", "timeout", "blocked_valve", "false_blocked", "diverged")
@@ -182,15 +183,16 @@ class MissionConfig:
     # [-] the tutor's force threshold (human_policy_3's force_threshold; with the offline sessions' 0.45 the tutor
     # aborted free turns, which read gamma 0.46-0.75 here). An expert supervising this robot knows the force of a free turn: vjax.tutor.turn_gammas
     # from the push desired_force_n, beta, force_max_n, the top of friction_range_nm plus the world's valve damping
-    # (1 N m s/rad, vjax.sim.env World.default_params) at roll_rate, and of a blocked valve (grasp_torque_max_nm);
+    # (vjax.sim.env.VALVE_DAMPING_NMS, World.default_params') at roll_rate, and of a blocked valve (grasp_torque_max_nm);
     # vjax.tutor.expert_force_threshold makes its calm command reach abort_threshold midway between the two
     tutor_gamma_threshold: float = expert_force_threshold(
-        *turn_gammas(desired_force_n, beta, force_max_n, friction_range_nm[1], 1.0, roll_rate, grasp_torque_max_nm),
+        *turn_gammas(desired_force_n, beta, force_max_n, friction_range_nm[1], VALVE_DAMPING_NMS, roll_rate,
+                     grasp_torque_max_nm),
         abort_threshold)
     use_ekf: bool = True
     use_force_control: bool = True
     broken_thruster: int = -1
-    recovery: int = False  # 0 / False none, 1 / True the learned policy (.recovery), 2 the health-aware re-allocation
+    recovery: int = 0  # 0 / False none, 1 / True the learned policy (.recovery), 2 the health-aware re-allocation
     record: bool = False
 
     def __post_init__(self):

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vjax import validation
+from vjax.io import atomic_open
 from vjax.auv import fossen, thrusters
 from vjax.auv.params import VehicleParams, cola2_params, rigid_body_mass_matrix
 from vjax.mission import execution
@@ -93,6 +94,10 @@ def reallocation_weights(configuration) -> np.ndarray:
 def policy_thrust(weights, configuration, wrench, phi):
     """Thruster commands ``(5,)`` [N]: thrusters 0 and 4 from the policy ``weights (2, F)`` on ``phi (F,)``, the
     heave thrusters by the pseudo-inverse of their (Z, M) columns for (Z = wrench[2], M = 0), thruster 1 none."""
+    check_weights(weights)
+    validation.check_shape("configuration", configuration, (6, 5), "the thruster configuration matrix")
+    validation.check_shape("wrench", wrench, (4,), "(X, Y, Z, N)")
+    validation.check_shape("phi", phi, (NUM_FEATURES,), f"the features {FEATURES}")
     u = U_MAX * jnp.clip(jnp.asarray(weights, phi.dtype) @ phi, -1.0, 1.0)
     b = jnp.asarray(configuration, phi.dtype)[jnp.asarray([2, 4])][:, jnp.asarray(HEAVE)]
     heave = jnp.linalg.pinv(b)[:, 0] * wrench[2]
@@ -134,7 +139,15 @@ def vehicle_thrust(configuration, wrench, health, recovery, eta, nu, target, val
     default :func:`learned_weights`) where the thruster it was trained for is broken
     (health < 0.05), else the re-allocation. ``wrench (4,)`` the station keeper's (X, Y, Z, N) (the push in
     contact), ``eta, nu (6,)``, ``target (4,)`` its set-point (x, y, z, yaw NED), ``valve_ned (3,)`` the estimated
-    valve, ``contact ()`` the push / turn modes."""
+    valve, ``contact ()`` the push / turn modes. ValueError naming the argument for a wrong shape, a concrete
+    ``health`` outside [0, 1] or a concrete ``recovery`` not in :data:`RECOVERY_MODES` (traced values pass)."""
+    for name, x, shape in (("wrench", wrench, (4,)), ("health", health, (5,)), ("eta", eta, (6,)), ("nu", nu, (6,)),
+                           ("target", target, (4,)), ("valve_ned", valve_ned, (3,))):
+        validation.check_shape(name, x, shape)
+    validation.check_range("health", health, 0.0, 1.0)
+    if not validation.is_traced(recovery) and recovery not in RECOVERY_MODES:
+        raise ValueError(f"recovery: expected one of {RECOVERY_MODES} (none, the learned policy, the re-allocation), "
+                         f"got {recovery!r}")
     weights = learned_weights() if weights is None else weights
     mode = jnp.asarray(recovery, jnp.float32)
     unaware = execution.allocate(configuration, wrench, health, False)
@@ -216,7 +229,8 @@ def episode_cost(weights, model, task: TrainingTask, params: VehicleParams, star
     """One on-board episode (module docstring) from ``start_eta (6,)`` (NED, the mission's start) in a current
     ``(3,)`` [m/s] with the panel oscillation ``osc (3,)``: ``cost ()`` or, with ``record``, ``(cost, trace)``,
     trace a dict of ``(T, ...)`` arrays (``eta``, ``bearing``, ``contact``, ``grip``, ``force``, ``tip``).
-    ``use_policy`` False runs the health-aware re-allocation instead (the comparison)."""
+    ``use_policy`` False runs the health-aware re-allocation instead (the comparison). A state that turns
+    non-finite makes the cost inf (counted by the optimiser as a non-finite evaluation)."""
     from vjax.dmp.rollout import initial_state
     from vjax.mission import layer2, plant
 
@@ -312,7 +326,8 @@ def episode_cost(weights, model, task: TrainingTask, params: VehicleParams, star
         finite = jnp.all(jnp.isfinite(eta_n)) & jnp.all(jnp.isfinite(nu_n))
         eta_n = jnp.where(finite, eta_n, eta)
         nu_n = jnp.where(finite, nu_n, jnp.zeros_like(nu))
-        step_cost = jnp.where(finite, step_cost, 100.0)
+        # a diverged episode costs inf: the optimiser counts it (status.non_finite) and ranks it worst
+        step_cost = jnp.where(finite, step_cost, jnp.inf)
         new = (dict(eta=eta_n, nu=nu_n, thrust=thrust_n), integral, dmp_n, contact_n, grip_n > 0.5, timer_n,
                f_ax, cost + step_cost)
         trace = dict(eta=eta_n, bearing=angle, contact=contact_n, grip=grip_n, force=f_ax, tip=p, ref=ref) if record else None
@@ -365,8 +380,10 @@ def train_and_save(path: str = POLICY_FILE, **settings):
     skill, _, _ = layer1.recorded_skill()
     w, res = train(jax.random.PRNGKey(s["seed"]), skill, generations=s["generations"], population=s["population"],
                    initial_std=s["initial_std"])
-    np.savez(path, weights=w, features=np.array(FEATURES), best_value=float(res.best_value),
-             **{k: np.asarray(v) for k, v in s.items()})
+    status = {f"status_{k}": np.asarray(getattr(res.status, k)) for k in ("non_finite", "stalled", "diverged")}
+    with atomic_open(path, "wb") as f:  # a crash leaves the previous policy, never half a file
+        np.savez(f, weights=w, features=np.array(FEATURES), best_value=float(res.best_value),
+                 **status, **{k: np.asarray(v) for k, v in s.items()})
     _load.cache_clear()
     return w, res
 
@@ -375,4 +392,6 @@ if __name__ == "__main__":
     import time
     t0 = time.time()
     _w, _res = train_and_save()
-    print(f"trained in {time.time() - t0:.0f} s: best cost {float(_res.best_value):.3f} -> {POLICY_FILE}")
+    _s = _res.status
+    print(f"trained in {time.time() - t0:.0f} s: best cost {float(_res.best_value):.3f} -> {POLICY_FILE}; "
+          f"non-finite evaluations {int(_s.non_finite)}, stalled {bool(_s.stalled)}, diverged {bool(_s.diverged)}")

@@ -43,6 +43,7 @@ from vjax.sim import frames, hydro, mjcf
 from vjax.sim.hydro import WorldParams
 
 BOX_HALF_SIZE_M = 50.0
+VALVE_DAMPING_NMS = 1.0  # [N m s/rad] the valves' default viscous damping [GUESS: no public valve torque]
 
 
 @struct.dataclass
@@ -150,7 +151,7 @@ class World:
                       quadratic_damping=self.vehicle.quadratic_damping, buoyancy_n=self.vehicle.buoyancy_n,
                       cob_m=self.vehicle.cob_m, current_ned=jnp.zeros(3, dtype), health=jnp.ones(5, dtype),
                       valve_friction_nm=jnp.ones(self.n_valves, dtype),
-                      valve_damping_nms=jnp.ones(self.n_valves, dtype),
+                      valve_damping_nms=jnp.full(self.n_valves, VALVE_DAMPING_NMS, dtype),
                       valve_locked=jnp.zeros(self.n_valves, dtype),
                       arm_drag=jnp.asarray(mjcf.arm_drag_defaults(self.config)[:self.layout.arm_bodies.size], dtype),
                       arm_buoyancy_ratio=jnp.asarray(1.0, dtype))

@@ -52,7 +52,6 @@ QUICK_TIME = ("4 + 4 trials x 60 s, 1000 Adam steps: one mission compilation (th
               "measured 2 min 58 s wall on 2 shared CPU cores (/usr/bin/time; 108 s of it the compilation)")
 PAPER_SUCCESS = 0.80  # Carrera et al. 2014: 80 % of the tank's valve turns
 TRACE_FIELDS = ("time", "mode", "decision", "inputs2", "inputs3", "near", "active")
-OUTCOME_FIELDS = ("success", "cause", "valves_turned", "valves_blocked", "blocked_correct", "time_s", "retries")
 HELDOUT_STREAM = 1  # fold_in tag of the held-out trial keys (the fitting keys use the seed's own stream)
 
 
@@ -265,7 +264,7 @@ def main(argv=None):
         t1 = time.perf_counter()
         out = run()
         run_s = time.perf_counter() - t1
-        record = {f: np.asarray(getattr(out, f)).tolist() for f in OUTCOME_FIELDS}
+        record = {f: np.asarray(getattr(out, f)).tolist() for f in M.OUTCOME_FIELDS}
         record.update(trace=compact_trace(out.trace), compile_s=t1 - t0, run_s=run_s)
         progress(f"{name}: {np.mean(record['success']):.0%} success, causes {cause_counts(out.cause)} "
                  f"(compile {t1 - t0:.1f} s, run {run_s:.1f} s)")

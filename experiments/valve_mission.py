@@ -195,13 +195,12 @@ def take(conditions: M.Conditions, indices) -> M.Conditions:
     return jax.tree.map(lambda a: a[np.asarray(indices, int)], conditions)
 
 
-OUTCOME_FIELDS = ("success", "cause", "valves_turned", "valves_blocked", "blocked_correct", "time_s", "retries")
 TRACE_FIELDS = ("time", "mode", "decision", "p_true", "p_hat", "camera", "received", "normal_force", "force",
                 "gamma", "valve_angle", "phase", "reference", "pose", "movement", "inputs2", "qpos")
 
 
 def outcome_record(out: M.Outcome, compile_s: float, run_s: float) -> dict:
-    record = {f: np.asarray(getattr(out, f)).tolist() for f in OUTCOME_FIELDS}
+    record = {f: np.asarray(getattr(out, f)).tolist() for f in M.OUTCOME_FIELDS}
     record.update(compile_s=compile_s, run_s=run_s)
     return record
 

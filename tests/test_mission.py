@@ -104,6 +104,18 @@ def test_a_complete_mission_turns_the_valve(runs):
     assert turned.max() >= 0.95 * config.turn_angle_rad
 
 
+def test_closest_approach_is_the_smallest_tip_to_handle_distance_of_the_mission(runs):
+    _, out = runs
+    tr = out.trace
+    for i in range(len(out.success)):
+        live = tr["mode"][i] != op.DONE  # the steps before the mission ended (frozen after)
+        gaps = np.linalg.norm(tr["p_true"][i][live], axis=-1)
+        assert float(out.closest_m[i]) <= gaps[0] + 1e-6
+        # the minimum over the steps, or the final state's gap (not in the trace) when that is smaller
+        assert float(out.closest_m[i]) <= gaps.min() + 1e-6 and float(out.closest_m[i]) >= gaps.min() - 0.02
+    assert float(out.closest_m[0]) < 0.035  # the turned valve was grasped (the capture radius)
+
+
 def test_a_blocked_valve_is_reported_not_forced(runs):
     config, out = runs
     assert not bool(out.success[1])
@@ -187,6 +199,10 @@ def test_bad_inputs_raise_before_anything_is_compiled(skill):
         M.lower_missions(keys, config, model, r2, r3, jax.tree.map(lambda x: x[0], cond))
     with pytest.raises(ValueError, match="rfdm2"):
         M.mission(keys[0], config, model, r3, r3)
+    with pytest.raises(ValueError, match=r"recovery_weights: expected shape \(2, 14\) or \(2, 2, 14\)"):
+        M.missions(keys, config, model, r2, r3, cond, np.zeros((3, 2, 14)))
+    with pytest.raises(ValueError, match="recovery_weights: expected finite"):
+        M.mission(keys[0], config, model, r2, r3, recovery_weights=np.full((2, 14), np.nan))
     with pytest.raises(ValueError, match="valves"):
         M.MissionConfig(valves=(7,))
     with pytest.raises(ValueError, match="dropout_max"):
@@ -296,3 +312,27 @@ def test_ablation_switches_are_traced_and_share_the_compiled_program(skill, runs
         last = np.maximum.accumulate(np.where(tr["received"][i], np.arange(tr["received"].shape[1]), -1))
         k = np.nonzero(live[i] & (last >= 0))[0]
         np.testing.assert_allclose(tr["p_hat"][i][k], tr["camera"][i][last[k]], atol=1e-6)
+
+
+def test_recovery_weights_are_a_per_trial_input_of_the_compiled_program(skill, runs):
+    """``recovery_weights (N, 2, F)`` reach each trial's thrusters (thruster 1 broken, ``recovery`` 1, still water):
+    zero gains leave thrusters 0 and 4 idle, so the vehicle cannot move horizontally, while the stored policy's gains
+    move it; two trials with the same weights and conditions agree, and no new program is compiled."""
+    from vjax.mission import recovery
+    model, _ = skill
+    config, _ = runs
+    keys = jnp.stack([jax.random.PRNGKey(5)] * 3)
+    cond = jax.vmap(lambda k: M.sample_conditions(k, config))(keys)
+    cond = cond._replace(health=cond.health.at[:, 1].set(0.0), current_ned=jnp.zeros((3, 3)),
+                         oscillation_m=jnp.zeros(3), locked=jnp.zeros((3, 4)))
+    learned = jnp.asarray(recovery.learned_weights())
+    weights = jnp.stack([learned, jnp.zeros_like(learned), learned])
+    compiled = M._missions_jit._cache_size()
+    cfg = M.MissionConfig(horizon_s=config.horizon_s, record=True, recovery=1)
+    out = jax.tree.map(np.asarray, M.missions(keys, cfg, model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned(), cond,
+                                              weights))
+    assert M._missions_jit._cache_size() == compiled
+    xy = out.trace["qpos"][:, :, :2]  # MuJoCo world x, y of the vehicle
+    moved = np.linalg.norm(xy - xy[:, :1], axis=-1).max(axis=1)
+    assert moved[1] < 0.05 < 0.2 < moved[0], moved
+    np.testing.assert_array_equal(out.trace["qpos"][0], out.trace["qpos"][2])

@@ -58,7 +58,8 @@ broken with ``broken_thruster``).
 Outcome causes (:data:`CAUSES`): none (all valves turned), collision (the vehicle's bow within
 ``collision_clearance_m`` of the panel), force limit (the low-passed |F| > ``force_limit_n``), lost valve (no camera
 sample for ``lost_s``), timeout, blocked valve (a valve reported blocked and it was), false blocked (a
-free valve reported blocked), diverged (the world became non-finite).
+free valve reported blocked), diverged (the world became non-finite). ``Outcome.closest_m`` says how close a
+failure came: the tip's smallest distance to the handle it was working on.
 """
 
 from __future__ import annotations
@@ -286,7 +287,11 @@ class Outcome(NamedTuple):
     blocked_correct: jax.Array  # () bool: every blocked report was a locked valve
     time_s: jax.Array           # () [s] until done (or the horizon)
     retries: jax.Array          # () int: retries over the whole mission (max_retries bounds each valve's)
+    closest_m: jax.Array        # () [m] the tip's smallest distance to the handle it was working on (how close a failure came)
     trace: dict | None = None
+
+
+OUTCOME_FIELDS = tuple(f for f in Outcome._fields if f != "trace")  # the per-trial numbers of an Outcome
 
 
 def sample_conditions(key, config: MissionConfig) -> Conditions:
@@ -318,7 +323,7 @@ def _world_params(world, c: Conditions):
 
 
 def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams, c: Conditions,
-         world=None):
+         world=None, recovery_weights=None):
     if world is None:
         with jax.ensure_compile_time_eval():
             world = plant.make_world(config.timestep, config.substeps)
@@ -361,7 +366,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                  age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, grip=jnp.zeros((), bool), mode=i0, timer=z0, vidx=i0, retries=i0, retries_total=i0, evidence=i0, turned=i0, blocked=i0,
                  wrong=i0, status=i0, valve0=z0, vstart=z0, vstarted=jnp.zeros((), bool), roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
                  deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key,
-                 qref=s.observation[12:16].astype(f32), grip_x=z0, f_grip=jnp.zeros(3, f32), f_law=z0)
+                 qref=s.observation[12:16].astype(f32), grip_x=z0, f_grip=jnp.zeros(3, f32), f_law=z0,
+                 closest=jnp.linalg.norm(tip0 - handles[valves[0]]).astype(f32))
 
     def body(cr, step_index):
         s = cr["world"]
@@ -490,7 +496,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         integral = integral.at[0].set(jnp.where(in_contact & use_force, 0.0, integral[0]))
         # the recovery switch (0 none, 1 the learned policy, 2 the health-aware re-allocation; recovery.vehicle_thrust)
         thrust = recovery.vehicle_thrust(world.vehicle.configuration, w, c.health, config.recovery, eta, nu, target,
-                                          valve_hat, in_contact)
+                                          valve_hat, in_contact, recovery_weights)
         yaw_r = execution.yaw_matrix(eta[5])
         # the joint reference (eq. 11's rates integrated, kept within servo_lead_rad of the measured joints): the
         # servos hold it with their stiffness against the contact (with target = q + qd dt the arm had no memory
@@ -546,7 +552,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                    retries=retries, retries_total=retries_total, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
                    valve0=valve0, vstart=vstart, vstarted=vstarted, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),
                    deviation=deviation, done=done_now, time=cr["time"] + dt, prev_tip=tip, prev_vel=vel, grasp=tau, key=key,
-                   qref=joints.astype(f32), grip_x=grip_x, f_grip=f_lat.astype(f32), f_law=f_law)
+                   qref=joints.astype(f32), grip_x=grip_x, f_grip=f_lat.astype(f32), f_law=f_law,
+                   closest=jnp.minimum(cr["closest"], jnp.linalg.norm(p_true)))
         out = jax.tree.map(lambda a, b: jnp.where(cr["done"], a, b), cr, new)
         trace = None
         if config.record:
@@ -566,7 +573,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     success = (cause == NONE) & (n_turned == n_valves)
     del free_valves
     return Outcome(success=success, cause=cause, valves_turned=n_turned, valves_blocked=final["blocked"],
-                   blocked_correct=final["wrong"] == 0, time_s=final["time"], retries=final["retries_total"], trace=trace)
+                   blocked_correct=final["wrong"] == 0, time_s=final["time"], retries=final["retries_total"], closest_m=final["closest"], trace=trace)
 
 
 def _check(config, model, rfdm2, rfdm3):
@@ -596,61 +603,89 @@ def check_conditions(conditions: Conditions | None, batch: tuple[int, ...] = ())
 
 
 def mission(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
-            conditions: Conditions | None = None, world=None) -> Outcome:
+            conditions: Conditions | None = None, world=None, recovery_weights=None) -> Outcome:
     """One complete mission (pure; ``jit`` with ``config`` static, ``vmap`` over ``key``/``conditions``).
 
     ``conditions`` default: :func:`sample_conditions` of ``key``. ``world``: the MJX world (default
     :func:`vjax.mission.plant.make_world` of the config's time step; pass another object with the same
-    public API to swap the step function). Raises ``ValueError`` for a bad key, config, model or RFDM."""
+    public API to swap the step function). ``recovery_weights (2, F)``: the learned recovery policy's gains
+    (``config.recovery`` 1; default :func:`vjax.mission.recovery.learned_weights`), an input so that other gains
+    (a search over them in this world, a researcher's own policy) run in the same compiled program. Raises
+    ``ValueError`` for a bad key, config, model, RFDM or weights."""
     validation.check_key("key", key)
     _check(config, model, rfdm2, rfdm3)
     check_conditions(conditions)
+    check_recovery_weights(recovery_weights)
     if world is None:
         world = plant.make_world(config.timestep, config.substeps)
     k_cond, k_run = jax.random.split(key)
     c = sample_conditions(k_cond, config) if conditions is None else conditions
-    return _run(k_run, config, model, rfdm2, rfdm3, c, world)
+    return _run(k_run, config, model, rfdm2, rfdm3, c, world, recovery_weights)
+
+
+def check_recovery_weights(weights, batch: tuple[int, ...] | None = None) -> None:
+    """Raise ``ValueError`` unless ``weights`` is None, ``(2, F)`` or (with ``batch``) ``batch + (2, F)``, finite."""
+    if weights is None:
+        return
+    shape = (2, recovery.NUM_FEATURES)
+    allowed = [shape] if batch is None else [shape, tuple(batch) + shape]
+    validation.check_shape_in("recovery_weights", weights, allowed,
+                              f"the recovery policy's gains, thrusters {recovery.WORKING} x {recovery.NUM_FEATURES} features"
+                              + (", shared or one per trial" if batch else ""))
+    validation.check_finite("recovery_weights", weights)
 
 
 def missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
-             conditions: Conditions | None = None) -> Outcome:
-    """``len(keys)`` missions in one vmapped, jitted call (``keys (N, 2)``; ``conditions`` batched or None).
+             conditions: Conditions | None = None, recovery_weights=None) -> Outcome:
+    """``len(keys)`` missions in one vmapped, jitted call (``keys (N, 2)``; ``conditions`` batched or None;
+    ``recovery_weights`` None, ``(2, F)`` shared or ``(N, 2, F)`` one per trial, :func:`mission`).
 
     The program is compiled once per :func:`split_config` static part (and batch shape): configs that differ
     only in numeric fields (forces, thresholds, noise levels, randomisation ranges) reuse it."""
-    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions)
-    return _missions_jit(keys, static, numbers, model, rfdm2, rfdm3, conditions)
+    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights)
+    return _missions_jit(keys, static, numbers, model, rfdm2, rfdm3, conditions, _weights(recovery_weights, keys))
 
 
 def lower_missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
-                   conditions: Conditions | None = None):
+                   conditions: Conditions | None = None, recovery_weights=None):
     """The program :func:`missions` runs, lowered for these inputs (inputs checked as there):
     ``(lowered, call)``, where ``lowered.compile(options)`` gives the compiled program and
     ``call(compiled)`` runs it on these inputs (ahead-of-time compilation, e.g. to time it apart)."""
-    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions)
-    lowered = _missions_jit.lower(keys, static, numbers, model, rfdm2, rfdm3, conditions)
-    return lowered, lambda compiled: compiled(keys, numbers, model, rfdm2, rfdm3, conditions)
+    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights)
+    weights = _weights(recovery_weights, keys)
+    lowered = _missions_jit.lower(keys, static, numbers, model, rfdm2, rfdm3, conditions, weights)
+    return lowered, lambda compiled: compiled(keys, numbers, model, rfdm2, rfdm3, conditions, weights)
 
 
-def _prepare(keys, config, model, rfdm2, rfdm3, conditions):
+def _weights(recovery_weights, keys):
+    """The weights as the program takes them, ``(N, 2, F)`` one per trial (the stored policy when None), so that the
+    default, a shared and per-trial weights share one compilation."""
+    w = recovery.learned_weights() if recovery_weights is None else recovery_weights
+    w = jnp.asarray(w, jnp.float32)
+    return jnp.broadcast_to(w, (len(keys),) + w.shape[-2:])
+
+
+def _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights=None):
     validation.check_key("keys", keys, batch_ndim=1)
     _check(config, model, rfdm2, rfdm3)
-    check_conditions(conditions, (validation.shape_of("keys", keys)[0],))
+    n = validation.shape_of("keys", keys)[0]
+    check_conditions(conditions, (n,))
+    check_recovery_weights(recovery_weights, (n,))
     plant.make_world(config.timestep, config.substeps)  # built (and cached) outside the trace
     return split_config(config)
 
 
-def _missions(keys, static, numbers, model, rfdm2, rfdm3, conditions):
+def _missions(keys, static, numbers, model, rfdm2, rfdm3, conditions, weights):
     config = _Traced(static, numbers)
 
-    def one(key, cond):
+    def one(key, cond, w):
         k_cond, k_run = jax.random.split(key)
         c = sample_conditions(k_cond, config) if cond is None else cond
-        return _run(k_run, config, model, rfdm2, rfdm3, c)
+        return _run(k_run, config, model, rfdm2, rfdm3, c, recovery_weights=w)
 
     if conditions is None:
-        return jax.vmap(lambda k: one(k, None))(keys)
-    return jax.vmap(one)(keys, conditions)
+        return jax.vmap(lambda k, w: one(k, None, w))(keys, weights)
+    return jax.vmap(one)(keys, conditions, weights)
 
 
 _missions_jit = jax.jit(_missions, static_argnums=1)

@@ -112,5 +112,5 @@ def test_training_task_draws_the_missions_disturbances():
     defaults of MissionConfig), so a change there cannot leave the policy trained on other conditions."""
     task, config = R.TrainingTask(), M.MissionConfig()
     shared = ("start_std_m", "start_yaw_std", "current_max_mps", "oscillation_max_m", "oscillation_hz",
-              "desired_force_n", "push_damping_nspm", "capture_radius_m", "dt")
+              "desired_force_n", "force_gain", "push_damping_nspm", "capture_radius_m", "dt")
     assert {f: getattr(task, f) for f in shared} == {f: getattr(config, f) for f in shared}

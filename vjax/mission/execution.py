@@ -36,8 +36,8 @@ from vjax.numerics import matmul
 @dataclasses.dataclass(frozen=True)
 class Gains:
     """Static controller gains. Vehicle PD per (x, y, z, yaw) [N/m, N s/m; N m/rad, N m s/rad], integral
-    [N/(m s)] with its clamp [m s]; the arm's tip-error gain [1/s] and rate clamp [rad/s]; the force loop's
-    k_p [-] (eq. 2)."""
+    [N/(m s)] with its clamp [m s]; the arm's tip-error gain [1/s] and rate clamp [rad/s] (the force loop's k_p
+    is ``MissionConfig.force_gain``, a traced number)."""
 
     kp: tuple = (120.0, 120.0, 150.0, 60.0)
     kd: tuple = (200.0, 200.0, 200.0, 50.0)
@@ -45,7 +45,6 @@ class Gains:
     integral_limit: float = 2.0
     arm_kp: float = 2.0
     arm_rate_limit: float = 1.0
-    force_gain: float = 1.0
 
 
 def yaw_matrix(yaw):

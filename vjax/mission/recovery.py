@@ -176,6 +176,7 @@ class TrainingTask:
     oscillation_max_m: float = 0.05
     oscillation_hz: tuple = (0.05, 0.25)
     desired_force_n: float = 8.0
+    force_gain: float = 3.0  # eq. 2's k_p (MissionConfig.force_gain)
     push_damping_nspm: float = 200.0
     face_m: float = -0.02  # [m] the handle's face along the valve axis (valve frame)
     contact_stiffness: float = 3000.0
@@ -264,7 +265,7 @@ def episode_cost(weights, model, task: TrainingTask, params: VehicleParams, star
         target = jnp.concatenate([ref[:3] + valve, ref[3:4]])
         tip_ref = ref[4:7] + valve
         integral, w = execution.vehicle_wrench(gains, integral, eta, nu, target, dt=dt)
-        push = execution.hybrid_push(task.desired_force_n, f_act, gains.force_gain) - task.push_damping_nspm * nu[0]
+        push = execution.hybrid_push(task.desired_force_n, f_act, task.force_gain) - task.push_damping_nspm * nu[0]
         w = w.at[0].set(jnp.where(contact, push * jnp.cos(eta[5]), w[0]))
         integral = integral.at[0].set(jnp.where(contact, 0.0, integral[0]))
         err = body_errors(eta, target)

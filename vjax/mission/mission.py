@@ -197,10 +197,6 @@ class MissionConfig:
                      grasp_torque_max_nm),
         abort_threshold)
     use_ekf: bool = True
-    # the RFDM-3's movement input once the jaws are closed on the bar: False the valve's own movement (as in the
-    # approach), True the relative movement between the valve and the gripper (the chapter's input b, "the relative
-    # movement between the valve and the gripper"): ~0 while the grasp holds, whatever the panel does
-    grip_relative_movement: bool = False
     use_force_control: bool = True
     broken_thruster: int = -1
     recovery: int = 0  # 0 / False none, 1 / True the learned policy (.recovery), 2 the health-aware re-allocation
@@ -223,7 +219,7 @@ class MissionConfig:
         if self.recovery not in recovery.RECOVERY_MODES:  # False / True are 0 / 1
             raise ValueError(f"recovery: expected 0 / False (none), 1 / True (the learned policy) or 2 (the "
                              f"health-aware re-allocation), got {self.recovery!r}")
-        for name in ("use_rfdm", "use_ekf", "use_force_control", "tutor", "record", "grip_relative_movement"):
+        for name in ("use_rfdm", "use_ekf", "use_force_control", "tutor", "record"):
             if getattr(self, name) not in (True, False):  # 0 / 1 allowed (a traced switch's value)
                 raise ValueError(f"{name}: expected a bool (or 0 / 1), got {getattr(self, name)!r}")
         if not -1 <= self.broken_thruster < 5:
@@ -373,7 +369,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     z0 = jnp.zeros((), f32)
     i0 = jnp.zeros((), jnp.int32)
     carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, raw_p=mean0[:3], raw_v=jnp.zeros(3),
-                 age=z0, move=z0, valve_vel=jnp.zeros(3, f32), rel_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, grip=jnp.zeros((), bool), mode=i0, timer=z0, vidx=i0, retries=i0, retries_total=i0, evidence=i0, turned=i0, blocked=i0,
+                 age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, grip=jnp.zeros((), bool), mode=i0, timer=z0, vidx=i0, retries=i0, retries_total=i0, evidence=i0, turned=i0, blocked=i0,
                  wrong=i0, status=i0, valve0=z0, vstart=z0, vstarted=jnp.zeros((), bool), roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
                  deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key,
                  qref=s.observation[12:16].astype(f32), grip_x=z0, f_grip=jnp.zeros(3, f32), f_law=z0,
@@ -429,9 +425,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         deviation = p_hat - ref[4:7]
         tip_nav_vel = vel + osc_vel + config.nav_std_mps * jax.random.normal(k_nav, (3,))
         valve_vel = (1 - config.movement_smoothing) * cr["valve_vel"] + config.movement_smoothing * (tip_nav_vel - v_hat)
-        rel_vel = (1 - config.movement_smoothing) * cr["rel_vel"] + config.movement_smoothing * v_hat
-        held = cr["grip"] & switch(config.grip_relative_movement)
-        move = jnp.where(held, jnp.linalg.norm(rel_vel), jnp.linalg.norm(valve_vel)) / config.movement_scale
+        move = jnp.linalg.norm(valve_vel) / config.movement_scale
         dist = jnp.linalg.norm(p_hat)
         near = (dist < config.near_m) | contact_mode
         inputs2 = layer2.rfdm2_inputs(move, age / config.delay_scale)
@@ -559,7 +553,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         cause = jnp.where(s_new.done, DIVERGED, cause)
         failed = cause != NONE
         done_now = failed | all_done
-        new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move, valve_vel=valve_vel, rel_vel=rel_vel, wrench_f=wrench_f, low=low, grip=grip,
+        new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move, valve_vel=valve_vel, wrench_f=wrench_f, low=low, grip=grip,
                    mode=jnp.where(all_done, op.DONE, new_mode).astype(jnp.int32), timer=timer, vidx=vidx,
                    retries=retries, retries_total=retries_total, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
                    valve0=valve0, vstart=vstart, vstarted=vstarted, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),

@@ -258,8 +258,7 @@ def main(argv=None):
             lowered, _ = M.lower_missions(keys, config, model, r2, r3, conditions)
             programs[config] = lowered.compile()
         compiled = programs[config]
-        numbers = M.split_config(config)[1]
-        run = lambda: jax.block_until_ready(compiled(keys, numbers, model, r2, r3, conditions))  # noqa: E731
+        run = lambda: jax.block_until_ready(M.call_compiled(compiled, keys, config, model, r2, r3, conditions))  # noqa: E731
         progress(f"{name}: running")
         t1 = time.perf_counter()
         out = run()

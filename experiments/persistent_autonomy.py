@@ -232,8 +232,7 @@ def main(argv=None):
     start = time.perf_counter()
 
     def record_of(out, compile_s, run_s, etas):
-        rec = {f: np.asarray(getattr(out, f)).tolist() for f in ("success", "cause", "valves_turned", "valves_blocked",
-                                                                   "blocked_correct", "time_s", "retries")}
+        rec = {f: np.asarray(getattr(out, f)).tolist() for f in M.OUTCOME_FIELDS}
         rec["trace"] = {f: np.round(np.asarray(out.trace[f]).astype(float), 5).tolist() for f in TRACE_FIELDS}
         rec.update(compile_s=compile_s, run_s=run_s, start_eta=np.asarray(etas).tolist())
         return rec
@@ -245,7 +244,7 @@ def main(argv=None):
         compile_s = time.perf_counter() - t0
         progress(f"compiled in {compile_s:.1f} s; running {n} segments in one call")
         t1 = time.perf_counter()
-        out = jax.block_until_ready(compiled(keys, M.split_config(config)[1], model, rfdm2, rfdm3, cond))
+        out = jax.block_until_ready(M.call_compiled(compiled, keys, config, model, rfdm2, rfdm3, cond))
         return record_of(out, compile_s, time.perf_counter() - t1, cond.start_eta)
 
     def compute_chain():
@@ -255,7 +254,6 @@ def main(argv=None):
         compiled = lowered.compile()
         compile_s = time.perf_counter() - t0
         progress(f"compiled in {compile_s:.1f} s; running {n} segments in sequence")
-        numbers = M.split_config(config)[1]
         outs, etas = [], []
         t1 = time.perf_counter()
         for i in range(n):
@@ -264,7 +262,7 @@ def main(argv=None):
                 eta = final_eta(np.asarray(outs[-1].trace["qpos"])[0, -1]) + np.asarray(cond.start_eta[i] - cond.start_eta[i - 1])
                 c = c._replace(start_eta=jnp.asarray(eta[None], c.start_eta.dtype))
             etas.append(np.asarray(c.start_eta[0]))
-            outs.append(jax.block_until_ready(compiled(keys[i:i + 1], numbers, model, rfdm2, rfdm3, c)))
+            outs.append(jax.block_until_ready(M.call_compiled(compiled, keys[i:i + 1], config, model, rfdm2, rfdm3, c)))
             progress(f"segment {i}: {int(outs[-1].valves_turned[0])} turned, {int(outs[-1].valves_blocked[0])} "
                      f"blocked reported, {M.CAUSES[int(outs[-1].cause[0])]}")
         out = jax.tree.map(lambda *a: np.concatenate(a), *outs)

@@ -336,3 +336,21 @@ def test_recovery_weights_are_a_per_trial_input_of_the_compiled_program(skill, r
     moved = np.linalg.norm(xy - xy[:, :1], axis=-1).max(axis=1)
     assert moved[1] < 0.05 < 0.2 < moved[0], moved
     np.testing.assert_array_equal(out.trace["qpos"][0], out.trace["qpos"][2])
+
+
+def test_call_compiled_passes_what_the_lowered_program_takes(skill):
+    """:func:`call_compiled` (how the experiments rerun one compiled program on other keys, conditions or RFDMs)
+    hands the program exactly the argument tree it was lowered for, with the recovery gains one per trial; a
+    program stand-in records the arguments (lowering traces the mission, nothing is compiled)."""
+    model, _ = skill
+    config = M.MissionConfig(horizon_s=0.5)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    cond = jax.vmap(lambda k: M.sample_conditions(k, config))(keys)
+    r2, r3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
+    lowered, _ = M.lower_missions(keys, config, model, r2, r3, cond)
+    args = M.call_compiled(lambda *a: a, keys, config, model, r2, r3, cond)
+    static_free = lowered.in_tree.children()[0]  # the positional arguments the compiled program takes
+    assert jax.tree.structure(args) == static_free
+    assert args[-1].shape == (2, 2, 14)
+    with pytest.raises(ValueError, match="recovery_weights"):
+        M.call_compiled(lambda *a: a, keys, config, model, r2, r3, cond, np.zeros((3, 2, 14)))

@@ -658,9 +658,17 @@ def lower_missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParam
     ``(lowered, call)``, where ``lowered.compile(options)`` gives the compiled program and
     ``call(compiled)`` runs it on these inputs (ahead-of-time compilation, e.g. to time it apart)."""
     static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights)
-    weights = _weights(recovery_weights, keys)
-    lowered = _missions_jit.lower(keys, static, numbers, model, rfdm2, rfdm3, conditions, weights)
-    return lowered, lambda compiled: compiled(keys, numbers, model, rfdm2, rfdm3, conditions, weights)
+    lowered = _missions_jit.lower(keys, static, numbers, model, rfdm2, rfdm3, conditions, _weights(recovery_weights, keys))
+    return lowered, lambda compiled: call_compiled(compiled, keys, config, model, rfdm2, rfdm3, conditions,
+                                                   recovery_weights)
+
+
+def call_compiled(compiled, keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
+                  conditions: Conditions | None = None, recovery_weights=None) -> Outcome:
+    """Run a program compiled from :func:`lower_missions` on other inputs of the same shapes and static config
+    (other keys, conditions, RFDMs, numeric config fields or recovery gains; inputs checked as in :func:`missions`)."""
+    _, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights)
+    return compiled(keys, numbers, model, rfdm2, rfdm3, conditions, _weights(recovery_weights, keys))
 
 
 def _weights(recovery_weights, keys):

@@ -31,6 +31,12 @@ second outside it), the tip near the DMP's reference and, in contact, the grip a
 
 The trained weights are an artefact (:data:`POLICY_FILE`, written by ``python -m vjax.mission.recovery``, seed 0),
 loaded by :func:`learned_weights`. Units: m, rad, s, N. Frames: NED world, FRD body.
+
+**What it does in the MJX missions** (docs/benchmarks.md, ninth session): nothing measurable (8 trials: 1/8 with
+and without it). In the skill's first back-and-down stretch the vehicle surges backwards 0.3-1.2 m while its yaw
+grows (every yaw correction surges), and the on-board model's contact and rigid arm are kinder than the world's; a
+CMA-ES fine-tune of ``W`` in the missions themselves (``vjax.mission.mission.missions(..., recovery_weights)``)
+gained one of four training trials and was not kept.
 """
 
 from __future__ import annotations

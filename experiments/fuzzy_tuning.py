@@ -370,7 +370,7 @@ def write_outputs(out: Path, outcome, tutor_kind: str, restarts: int, progress: 
     floors = outcome["floors"]
     rule = summary["gd_step_rule"]
     lines = [f"RFDM-{rules.num_inputs}, tutor = {tutor_kind}; Ref = {summary['ref']}", format_table(header, body),
-             f"GD: plain gradient descent (eq. 3), step "
+             "GD: plain gradient descent (eq. 3), step "
              + ("alpha = 1/N at every iteration" if rule == "fixed" else
                 "alpha <= 1 by an Armijo backtracking line search (first trial 1/N, then twice the last accepted "
                 "step; every trial counts as an evaluation)") + "; GD-Adam: Adam on the same gradient",

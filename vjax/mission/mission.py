@@ -129,7 +129,8 @@ class MissionConfig:
     # the fictitious push (up to ~37 N) swings the contact force, the push's bending moment at the wrist raises
     # gamma (eq. 3: |T| ~1.5 N m, gamma ~1) and RFDM-3 aborts free valves (reported blocked). Seed 0, 16 trials,
     # main / strong: k_p 1: 14 / 4, 2: 14 / 5, 3: 15 / 10, 4: 14 / 6, 6: 12 / 4 (force limit, false blocked). Held
-    # out, seed 1, 32 trials: k_p 1: 25 / 8, k_p 3: 26 / 14; the paper's condition (48 trials, seed 3): 48 / 48 both.
+    # out, 32 trials: seed 1: k_p 1: 25 / 8, k_p 3: 26 / 14; seed 2: 24 / 7 and 24 / 16; the paper's condition (48
+    # trials, seed 3): 48 / 48 both.
     # The other measurements quoted in this class and in the module docstring were made at k_p 1
     force_gain: float = 3.0
     force_smoothing: float = 1.0  # [-] the low-pass weight per step of the F/T force fed to eq. 2 (1: raw)

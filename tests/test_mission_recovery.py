@@ -86,6 +86,11 @@ def test_recovery_validation(tmp_path):
         R.policy_thrust(R.learned_weights(), configuration, wrench, jnp.zeros(R.NUM_FEATURES + 1))
     with pytest.raises(ValueError, match="weights"):
         R.check_weights(np.zeros((2, 3)))
+    for name, bad in (("force_gain", -1.0), ("dt", 0.0), ("batch", 0), ("current_max_mps", float("nan")),
+                      ("oscillation_hz", (0.25, 0.05))):
+        with pytest.raises(ValueError, match=name):
+            R.TrainingTask(**{name: bad})
+    assert R.TrainingTask(face_m=-0.05).face_m == -0.05  # a signed position
 
 
 @pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",

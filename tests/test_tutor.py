@@ -222,6 +222,10 @@ def test_turn_gammas_and_expert_force_threshold_analytic():
         with pytest.raises(ValueError):
             tutor.expert_force_threshold(*args)
     assert tutor.abort_gamma(c, -0.5) == pytest.approx(0.6, abs=1e-12)  # the inverse: where the expert aborts
+    with pytest.raises(ValueError, match="force_threshold"):
+        tutor.abort_gamma(float("nan"), -0.5)
+    with pytest.raises(ValueError, match="abort_command"):
+        tutor.abort_gamma(c, 1.0)
     good = dict(desired_force_n=8.0, beta=10.0, force_max_n=30.0, friction_nm=0.5, damping_nms=2.0, roll_rate=0.25,
                 torque_max_nm=1.0)
     for name, bad in (("force_max_n", 0.0), ("friction_nm", -0.1), ("damping_nms", float("nan")),

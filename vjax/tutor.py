@@ -185,7 +185,9 @@ def expert_force_threshold(free_gamma: float, blocked_gamma: float, abort_comman
 def abort_gamma(force_threshold: float, abort_command: float) -> float:
     """The force level at which :func:`human_policy_3`'s calm command (+1) with ``force_threshold`` reaches
     ``abort_command`` (in (-1, 1)): the inverse of :func:`expert_force_threshold`, whose result retracts at
-    (free + blocked) / 2."""
+    (free + blocked) / 2. ValueError naming the argument for a non-finite ``force_threshold`` or an
+    ``abort_command`` outside (-1, 1)."""
+    check_real("force_threshold", force_threshold)
     return float(force_threshold) + _abort_offset(abort_command)
 
 

@@ -207,6 +207,19 @@ class TrainingTask:
     bow_m: float = 0.75  # vjax.mission.mission.BOW_M
     clearance_m: float = 0.05  # MissionConfig.collision_clearance_m
 
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("valve_ned", "oscillation_hz"):
+                validation.check_real_array(f.name, value)
+            elif f.name in ("substeps", "batch"):
+                validation.check_int(f.name, value, 1)
+            elif f.name not in ("face_m", "valve_ned", "panel_north_m"):  # signed positions; the rest >= 0
+                validation.check_real(f.name, value, 0.0, None, lo_open=f.name in ("horizon_s", "dt"))
+        lo, hi = self.oscillation_hz
+        if not 0.0 <= lo <= hi:
+            raise ValueError(f"oscillation_hz: expected (low, high) with 0 <= low <= high, got {self.oscillation_hz!r}")
+
     @property
     def num_steps(self) -> int:
         return int(round(self.horizon_s / self.dt))

@@ -125,6 +125,18 @@ def test_a_blocked_valve_is_reported_not_forced(runs):
     assert np.linalg.norm(out.trace["wrench_f"][1][:, :3], axis=-1).max() < config.force_limit_n
 
 
+def test_gamma_is_eq3_on_the_filtered_wrench_with_the_torque_about_the_valve_axis(runs):
+    config, out = runs
+    assert config.gamma_bending_weight == 0.0  # the default: |T| is the torque about the valve (NED x) axis
+    tr = out.trace
+    wrench = tr["wrench_f"].astype(np.float64)
+    expected = (np.linalg.norm(wrench[..., :3], axis=-1) + config.beta * np.abs(wrench[..., 3])) / config.force_max_n
+    np.testing.assert_allclose(tr["gamma"], expected, rtol=1e-4, atol=1e-5)
+    # the blocked valve saturates the grasp torque about its axis: gamma reaches 1 from the torque alone
+    turn = tr["mode"][1] == op.TURN
+    assert turn.any() and (config.beta * np.abs(wrench[1][turn, 3]) / config.force_max_n).max() > 0.9
+
+
 def test_hybrid_force_law_holds_the_commanded_force_on_the_panel(runs):
     config, out = runs
     tr = out.trace
@@ -207,6 +219,8 @@ def test_bad_inputs_raise_before_anything_is_compiled(skill):
         M.MissionConfig(valves=(7,))
     with pytest.raises(ValueError, match="dropout_max"):
         M.MissionConfig(dropout_max=1.5)
+    with pytest.raises(ValueError, match="gamma_bending_weight"):
+        M.MissionConfig(gamma_bending_weight=-0.5)
 
 
 def test_rate_limit_scales_the_joint_rates_and_keeps_the_tip_direction():

@@ -80,6 +80,24 @@ def test_force_torque_level_eq3():
     np.testing.assert_allclose(gamma, [7.0 / 30.0, 2.0 / 30.0], rtol=1e-6)
 
 
+def test_force_torque_level_weighs_the_bending_moments():
+    force, torque = jnp.array([0.0, 6.0, 0.0]), jnp.array([1.2, 0.3, -0.4])
+    # w 0: |T| = |T_x| = 1.2 -> (6 + 12) / 30; w 1: |T| = 1.3 -> (6 + 13) / 30 (the default, eq. 3 as printed)
+    assert float(force_torque_level(force, torque, bending_weight=0.0)) == pytest.approx(18.0 / 30.0)
+    assert float(force_torque_level(force, torque)) == pytest.approx(19.0 / 30.0)
+    rng = np.random.default_rng(0)
+    f, t = 5 * rng.normal(size=(40, 3)), rng.normal(size=(40, 3))
+    for w in (0.0, 0.3, 1.0):
+        t_w = np.sqrt(t[:, 0] ** 2 + w ** 2 * (t[:, 1] ** 2 + t[:, 2] ** 2))
+        np.testing.assert_allclose(force_torque_level(f, t, bending_weight=w),
+                                   np.clip((np.linalg.norm(f, axis=-1) + 10 * t_w) / 30, 0, 1), rtol=1e-5)
+    grad = jax.grad(lambda x: force_torque_level(x[:3], x[3:], bending_weight=0.0))(jnp.zeros(6))
+    assert np.all(np.isfinite(grad))
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="bending_weight"):
+            force_torque_level(force, torque, bending_weight=bad)
+
+
 # --- issue 10: every silent wrong result becomes a ValueError/TypeError naming the argument -------------
 
 from vjax import validation  # noqa: E402

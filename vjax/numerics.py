@@ -9,6 +9,9 @@ agree to 1e-5 (docs/benchmarks.md, 2026-12-15). Every matrix product in vjax the
 :func:`matmul` or :func:`einsum`, which ask for ``Precision.HIGHEST``; on a CPU this changes nothing.
 ``tests/test_numerics.py`` checks that the jaxprs of the library's entry points hold no product of
 lower precision.
+
+:func:`safe_norm`: a Euclidean norm whose gradient at 0 is 0 (``jnp.linalg.norm``'s is NaN there), for norms
+of sensor readings that are differentiated through (the force level, distances).
 """
 
 from __future__ import annotations
@@ -27,3 +30,10 @@ def matmul(a, b):
 def einsum(subscripts: str, *operands):
     """``jnp.einsum(subscripts, *operands)`` at full precision."""
     return jnp.einsum(subscripts, *operands, precision=HIGHEST)
+
+
+def safe_norm(x, axis=-1):
+    """Euclidean norm over ``axis`` with gradient 0 (not NaN) at x = 0."""
+    squared = jnp.sum(jnp.square(x), axis=axis)
+    positive = squared > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)

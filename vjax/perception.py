@@ -47,7 +47,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from vjax.fuzzy.rfdm import FORCE_MAX_N, FORCE_TORQUE_BETA
+from vjax.fuzzy.rfdm import FORCE_MAX_N, FORCE_TORQUE_BETA, force_torque_level_raw
+from vjax.numerics import safe_norm
 from vjax.validation import check_array, check_instance, check_shape
 
 RFDM_INPUT_NAMES = {2: ("relative_movement", "sensor_delay"), 3: ("distance", "relative_movement", "force_level")}
@@ -144,17 +145,11 @@ class Percept:
     age_s: jax.Array
 
 
-def safe_norm(x, axis=-1):
-    """Euclidean norm with gradient 0 (not NaN) at x = 0."""
-    squared = jnp.sum(jnp.square(x), axis=axis)
-    positive = squared > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
-
-
 def force_level(force_n, torque_nm, config: PerceptionConfig = PerceptionConfig()):
     """gamma = (|F| + beta |T|) / F_max clipped to [0, 1] (chapter §3.7, eq. 3), ``(...,)`` from
-    ``(..., 3)`` readings; the same values as :func:`vjax.fuzzy.rfdm.force_torque_level`, differentiable at 0."""
-    gamma = (safe_norm(jnp.asarray(force_n)) + config.force_beta * safe_norm(jnp.asarray(torque_nm))) / config.force_max_n
+    ``(..., 3)`` readings: :func:`vjax.fuzzy.rfdm.force_torque_level` with the config's beta and F_max (no
+    checks, so traced readings pass), differentiable at 0."""
+    gamma = force_torque_level_raw(jnp.asarray(force_n), jnp.asarray(torque_nm), config.force_beta, config.force_max_n)
     return jnp.clip(gamma, 0.0, 1.0)
 
 

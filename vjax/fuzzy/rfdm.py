@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vjax.fuzzy.tsk import RuleBase, TSKParams, make_params
+from vjax.numerics import safe_norm
 from vjax.validation import check_array, check_instance, check_real, shape_of
 
 FORWARD, STOP, BACKWARD = 0, 1, 2
@@ -100,24 +101,37 @@ FORCE_TORQUE_BETA = 10.0  # [m^-1] levels torques against forces (chapter §3.7,
 FORCE_MAX_N = 30.0  # [N] maximum force threshold F_max (chapter §3.7)
 
 
-def force_torque_level(force_n, torque_nm, beta: float = FORCE_TORQUE_BETA, force_max_n: float = FORCE_MAX_N):
+def force_torque_level(force_n, torque_nm, beta: float = FORCE_TORQUE_BETA, force_max_n: float = FORCE_MAX_N,
+                       bending_weight: float = 1.0):
     """gamma = (|F| + beta |T|) / F_max clipped to [0, 1] (chapter §3.7, eq. 3).
 
     Args:
       force_n: ``(..., 3)`` force on the end-effector [N].
-      torque_nm: ``(..., 3)`` torque [N m].
+      torque_nm: ``(..., 3)`` torque [N m]; with ``bending_weight`` != 1, in a frame whose first axis is the
+        valve's (the gripper's approach) axis.
+      bending_weight: [-] in [0, 1], the weight of the torque's two components about the other axes (the
+        bending moments at the wrist) in |T|: |T| = sqrt(T_1^2 + w^2 (T_2^2 + T_3^2)). 1 (default) is the
+        chapter's |T|; 0 keeps only the torque about the valve axis (the one a valve resists with; see
+        :class:`vjax.mission.mission.MissionConfig`'s ``gamma_bending_weight``).
     Returns:
       ``(...,)`` gamma in [0, 1].
-    Raises ValueError/TypeError for a last axis other than 3, NaN/inf (where concrete), ``beta < 0`` or
-    ``force_max_n <= 0``.
+    Raises ValueError/TypeError for a last axis other than 3, NaN/inf (where concrete), ``beta < 0``,
+    ``force_max_n <= 0`` or ``bending_weight`` outside [0, 1].
     """
     check_array("force_n", force_n, (..., 3), what="a force vector (Fx, Fy, Fz) [N]")
     check_array("torque_nm", torque_nm, (..., 3), what="a torque vector (Tx, Ty, Tz) [N m]")
     check_real("beta", beta, 0.0, None)
     check_real("force_max_n", force_max_n, 0.0, None, lo_open=True)
-    force_n, torque_nm = jnp.asarray(force_n), jnp.asarray(torque_nm)
-    gamma = (jnp.linalg.norm(force_n, axis=-1) + beta * jnp.linalg.norm(torque_nm, axis=-1)) / force_max_n
+    check_real("bending_weight", bending_weight, 0.0, 1.0)
+    gamma = force_torque_level_raw(jnp.asarray(force_n), jnp.asarray(torque_nm), beta, force_max_n, bending_weight)
     return jnp.clip(gamma, 0.0, 1.0)
+
+
+def force_torque_level_raw(force_n, torque_nm, beta, force_max_n, bending_weight=1.0):
+    """:func:`force_torque_level` before the clip to [0, 1] and without its checks (traced ``beta``,
+    ``force_max_n``, ``bending_weight`` pass: the mission's config numbers), differentiable at 0."""
+    weights = jnp.stack([jnp.ones_like(jnp.asarray(bending_weight)), bending_weight, bending_weight])
+    return (safe_norm(force_n) + beta * safe_norm(torque_nm * weights)) / force_max_n
 
 
 def uniform_partition(num_sets: int) -> tuple[np.ndarray, np.ndarray]:

@@ -34,8 +34,9 @@ axis (off by default, see below): the enclosed bar cannot leave the jaws backwar
 jaws' force passes the wrist F/T sensor, so it is in the reading) and a torsional spring ``grasp_stiffness`` between the wrist roll (since the
 grasp) and the valve angle applies tau (saturated at ``grasp_torque_max_nm``: the jaw slips above it)
 to the valve through ``qfrc_external`` and -tau to the roll joint; tau is added to the F/T torque about
-the approach axis. A locked valve (``WorldParams.valve_locked``) does not move, tau saturates, gamma
-rises, RFDM-3 retracts, and the tactical level reports the valve blocked after ``max_retries``.
+the approach axis. A locked valve (``WorldParams.valve_locked``) does not move, tau saturates, gamma (eq. 3
+with |T| about the valve axis by default, ``gamma_bending_weight``) rises, RFDM-3 retracts, and the tactical
+level reports the valve blocked after ``max_retries``.
 
 **Arm in contact**: the servo targets are the measured joints plus eq. 11's step (``servo_lead_rad`` 0, the
 default): the arm has no memory of its reference, so each impact folds it back along the force-masked push axis
@@ -76,7 +77,7 @@ from vjax.dmp.frames import TargetFrame
 from vjax.dmp.model import DMPModel
 from vjax.dmp.rollout import initial_state, validate_model
 from vjax.estimation.ekf import EKFParams
-from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES
+from vjax.fuzzy.rfdm import RFDM2_RULES, RFDM3_RULES, force_torque_level_raw
 from vjax.fuzzy.tsk import TSKParams, validate_params as validate_tsk
 from vjax.tutor import expert_force_threshold, human_policy_2, human_policy_3, turn_gammas
 from vjax.sim.env import VALVE_DAMPING_NMS
@@ -156,6 +157,17 @@ class MissionConfig:
     # layer 2 inputs
     force_max_n: float = 30.0
     beta: float = 10.0
+    # [-] in [0, 1]: gamma's |T| (eq. 3) weighs the wrist's bending moments (the F/T torque about the panel's y and
+    # z axes) by it, |T| = sqrt(T_x^2 + w^2 (T_y^2 + T_z^2)) with x the valve (approach) axis
+    # (vjax.fuzzy.rfdm.force_torque_level). 1 is the chapter's full |T|; 0 (default) keeps the torque about the
+    # valve axis, the one a valve resists with: a blocked valve saturates it (grasp_torque_max_nm, gamma 1 alone),
+    # while under a strong oscillation the push's bending moment (1.1-1.9 N m: 11-19 N of beta |T|) made gamma ~1
+    # and RFDM-3 abort free turns. Measured at k_p 3 (32 trials each; 'strong' as in force_gain's comment): strong,
+    # seed 1: weight 1: 14, 0.3: 20, 0: 23 (no RFDM: 27); seed 2: 16, 20, 22 (no RFDM: 24); main seed 1: 26 -> 27
+    # (5 blocked: the most possible), seed 2: 24 -> 24 (7 blocked); the paper's condition (48 trials, seed 3) 48 at
+    # both; four valves in the paper's condition (16 trials, seed 4): 14 -> 15. The measurements quoted above this
+    # field were made with the full |T|
+    gamma_bending_weight: float = 0.0
     movement_scale: float = 0.1  # [m/s] the valve speed read as relative movement 1
     movement_smoothing: float = 0.05  # [-] the movement input's first-order low-pass weight per step (~1 s)
     nav_std_mps: float = 0.01  # [m/s] the navigation's (DVL + AHRS + arm kinematics) tip-velocity noise
@@ -216,7 +228,8 @@ class MissionConfig:
         validation.check_int("camera_period_steps", self.camera_period_steps, 1)
         validation.check_int("max_retries", self.max_retries, 0)
         validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
-        for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction"):
+        for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction",
+                     "gamma_bending_weight"):
             validation.check_real(name, getattr(self, name), 0.0, 1.0)
         if self.recovery not in recovery.RECOVERY_MODES:  # False / True are 0 / 1
             raise ValueError(f"recovery: expected 0 / False (none), 1 / True (the learned policy) or 2 (the "
@@ -409,7 +422,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         # gamma (chapter eq. 3) on the F/T reading low-passed (the sensor's filter, ~0.2 s): an impact spike
         # of one or two steps is not a sustained force
         wrench_f = (1 - config.ft_smoothing) * cr["wrench_f"] + config.ft_smoothing * jnp.concatenate([force, torque])
-        gamma = (jnp.linalg.norm(wrench_f[:3]) + config.beta * jnp.linalg.norm(wrench_f[3:])) / config.force_max_n
+        gamma = force_torque_level_raw(wrench_f[:3], wrench_f[3:], config.beta, config.force_max_n,
+                                       config.gamma_bending_weight)
         # -- estimation
         mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool))
         raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])

@@ -308,14 +308,15 @@ def float64():
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
     """The Wilson score interval of a binomial proportion (Wilson 1927; 95 % for the default ``z``);
-    ``(nan, nan)`` for 0 trials."""
+    ``(nan, nan)`` for 0 trials. The interval always holds the rate: at 0 or all successes the exact bound
+    (0 or 1) replaces centre -/+ half, which rounding can leave a few ulps inside the rate."""
     if trials <= 0:
         return float("nan"), float("nan")
     p = successes / trials
     denominator = 1 + z * z / trials
     centre = (p + z * z / (2 * trials)) / denominator
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
-    return max(0.0, centre - half), min(1.0, centre + half)
+    return min(max(0.0, centre - half), p), max(min(1.0, centre + half), p)
 
 
 def success_rate(success) -> dict:

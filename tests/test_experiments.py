@@ -181,6 +181,11 @@ def test_valve_mission_statistics_against_scipy_and_by_hand():
         assert (rate["successes"], rate["n"]) == (k, n) and rate["success_rate"] == pytest.approx(k / n)
         assert rate["interval"] == pytest.approx([ci.low, ci.high], abs=1e-9)
     assert math.isnan(success_rate([])["success_rate"])
+    for n in range(1, 200):  # the interval holds the rate (rounding left it a few ulps inside at 0 and n of n)
+        for k in (0, n // 3, n):
+            low, high = wilson_interval(k, n)
+            assert low <= k / n <= high
+        assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
     causes = [0, 4, 4, 5, 1, 0]
     names = vm.M.CAUSES
     assert vm.cause_counts(causes) == {names[0]: 2, names[1]: 1, names[4]: 2, names[5]: 1}

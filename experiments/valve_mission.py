@@ -33,7 +33,8 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
 
 Writes under ``--out``: ``summary.json`` (``trials``, ``success_rate`` with its 95 % Wilson interval,
 ``failure_causes``, ``ablations``, ``paper_conditions``, the table vs the 2014 paper's 80 %, ``ekf``,
-``retract_resume``, ``render``, ``wall_s``, ``compile_s``), ``trials.csv`` (every trial's conditions and
+``retract_resume``, ``render``, ``wall_s`` (this invocation's), ``compile_s``, ``parts_s_total`` (every part's
+compile + run time, also those a resumed run read back)), ``trials.csv`` (every trial's conditions and
 outcome per condition) and the figures (:mod:`experiments.mission_figures`):
 ``fig_success_vs_disturbance.png``, ``fig_episode.png``, ``fig_reproduction_8dof.png`` (2014 Fig. 10-12: the
 8 DoF in the valve frame, the demonstrations vs the closed-loop reproduction), ``fig_ekf.png`` (2012: truth,
@@ -556,6 +557,8 @@ def main(argv=None):
         summary["beyond"] = {k: per["beyond"][k] for k in ("success_rate", "interval", "failure_causes", "free_valves")}
     compile_total = sum(r["compile_s"] for r in records.values())
     summary["compile_s_total"] = compile_total
+    # wall_s is this invocation's; a resumed run reads its finished parts back, so the parts' own times add up
+    summary["parts_s_total"] = sum(r["compile_s"] + r["run_s"] for r in records.values())
     skipped += [n for n in (*order, "episode") if n not in records and n not in skipped
                 and not (n == "episode" and traces)]
     if skipped:
@@ -656,7 +659,8 @@ def main(argv=None):
         progress("render: " + (f"skipped ({rendering['error']})" if "error" in rendering
                                else f"{len(rendering['frames'])} frames, contact sheet {rendering['contact_sheet']}"))
         write_json(out / "summary.json", summary)
-    progress(f"wrote {out / 'summary.json'} (wall {wall:.1f} s, compile {compile_total:.1f} s)")
+    progress(f"wrote {out / 'summary.json'} (wall {wall:.1f} s, compile {compile_total:.1f} s, parts "
+             f"{summary['parts_s_total']:.1f} s)")
     return 0
 
 

@@ -130,7 +130,8 @@ def force_torque_level(force_n, torque_nm, beta: float = FORCE_TORQUE_BETA, forc
 def force_torque_level_raw(force_n, torque_nm, beta, force_max_n, bending_weight=1.0):
     """:func:`force_torque_level` before the clip to [0, 1] and without its checks (traced ``beta``,
     ``force_max_n``, ``bending_weight`` pass: the mission's config numbers), differentiable at 0."""
-    weights = jnp.stack([jnp.ones_like(jnp.asarray(bending_weight)), bending_weight, bending_weight])
+    w = jnp.asarray(bending_weight, jnp.result_type(torque_nm))  # the readings' dtype (float32 stays float32)
+    weights = jnp.stack([jnp.ones_like(w), w, w])
     return (safe_norm(force_n) + beta * safe_norm(torque_nm * weights)) / force_max_n
 
 

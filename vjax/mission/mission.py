@@ -165,8 +165,9 @@ class MissionConfig:
     # and RFDM-3 abort free turns. Measured at k_p 3 (32 trials each; 'strong' as in force_gain's comment): strong,
     # seed 1: weight 1: 14, 0.3: 20, 0: 23 (no RFDM: 27); seed 2: 16, 20, 22 (no RFDM: 24); main seed 1: 26 -> 27
     # (5 blocked: the most possible), seed 2: 24 -> 24 (7 blocked); the paper's condition (48 trials, seed 3) 48 at
-    # both; four valves in the paper's condition (16 trials, seed 4): 14 -> 15. The measurements quoted above this
-    # field were made with the full |T|
+    # both; four valves in the paper's condition (16 trials, seed 4): 14 -> 15. The other measurements quoted in
+    # this class and the module docstring were made with the full |T| (weight 1). vjax.tutor.turn_gammas (the
+    # tutor's threshold) takes |T| as the valve's torque alone, which is what weight 0 reads
     gamma_bending_weight: float = 0.0
     movement_scale: float = 0.1  # [m/s] the valve speed read as relative movement 1
     movement_smoothing: float = 0.05  # [-] the movement input's first-order low-pass weight per step (~1 s)

@@ -132,7 +132,7 @@ def test_gamma_is_eq3_on_the_filtered_wrench_with_the_torque_about_the_valve_axi
     wrench = tr["wrench_f"].astype(np.float64)
     expected = (np.linalg.norm(wrench[..., :3], axis=-1) + config.beta * np.abs(wrench[..., 3])) / config.force_max_n
     np.testing.assert_allclose(tr["gamma"], expected, rtol=1e-4, atol=1e-5)
-    # the blocked valve saturates the grasp torque about its axis: gamma reaches 1 from the torque alone
+    # the blocked valve saturates the grasp torque about its axis: its term alone brings gamma above 0.9 (1 unfiltered)
     turn = tr["mode"][1] == op.TURN
     assert turn.any() and (config.beta * np.abs(wrench[1][turn, 3]) / config.force_max_n).max() > 0.9
 

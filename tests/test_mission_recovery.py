@@ -87,7 +87,7 @@ def test_recovery_validation(tmp_path):
     with pytest.raises(ValueError, match="weights"):
         R.check_weights(np.zeros((2, 3)))
     for name, bad in (("force_gain", -1.0), ("dt", 0.0), ("batch", 0), ("current_max_mps", float("nan")),
-                      ("oscillation_hz", (0.25, 0.05))):
+                      ("oscillation_hz", (0.25, 0.05)), ("oscillation_hz", (0.1,)), ("valve_ned", (1.0, 0.0))):
         with pytest.raises(ValueError, match=name):
             R.TrainingTask(**{name: bad})
     assert R.TrainingTask(face_m=-0.05).face_m == -0.05  # a signed position

@@ -97,6 +97,10 @@ def test_force_level_is_eq3_and_differentiable_at_zero():
     assert float(perception.force_level(jnp.array([0.0, 6.0, 0.0]), jnp.array([0.9, 0.0, 0.0]))) == pytest.approx(0.5)
     grad = jax.grad(lambda f: perception.force_level(f, jnp.zeros(3)))(jnp.zeros(3))
     assert np.all(np.isfinite(grad))
+    with pytest.raises(ValueError, match="force_n"):
+        perception.force_level(jnp.zeros(2), jnp.zeros(3))
+    with pytest.raises(ValueError, match="torque_nm"):
+        perception.force_level(jnp.zeros(3), jnp.array([0.0, np.nan, 0.0]))
 
 
 def test_normalise_divides_by_the_full_scales_and_clips():

@@ -147,8 +147,11 @@ class Percept:
 
 def force_level(force_n, torque_nm, config: PerceptionConfig = PerceptionConfig()):
     """gamma = (|F| + beta |T|) / F_max clipped to [0, 1] (chapter §3.7, eq. 3), ``(...,)`` from
-    ``(..., 3)`` readings: :func:`vjax.fuzzy.rfdm.force_torque_level` with the config's beta and F_max (no
-    checks, so traced readings pass), differentiable at 0."""
+    ``(..., 3)`` readings: :func:`vjax.fuzzy.rfdm.force_torque_level` with the config's beta and F_max (beta
+    and F_max unchecked: a traced config passes), differentiable at 0. ValueError naming the argument for
+    a last axis other than 3 or a concrete NaN/inf."""
+    check_array("force_n", force_n, (..., 3), what="a force vector (Fx, Fy, Fz) [N]")
+    check_array("torque_nm", torque_nm, (..., 3), what="a torque vector (Tx, Ty, Tz) [N m]")
     gamma = force_torque_level_raw(jnp.asarray(force_n), jnp.asarray(torque_nm), config.force_beta, config.force_max_n)
     return jnp.clip(gamma, 0.0, 1.0)
 

@@ -212,9 +212,10 @@ class TrainingTask:
             value = getattr(self, f.name)
             if f.name in ("valve_ned", "oscillation_hz"):
                 validation.check_real_array(f.name, value)
+                validation.check_array(f.name, value, (3,) if f.name == "valve_ned" else (2,))
             elif f.name in ("substeps", "batch"):
                 validation.check_int(f.name, value, 1)
-            elif f.name not in ("face_m", "valve_ned", "panel_north_m"):  # signed positions; the rest >= 0
+            elif f.name not in ("face_m", "panel_north_m"):  # signed positions; the rest >= 0
                 validation.check_real(f.name, value, 0.0, None, lo_open=f.name in ("horizon_s", "dt"))
         lo, hi = self.oscillation_hz
         if not 0.0 <= lo <= hi:

@@ -67,10 +67,53 @@ def test_traced_recovery_switch_selects_policy_reallocation_or_none(configuratio
                                np.asarray(execution.allocate(configuration, wrench, jnp.ones(5), False)), atol=1e-4)
 
 
+def _wrench_of(configuration, thrust):
+    """(X, Y, N) [N, N m] the thrusters give (the configuration matrix's rows)."""
+    return (np.asarray(configuration, float) @ np.asarray(thrust, float))[[0, 1, 5]]
+
+
+def test_tip_point_control_steers_the_tip_and_pivots_on_it(configuration):
+    """tip_point_thrust against an independent NumPy form: free-floating, the (X, Y) the working thrusters give
+    is the PD of the tip point's error / velocity in the body frame (P = eta + R(psi) p, its velocity (u - r p_y,
+    v + r p_x)); pushing, X is the push; held, the sway force's moment about the tip, -p_x Y, is the yaw PD. Zero
+    error and velocity command nothing horizontal; thruster 1 gets nothing; the switch picks it as mode 3."""
+    g = R.TipPointGains()
+    p = R.grasp_tip_xy()
+    assert 1.2 < p[0] < 1.35 and abs(p[1]) < 0.05  # the arm's reach at the grasp pose
+
+    def rot(a):
+        return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+    wrench, eta, nu, target, valve = _inputs()
+    e_np, nu_np, t_np = np.asarray(eta, float), np.asarray(nu, float), np.asarray(target, float)
+    tip_err = rot(e_np[5]).T @ (t_np[:2] + rot(t_np[3]) @ p - e_np[:2] - rot(e_np[5]) @ p)
+    v_tip = np.array([nu_np[0] - nu_np[5] * p[1], nu_np[1] + nu_np[5] * p[0]])
+    pd = g.kp * tip_err - g.kd * v_tip
+    free = np.asarray(R.tip_point_thrust(configuration, wrench, eta, nu, target, 0.0, 0.0))
+    assert free[1] == 0.0
+    np.testing.assert_allclose(_wrench_of(configuration, free)[:2], pd, rtol=1e-4, atol=1e-3)
+    pushing = np.asarray(R.tip_point_thrust(configuration, wrench, eta, nu, target, 1.0, 0.0))
+    np.testing.assert_allclose(_wrench_of(configuration, pushing)[:2], [float(wrench[0]), pd[1]], rtol=1e-4, atol=1e-3)
+    held = np.asarray(R.tip_point_thrust(configuration, wrench, eta, nu, target, 1.0, 1.0))
+    x, y, _ = _wrench_of(configuration, held)
+    np.testing.assert_allclose(x, float(wrench[0]), rtol=1e-5)
+    np.testing.assert_allclose(-p[0] * y, g.yaw_kp * (t_np[3] - e_np[5]) - g.yaw_kd * nu_np[5], rtol=1e-4, atol=1e-4)
+    # the heave pair as the learned policy's: Z delivered, no pitch moment
+    np.testing.assert_allclose((configuration @ held)[[2, 4]], [float(wrench[2]), 0.0], atol=1e-4)
+    # at the set-point, at rest: nothing horizontal
+    at_rest = R.tip_point_thrust(configuration, wrench, target[jnp.array([0, 1, 2, 3, 3, 3])].at[3:5].set(0.0),
+                                 jnp.zeros(6), target, 0.0, 0.0)
+    np.testing.assert_allclose(np.asarray(at_rest)[[0, 4]], 0.0, atol=1e-4)
+    f = jax.jit(lambda h: R.vehicle_thrust(configuration, wrench, h, 3, eta, nu, target, valve, 1.0, held=1.0))
+    np.testing.assert_allclose(np.asarray(f(jnp.asarray(BROKEN))), held, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(f(jnp.ones(5))),  # healthy: the re-allocation (= the plain pinv)
+                               np.asarray(execution.allocate(configuration, wrench, jnp.ones(5), False)), atol=1e-4)
+
+
 def test_recovery_validation(tmp_path):
     with pytest.raises(ValueError, match="recovery"):
-        M.MissionConfig(recovery=3)
-    assert M.MissionConfig(recovery=2).recovery == 2
+        M.MissionConfig(recovery=4)
+    assert M.MissionConfig(recovery=3).recovery == 3
     with pytest.raises(ValueError, match="path"):
         R.learned_weights(str(tmp_path / "none.npz"))
     configuration = cola2_params().configuration
@@ -78,7 +121,7 @@ def test_recovery_validation(tmp_path):
     good = dict(configuration=configuration, wrench=wrench, health=jnp.asarray(BROKEN), recovery=1, eta=eta, nu=nu,
                 target=target, valve_ned=valve, contact=0.0)
     for name, bad, match in (("health", jnp.array([1.0, 1.5, 1.0, 1.0, 1.0]), "health"),
-                             ("health", jnp.ones(4), "health"), ("recovery", 3, "recovery"),
+                             ("health", jnp.ones(4), "health"), ("recovery", 4, "recovery"),
                              ("wrench", jnp.zeros(6), "wrench"), ("eta", jnp.zeros(3), "eta")):
         with pytest.raises(ValueError, match=match):
             R.vehicle_thrust(**dict(good, **{name: bad}))

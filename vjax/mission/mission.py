@@ -13,7 +13,7 @@ valve oscillation): every control step (``config.timestep * config.substeps`` s)
 4. layer 1: one step of the 8-DoF DMP (:mod:`.layer1`) in the estimated valve frame;
 5. operational / tactical / strategic levels (:mod:`.operational`, :mod:`.tactical`, :mod:`.strategic`);
 6. execution (:mod:`.execution`): vehicle station keeping + allocation (``recovery``: 1 the learned
-   fault-recovery policy of :mod:`.recovery`, 2 the health-aware re-allocation), the arm by eq. 11 with
+   fault-recovery policy of :mod:`.recovery`, 2 the health-aware re-allocation, 3 its tip-point control), the arm by eq. 11 with
    limits, the hybrid force/motion push (chapter eq. 2; ablation ``use_force_control=False``: a position
    push ``push_depth_m`` into the handle);
 7. one MJX world step (``substeps`` MuJoCo steps) with the disturbance push (the valve oscillation,
@@ -214,7 +214,7 @@ class MissionConfig:
     use_ekf: bool = True
     use_force_control: bool = True
     broken_thruster: int = -1
-    recovery: int = 0  # 0 / False none, 1 / True the learned policy (.recovery), 2 the health-aware re-allocation
+    recovery: int = 0  # 0 / False none, 1 / True the learned policy (.recovery), 2 the re-allocation, 3 tip-point
     record: bool = False
 
     def __post_init__(self):
@@ -233,8 +233,8 @@ class MissionConfig:
                      "gamma_bending_weight"):
             validation.check_real(name, getattr(self, name), 0.0, 1.0)
         if self.recovery not in recovery.RECOVERY_MODES:  # False / True are 0 / 1
-            raise ValueError(f"recovery: expected 0 / False (none), 1 / True (the learned policy) or 2 (the "
-                             f"health-aware re-allocation), got {self.recovery!r}")
+            raise ValueError(f"recovery: expected 0 / False (none), 1 / True (the learned policy), 2 (the "
+                             f"health-aware re-allocation) or 3 (tip-point control), got {self.recovery!r}")
         for name in ("use_rfdm", "use_ekf", "use_force_control", "tutor", "record"):
             if getattr(self, name) not in (True, False):  # 0 / 1 allowed (a traced switch's value)
                 raise ValueError(f"{name}: expected a bool (or 0 / 1), got {getattr(self, name)!r}")
@@ -519,7 +519,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         integral = integral.at[0].set(jnp.where(in_contact & use_force, 0.0, integral[0]))
         # the recovery switch (0 none, 1 the learned policy, 2 the health-aware re-allocation; recovery.vehicle_thrust)
         thrust = recovery.vehicle_thrust(world.vehicle.configuration, w, c.health, config.recovery, eta, nu, target,
-                                          valve_hat, in_contact, recovery_weights)
+                                          valve_hat, in_contact, recovery_weights, held=cr["grip"] & in_contact)
         yaw_r = execution.yaw_matrix(eta[5])
         # the joint reference (eq. 11's rates integrated, kept within servo_lead_rad of the measured joints): the
         # servos hold it with their stiffness against the contact (with target = q + qd dt the arm had no memory

@@ -135,33 +135,93 @@ def learned_weights(path: str = POLICY_FILE) -> np.ndarray:
                          f"`python -m vjax.mission.recovery`") from None
 
 
-RECOVERY_MODES = (0, 1, 2)  # none, the learned policy, the health-aware re-allocation
+RECOVERY_MODES = (0, 1, 2, 3)  # none, the learned policy, the health-aware re-allocation, tip-point control
 
 
-def vehicle_thrust(configuration, wrench, health, recovery, eta, nu, target, valve_ned, contact, weights=None):
-    """Thruster commands ``(5,)`` [N] under the recovery switch ``recovery`` (a Python number or a traced 0 / 1 / 2,
+@dataclasses.dataclass(frozen=True)
+class TipPointGains:
+    """Static gains of :func:`tip_point_thrust`: the tip point's PD [N/m, N s/m] (the station keeper's x / y
+    gains, :class:`vjax.mission.execution.Gains`) and, held, the yaw PD about the tip [N m/rad, N m s/rad]."""
+
+    kp: float = 120.0
+    kd: float = 200.0
+    yaw_kp: float = 60.0
+    yaw_kd: float = 50.0
+
+
+def grasp_tip_xy():
+    """``(2,)`` [m] the tip's horizontal position in the body frame (FRD) with the arm at the grasp pose
+    (:data:`vjax.mission.plant.GRASP_ARM`): the point :func:`tip_point_thrust` steers (about (1.26, -0.01))."""
+    from vjax.mission import plant
+    with jax.ensure_compile_time_eval():
+        tip = plant.arm_tip_body(jnp.asarray(plant.GRASP_ARM, jnp.float32))
+    return np.asarray(tip, np.float64)[:2]
+
+
+def tip_point_thrust(configuration, wrench, eta, nu, target, contact, held, gains: TipPointGains = TipPointGains()):
+    """Thruster commands ``(5,)`` [N] of the model-based recovery with the right surge thruster (1) dead
+    (module docstring): steer the *tip point* P (:func:`grasp_tip_xy`, the tip at the grasp pose, fixed in the
+    body) instead of the vehicle's origin, and leave the heading free until the valve is held.
+
+    P's horizontal velocity in the body frame is ``(u - r p_y, v + r p_x)``: surge and sway move it in any
+    direction (the matrix is invertible), while the heading, tied to the surge by thruster 0's yaw moment, is
+    the zero dynamics. Free-floating, only the heading is given up: P reaches the handle and, the camera being
+    on the body's x axis through P, the valve stays near the camera's axis (bearing ~ 0 once P is near it).
+    Once the jaws hold the tip (``held``), the tip is a pivot: a sway force Y at the origin gives the moment
+    ``-p_x Y`` about it, so the yaw is aligned with the valve axis by ``Y = -(k (psi_ref - psi) - d r) / p_x``.
+
+    ``wrench (4,)`` the station keeper's (X, Y, Z, N) (X the hybrid push in contact), ``eta, nu (6,)``, ``target
+    (4,)`` the vehicle's set-point (x, y, z, yaw NED; P's set-point is the target's P), ``contact ()`` 0 / 1 the
+    push / turn modes (X is then ``wrench[0]``, the hybrid push; else P's PD), ``held ()`` 0 / 1 the jaws closed
+    on the bar (Y aligns the yaw; else P's PD). Thrusters 0 and 4 by the pseudo-inverse of their (X, Y) columns, the heave thrusters as
+    :func:`policy_thrust`, thruster 1 none."""
+    dtype = wrench.dtype
+    px, py = (jnp.asarray(v, dtype) for v in grasp_tip_xy())
+    c, s = jnp.cos(eta[5]), jnp.sin(eta[5])
+    cr, sr = jnp.cos(target[3]), jnp.sin(target[3])
+    # P's set-point minus P, world frame, then in the body frame
+    dx = target[0] + cr * px - sr * py - (eta[0] + c * px - s * py)
+    dy = target[1] + sr * px + cr * py - (eta[1] + s * px + c * py)
+    e = jnp.stack([c * dx + s * dy, -s * dx + c * dy])
+    v_p = jnp.stack([nu[0] - nu[5] * py, nu[1] + nu[5] * px])
+    f = gains.kp * e - gains.kd * v_p
+    contact, held = jnp.asarray(contact, dtype) > 0.5, jnp.asarray(held, dtype) > 0.5
+    align = -(gains.yaw_kp * execution.wrap(target[3] - eta[5]) - gains.yaw_kd * nu[5]) / px
+    xy = jnp.stack([jnp.where(contact, wrench[0], f[0]), jnp.where(held, align, f[1])])
+    b = jnp.asarray(configuration, dtype)
+    u = jnp.linalg.pinv(b[jnp.asarray([0, 1])][:, jnp.asarray(WORKING)]) @ xy
+    heave = jnp.linalg.pinv(b[jnp.asarray([2, 4])][:, jnp.asarray(HEAVE)])[:, 0] * wrench[2]
+    return jnp.zeros(5, dtype).at[jnp.asarray(WORKING)].set(u).at[jnp.asarray(HEAVE)].set(heave)
+
+
+def vehicle_thrust(configuration, wrench, health, recovery, eta, nu, target, valve_ned, contact, weights=None,
+                   held=0.0):
+    """Thruster commands ``(5,)`` [N] under the recovery switch ``recovery`` (a Python number or a traced 0-3,
     :data:`RECOVERY_MODES`; every branch computed, selected by ``jnp.where``): 0 ``execution.allocate(.., False)``, 2
     ``execution.allocate(.., True)``, 1 the learned policy (:func:`policy_thrust` with ``weights (2, F)``,
-    default :func:`learned_weights`) where the thruster it was trained for is broken
-    (health < 0.05), else the re-allocation. ``wrench (4,)`` the station keeper's (X, Y, Z, N) (the push in
-    contact), ``eta, nu (6,)``, ``target (4,)`` its set-point (x, y, z, yaw NED), ``valve_ned (3,)`` the estimated
-    valve, ``contact ()`` the push / turn modes. ValueError naming the argument for a wrong shape, a concrete
-    ``health`` outside [0, 1] or a concrete ``recovery`` not in :data:`RECOVERY_MODES` (traced values pass)."""
+    default :func:`learned_weights`) and 3 tip-point control (:func:`tip_point_thrust`), each where the thruster
+    they were made for is broken (health < 0.05), else the re-allocation. ``wrench (4,)`` the station keeper's
+    (X, Y, Z, N) (the push in contact), ``eta, nu (6,)``, ``target (4,)`` its set-point (x, y, z, yaw NED),
+    ``valve_ned (3,)`` the estimated valve, ``contact ()`` the push / turn modes, ``held ()`` the jaws closed on the
+    bar. ValueError naming the argument for a wrong shape, a concrete ``health`` outside [0, 1] or a concrete
+    ``recovery`` not in :data:`RECOVERY_MODES` (traced values pass)."""
     for name, x, shape in (("wrench", wrench, (4,)), ("health", health, (5,)), ("eta", eta, (6,)), ("nu", nu, (6,)),
                            ("target", target, (4,)), ("valve_ned", valve_ned, (3,))):
         validation.check_shape(name, x, shape)
     validation.check_range("health", health, 0.0, 1.0)
     if not validation.is_traced(recovery) and recovery not in RECOVERY_MODES:
-        raise ValueError(f"recovery: expected one of {RECOVERY_MODES} (none, the learned policy, the re-allocation), "
-                         f"got {recovery!r}")
+        raise ValueError(f"recovery: expected one of {RECOVERY_MODES} (none, the learned policy, the re-allocation, "
+                         f"tip-point control), got {recovery!r}")
     weights = learned_weights() if weights is None else weights
     mode = jnp.asarray(recovery, jnp.float32)
     unaware = execution.allocate(configuration, wrench, health, False)
     aware = execution.allocate(configuration, wrench, health, True)
     phi = features(wrench, body_errors(eta, target), nu, bearing(eta, valve_ned), contact)
     learned = policy_thrust(weights, configuration, wrench, phi.astype(wrench.dtype))
-    learned = jnp.where(health[TRAINED_THRUSTER] < 0.05, learned, aware)
-    return jnp.where(mode > 1.5, aware, jnp.where(mode > 0.5, learned, unaware))
+    tip = tip_point_thrust(configuration, wrench, eta, nu, target, contact, held)
+    broken = health[TRAINED_THRUSTER] < 0.05
+    learned, tip = jnp.where(broken, learned, aware), jnp.where(broken, tip, aware)
+    return jnp.where(mode > 2.5, tip, jnp.where(mode > 1.5, aware, jnp.where(mode > 0.5, learned, unaware)))
 
 
 # ------------------------------------------------------------------------------------- on-board model

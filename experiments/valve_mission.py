@@ -18,7 +18,9 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
 * ``broken_thruster`` (the right surge thruster's health 0, allocation unaware of it),
   ``broken_thruster_recovery`` (the learned recovery policy, ``MissionConfig.recovery`` 1:
   :mod:`vjax.mission.recovery`, trained by ``python -m vjax.mission.recovery``) and
-  ``broken_thruster_reallocation`` (the health-aware re-allocation, ``recovery`` 2). The thruster
+  ``broken_thruster_reallocation`` (the health-aware re-allocation, ``recovery`` 2) and
+  ``broken_thruster_tip_point`` (the model-based tip-point control, ``recovery`` 3:
+  :func:`vjax.mission.recovery.tip_point_thrust`). The thruster
   is broken through the conditions' ``health``. The ablation switches are traced config numbers
   (:data:`vjax.mission.mission.STATIC_FIELDS`), so every condition runs one program: in runs of more than
   ``RECORD_MAX`` trials the main one; in smaller runs (whose SHARED conditions are recorded) the ablations
@@ -95,10 +97,12 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
     "broken_thruster": ({}, True, "a thruster (right surge broken, allocation unaware)"),
     "broken_thruster_recovery": ({"recovery": 1}, True, "a thruster, with the learned recovery policy"),
     "broken_thruster_reallocation": ({"recovery": 2}, True, "a thruster, with the health-aware re-allocation"),
+    "broken_thruster_tip_point": ({"recovery": 3}, True, "a thruster, with tip-point control (heading free, "
+                                                         "aligned on the held tip)"),
     "beyond": ({}, False, f"nothing: current and oscillation ranges x{BEYOND:g} (degradation curve)"),
 }
 ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
-             "broken_thruster_reallocation")
+             "broken_thruster_reallocation", "broken_thruster_tip_point")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
 # movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
 # 0.94 - 1.9 m for a movement m in [0, 1] with a fresh camera (Table I: Small -> Forward, Medium -> Stop, Big ->
@@ -153,15 +157,29 @@ def skill_and_rfdms():
     return model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
 
 
+CPU_CHUNK = 32  # trials vmapped together on the CPU (:func:`batch_size_for`)
+
+
+def batch_size_for(trials: int, backend: str | None = None) -> int | None:
+    """The ``batch_size`` of :func:`vjax.mission.mission.missions` for ``trials`` on ``backend`` (default JAX's):
+    None (all at once) on an accelerator or for at most :data:`CPU_CHUNK` trials, else :data:`CPU_CHUNK`: on the
+    2-core CPU one vmapped program of 256 trials or more never returned (XLA:CPU, jaxlib 0.10.2: every worker
+    thread idle in its pool; docs/benchmarks.md), chunks of 32 run (the same outcomes)."""
+    backend = jax.default_backend() if backend is None else backend
+    return CPU_CHUNK if backend == "cpu" and trials > CPU_CHUNK else None
+
+
 def compile_missions(keys, config: M.MissionConfig, model, rfdm2, rfdm3, conditions, options=None):
     """``(run, compile_s)``: the vmapped mission program of ``config`` for these shapes compiled ahead of
-    time (``options``: XLA compiler options), and a ``run()`` that calls it on these inputs.
+    time (``options``: XLA compiler options), and a ``run()`` that calls it on these inputs; the trials
+    chunked as :func:`batch_size_for` says.
 
     Uses the program :func:`vjax.mission.mission.missions` runs (its static / numeric config split), so
     configs that differ only in numbers share one compilation, in this process and in JAX's persistent
     cache."""
     start = time.perf_counter()
-    lowered, call = M.lower_missions(keys, config, model, rfdm2, rfdm3, conditions)
+    lowered, call = M.lower_missions(keys, config, model, rfdm2, rfdm3, conditions,
+                                     batch_size=batch_size_for(len(keys)))
     compiled = lowered.compile(options)
     compile_s = time.perf_counter() - start
 

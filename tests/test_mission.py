@@ -4,6 +4,8 @@ must be turned, a blocked valve that must be reported). What tests/test_closed_l
 (the 3-D reaching skill's +1/-1 and the RFDM loop's gradient) is not repeated; tests/test_force_control.py
 covers eq. 2 on a mass-spring wall, here it is checked on the panel in the MJX world."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -221,6 +223,10 @@ def test_bad_inputs_raise_before_anything_is_compiled(skill):
         M.MissionConfig(dropout_max=1.5)
     with pytest.raises(ValueError, match="gamma_bending_weight"):
         M.MissionConfig(gamma_bending_weight=-0.5)
+    with pytest.raises(ValueError, match="turn_yaw_tolerance_rad"):
+        M.MissionConfig(turn_yaw_tolerance_rad=0.0)
+    with pytest.raises(ValueError, match="batch_size"):
+        M.missions(keys, config, model, r2, r3, cond, batch_size=0)
 
 
 def test_rate_limit_scales_the_joint_rates_and_keeps_the_tip_direction():
@@ -350,6 +356,25 @@ def test_recovery_weights_are_a_per_trial_input_of_the_compiled_program(skill, r
     moved = np.linalg.norm(xy - xy[:, :1], axis=-1).max(axis=1)
     assert moved[1] < 0.05 < 0.2 < moved[0], moved
     np.testing.assert_array_equal(out.trace["qpos"][0], out.trace["qpos"][2])
+
+
+@pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",
+                    reason="two mission compilations (~2 min on 2 CPU cores); VJAX_SLOW_TESTS=1 runs it")
+def test_chunked_missions_equal_the_vmapped_ones(skill):
+    """``batch_size`` (the trials in vmapped chunks inside one program, how the experiments run many trials on the
+    CPU) gives every trial the outcome it gets when all are vmapped at once, in the same order (3 trials, chunks
+    of 2: one full chunk and a remainder)."""
+    model, _ = skill
+    config = M.MissionConfig(horizon_s=30.0)
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    r2, r3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
+    whole = jax.tree.map(np.asarray, M.missions(keys, config, model, r2, r3))
+    chunked = jax.tree.map(np.asarray, M.missions(keys, config, model, r2, r3, batch_size=2))
+    for name in ("success", "cause", "valves_turned", "retries"):
+        np.testing.assert_array_equal(getattr(chunked, name), getattr(whole, name), err_msg=name)
+    np.testing.assert_allclose(chunked.closest_m, whole.closest_m, atol=1e-4)
+    np.testing.assert_allclose(chunked.time_s, whole.time_s, atol=1e-4)
+    assert len(set(np.round(whole.closest_m, 3))) > 1  # the trials differ (an order mix-up would show)
 
 
 def test_call_compiled_passes_what_the_lowered_program_takes(skill):

@@ -101,6 +101,11 @@ class MissionConfig:
     contact_threshold_n: float = 3.0
     force_limit_n: float = 80.0
     push_s: float = 1.5
+    # [rad] the turn starts only with the heading within this of the valve axis (the reference's yaw): the wrist
+    # rolls about the gripper's axis, so a grasp off the axis would twist the stem sideways [GUESS: no public
+    # tolerance]. A healthy vehicle holds its yaw far inside it; with a surge thruster dead the tip-point
+    # recovery (recovery 3) reaches the handle with the heading free and aligns on the held tip first
+    turn_yaw_tolerance_rad: float = 0.2
     push_timeout_s: float = 6.0
     push_depth_m: float = 0.05
     contact_arm_kp: float = 20.0  # [1/s] the arm's tip gain in contact (1/dt: a stiff lateral hold)
@@ -222,7 +227,7 @@ class MissionConfig:
             raise ValueError(f"valves: expected a non-empty tuple of valve indices 0-3, got {self.valves!r}")
         for name in ("horizon_s", "timestep", "desired_force_n", "contact_threshold_n", "force_limit_n",
                      "turn_angle_rad", "roll_rate", "force_max_n", "movement_scale", "delay_scale",
-                     "distance_scale", "grasp_torque_max_nm"):
+                     "distance_scale", "grasp_torque_max_nm", "turn_yaw_tolerance_rad"):
             validation.check_real(name, getattr(self, name), 0.0, None, lo_open=True)
         validation.check_real("tutor_gamma_threshold", self.tutor_gamma_threshold)
         validation.check_int("substeps", self.substeps, 1)
@@ -467,7 +472,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         abort_rfdm = (low >= config.abort_hold_s) & switch(config.use_rfdm)
         abort = ((mode == op.TURN) & (abort_rfdm | (timer > config.turn_timeout_s))) | (
             (mode == op.PUSH) & (abort_rfdm | (timer > config.push_timeout_s)))
-        pushed = contact & (timer >= config.push_s)
+        aligned = jnp.abs(execution.wrap(cr["dmp"].position[3] - eta[5])) < config.turn_yaw_tolerance_rad
+        pushed = contact & (timer >= config.push_s) & aligned
         home = cr["dmp"].phase >= home_phase
         # -- tactical (on the abort / turned events)
         retries, evidence, give_up = tactical.after_abort(cr["retries"], cr["evidence"],
@@ -659,23 +665,30 @@ def check_recovery_weights(weights, batch: tuple[int, ...] | None = None) -> Non
 
 
 def missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
-             conditions: Conditions | None = None, recovery_weights=None) -> Outcome:
+             conditions: Conditions | None = None, recovery_weights=None, batch_size: int | None = None) -> Outcome:
     """``len(keys)`` missions in one vmapped, jitted call (``keys (N, 2)``; ``conditions`` batched or None;
     ``recovery_weights`` None, ``(2, F)`` shared or ``(N, 2, F)`` one per trial, :func:`mission`).
 
+    ``batch_size``: None vmaps all N trials at once; an integer runs them in vmapped chunks of that many, one
+    chunk after the other inside the same program (``jax.lax.map(..., batch_size=)``; the same outcomes, less
+    memory). On XLA:CPU (jaxlib 0.10.2, 2 cores) one vmapped program of 256 or more trials never returned in
+    this project's runs (every worker thread idle; docs/benchmarks.md), so the experiments chunk on the CPU.
+
     The program is compiled once per :func:`split_config` static part (and batch shape): configs that differ
     only in numeric fields (forces, thresholds, noise levels, randomisation ranges) reuse it."""
-    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights)
-    return _missions_jit(keys, static, numbers, model, rfdm2, rfdm3, conditions, _weights(recovery_weights, keys))
+    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights, batch_size)
+    return _missions_jit(keys, static, numbers, model, rfdm2, rfdm3, conditions, _weights(recovery_weights, keys),
+                         batch_size)
 
 
 def lower_missions(keys, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: TSKParams,
-                   conditions: Conditions | None = None, recovery_weights=None):
+                   conditions: Conditions | None = None, recovery_weights=None, batch_size: int | None = None):
     """The program :func:`missions` runs, lowered for these inputs (inputs checked as there):
     ``(lowered, call)``, where ``lowered.compile(options)`` gives the compiled program and
     ``call(compiled)`` runs it on these inputs (ahead-of-time compilation, e.g. to time it apart)."""
-    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights)
-    lowered = _missions_jit.lower(keys, static, numbers, model, rfdm2, rfdm3, conditions, _weights(recovery_weights, keys))
+    static, numbers = _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights, batch_size)
+    lowered = _missions_jit.lower(keys, static, numbers, model, rfdm2, rfdm3, conditions,
+                                  _weights(recovery_weights, keys), batch_size)
     return lowered, lambda compiled: call_compiled(compiled, keys, config, model, rfdm2, rfdm3, conditions,
                                                    recovery_weights)
 
@@ -696,8 +709,10 @@ def _weights(recovery_weights, keys):
     return jnp.broadcast_to(w, (len(keys),) + w.shape[-2:])
 
 
-def _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights=None):
+def _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights=None, batch_size=None):
     validation.check_key("keys", keys, batch_ndim=1)
+    if batch_size is not None:
+        validation.check_int("batch_size", batch_size, 1)
     _check(config, model, rfdm2, rfdm3)
     n = validation.shape_of("keys", keys)[0]
     check_conditions(conditions, (n,))
@@ -706,17 +721,19 @@ def _prepare(keys, config, model, rfdm2, rfdm3, conditions, recovery_weights=Non
     return split_config(config)
 
 
-def _missions(keys, static, numbers, model, rfdm2, rfdm3, conditions, weights):
+def _missions(keys, static, numbers, model, rfdm2, rfdm3, conditions, weights, batch_size=None):
     config = _Traced(static, numbers)
 
-    def one(key, cond, w):
+    def one(args):
+        key, cond, w = args
         k_cond, k_run = jax.random.split(key)
         c = sample_conditions(k_cond, config) if cond is None else cond
         return _run(k_run, config, model, rfdm2, rfdm3, c, recovery_weights=w)
 
-    if conditions is None:
-        return jax.vmap(lambda k, w: one(k, None, w))(keys, weights)
-    return jax.vmap(one)(keys, conditions, weights)
+    xs = (keys, conditions, weights)
+    if batch_size is None or batch_size >= keys.shape[0]:
+        return jax.vmap(one)(xs)
+    return jax.lax.map(one, xs, batch_size=batch_size)
 
 
-_missions_jit = jax.jit(_missions, static_argnums=1)
+_missions_jit = jax.jit(_missions, static_argnums=(1, 8))

@@ -37,6 +37,19 @@ and without it). In the skill's first back-and-down stretch the vehicle surges b
 grows (every yaw correction surges), and the on-board model's contact and rigid arm are kinder than the world's; a
 CMA-ES fine-tune of ``W`` in the missions themselves (``vjax.mission.mission.missions(..., recovery_weights)``)
 gained one of four training trials and was not kept.
+
+**Tip-point control** (:func:`tip_point_thrust`, ``MissionConfig.recovery`` 3; model-based, not learned): what
+the two working thrusters *can* hold is a point, not a pose. The tip's grasp position P (fixed in the body, ~1.26 m
+ahead) has the body-frame velocity ``(u - r p_y, v + r p_x)``, an invertible map of (surge, sway): P follows the
+skill's tip path while the heading, tied to the surge, is left free (the zero dynamics). Because the camera looks
+along the body axis through P, the valve stays near the camera axis as P nears it. Once the jaws hold the bar the
+tip is a pivot, and the sway force turns the vehicle about it (moment ``-p_x Y``): the yaw is aligned before the
+wrist turns (``MissionConfig.turn_yaw_tolerance_rad``). Its limit: a steady surge disturbance (current, the panel's
+push) must be resisted by X, and X brings the yaw moment 0.2432 X, so free-floating there is no equilibrium at a
+fixed heading, and the heading drifts (0.5-1.9 rad at the first contact in the failed trials). No static feedback
+of the two thrusters fixes that: forward progress at a heading below 90 degrees needs a positive surge, which
+turns the vehicle further (a guard that traded P's x error for the heading beyond 0.6 rad: 4/16 against 5/16,
+dropped); a time-varying surge-sway cycle (the Lie bracket of the two inputs) would be the next step.
 """
 
 from __future__ import annotations
@@ -145,8 +158,10 @@ class TipPointGains:
 
     kp: float = 120.0
     kd: float = 200.0
-    yaw_kp: float = 60.0
-    yaw_kd: float = 50.0
+    # held, the yaw about the tip: inertia I_z + m_v p_x^2 ~ 470 kg m^2 (COLA2, added mass included), damping ~74 N m s
+    # from the sway (v = p_x r) and yaw drag: natural frequency ~0.8 rad/s, damping ratio ~0.6 (aligned in a few s)
+    yaw_kp: float = 300.0
+    yaw_kd: float = 400.0
 
 
 def grasp_tip_xy():

@@ -196,3 +196,10 @@ def test_valve_mission_statistics_against_scipy_and_by_hand():
     assert [b["success_rate"] for b in bins] == [pytest.approx(2 / 3), pytest.approx(1 / 3)]
     picks = vm.pick_episodes({"success": [False, False, True, False], "cause": [4, 5, 0, 5]}, count=4)
     assert picks == [2, 1, 0, 3]  # first success, first blocked valve, first other failure, the rest
+    # many trials on the CPU run in vmapped chunks (one vmapped program of 256+ trials never returned there)
+    assert vm.batch_size_for(1000, "cpu") == vm.CPU_CHUNK == 32
+    assert vm.batch_size_for(vm.CPU_CHUNK, "cpu") is None and vm.batch_size_for(1000, "gpu") is None
+    # every broken-thruster condition breaks the thruster, the tank's on the tank's trials
+    for name, (overrides, broken, _) in vm.CONDITIONS.items():
+        assert broken == ("broken" in name), name
+        assert (overrides.get("current_max_mps") == 0.0) == name.startswith("paper"), name

@@ -125,6 +125,10 @@ def test_recovery_validation(tmp_path):
                              ("wrench", jnp.zeros(6), "wrench"), ("eta", jnp.zeros(3), "eta")):
         with pytest.raises(ValueError, match=match):
             R.vehicle_thrust(**dict(good, **{name: bad}))
+    for name, bad in (("target", jnp.zeros(3)), ("nu", jnp.zeros(5)), ("configuration", np.zeros((6, 4)))):
+        args = dict(configuration=configuration, wrench=wrench, eta=eta, nu=nu, target=target, contact=0.0, held=0.0)
+        with pytest.raises(ValueError, match=name):
+            R.tip_point_thrust(**dict(args, **{name: bad}))
     with pytest.raises(ValueError, match="phi"):
         R.policy_thrust(R.learned_weights(), configuration, wrench, jnp.zeros(R.NUM_FEATURES + 1))
     with pytest.raises(ValueError, match="weights"):

@@ -523,7 +523,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         integral, w = execution.vehicle_wrench(gains, cr["integral"], eta, nu, target, dt=dt)
         w = w.at[0].set(jnp.where(in_contact & use_force, surge_cmd, w[0]))
         integral = integral.at[0].set(jnp.where(in_contact & use_force, 0.0, integral[0]))
-        # the recovery switch (0 none, 1 the learned policy, 2 the health-aware re-allocation; recovery.vehicle_thrust)
+        # the recovery switch (0 none, 1 the learned policy, 2 the health-aware re-allocation, 3 tip-point control;
+        # recovery.vehicle_thrust)
         thrust = recovery.vehicle_thrust(world.vehicle.configuration, w, c.health, config.recovery, eta, nu, target,
                                           valve_hat, in_contact, recovery_weights, held=cr["grip"] & in_contact)
         yaw_r = execution.yaw_matrix(eta[5])

@@ -188,8 +188,12 @@ def tip_point_thrust(configuration, wrench, eta, nu, target, contact, held, gain
     ``wrench (4,)`` the station keeper's (X, Y, Z, N) (X the hybrid push in contact), ``eta, nu (6,)``, ``target
     (4,)`` the vehicle's set-point (x, y, z, yaw NED; P's set-point is the target's P), ``contact ()`` 0 / 1 the
     push / turn modes (X is then ``wrench[0]``, the hybrid push; else P's PD), ``held ()`` 0 / 1 the jaws closed
-    on the bar (Y aligns the yaw; else P's PD). Thrusters 0 and 4 by the pseudo-inverse of their (X, Y) columns, the heave thrusters as
-    :func:`policy_thrust`, thruster 1 none."""
+    on the bar (Y aligns the yaw; else P's PD). Thrusters 0 and 4 by the pseudo-inverse of their (X, Y)
+    columns, the heave thrusters as :func:`policy_thrust`, thruster 1 none. ValueError naming the argument for a
+    wrong shape."""
+    for name, x, shape in (("configuration", configuration, (6, 5)), ("wrench", wrench, (4,)), ("eta", eta, (6,)),
+                           ("nu", nu, (6,)), ("target", target, (4,))):
+        validation.check_shape(name, x, shape)
     dtype = wrench.dtype
     px, py = (jnp.asarray(v, dtype) for v in grasp_tip_xy())
     c, s = jnp.cos(eta[5]), jnp.sin(eta[5])

@@ -374,7 +374,8 @@ def test_chunked_missions_equal_the_vmapped_ones(skill):
         np.testing.assert_array_equal(getattr(chunked, name), getattr(whole, name), err_msg=name)
     np.testing.assert_allclose(chunked.closest_m, whole.closest_m, atol=1e-4)
     np.testing.assert_allclose(chunked.time_s, whole.time_s, atol=1e-4)
-    assert len(set(np.round(whole.closest_m, 3))) > 1  # the trials differ (an order mix-up would show)
+    assert len(set(whole.closest_m.tolist())) == 3 and whole.success.any() and not whole.success.all()  # the
+    # trials differ (a mix-up of their order would show)
 
 
 def test_call_compiled_passes_what_the_lowered_program_takes(skill):

@@ -229,6 +229,16 @@ def test_bad_inputs_raise_before_anything_is_compiled(skill):
         M.missions(keys, config, model, r2, r3, cond, batch_size=0)
 
 
+def test_the_turn_waits_for_the_push_time_and_the_heading_along_the_valve_axis():
+    ready = jax.jit(op.ready_to_turn)
+    assert bool(ready(True, 1.5, 1.5, 0.1, 0.2))
+    assert not bool(ready(True, 1.4, 1.5, 0.1, 0.2))  # pushed too briefly
+    assert not bool(ready(False, 3.0, 1.5, 0.0, 0.2))  # no contact
+    assert not bool(ready(True, 3.0, 1.5, -0.25, 0.2)) and not bool(ready(True, 3.0, 1.5, 0.25, 0.2))  # off the axis
+    # the mission wraps the error: a heading 2 pi away is on the axis
+    assert bool(ready(True, 3.0, 1.5, execution.wrap(jnp.asarray(2 * np.pi - 0.05)), 0.2))
+
+
 def test_rate_limit_scales_the_joint_rates_and_keeps_the_tip_direction():
     """eq. 11 with the rate limit: a lateral correction far above the limit is slowed down, not turned (a per-joint
     clip of the same rates moves the tip off the commanded direction: the contact hold pulled the tip back)."""

@@ -472,8 +472,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         abort_rfdm = (low >= config.abort_hold_s) & switch(config.use_rfdm)
         abort = ((mode == op.TURN) & (abort_rfdm | (timer > config.turn_timeout_s))) | (
             (mode == op.PUSH) & (abort_rfdm | (timer > config.push_timeout_s)))
-        aligned = jnp.abs(execution.wrap(cr["dmp"].position[3] - eta[5])) < config.turn_yaw_tolerance_rad
-        pushed = contact & (timer >= config.push_s) & aligned
+        pushed = op.ready_to_turn(contact, timer, config.push_s, execution.wrap(cr["dmp"].position[3] - eta[5]),
+                                  config.turn_yaw_tolerance_rad)
         home = cr["dmp"].phase >= home_phase
         # -- tactical (on the abort / turned events)
         retries, evidence, give_up = tactical.after_abort(cr["retries"], cr["evidence"],

@@ -21,6 +21,13 @@ def contact_detected(normal_force_n, threshold_n):
     return normal_force_n > threshold_n
 
 
+def ready_to_turn(contact, timer_s, push_s, yaw_error_rad, tolerance_rad):
+    """``()`` bool, the push is done: contact for at least ``push_s`` in this mode (``timer_s``) and the heading
+    within ``tolerance_rad`` of the valve axis (``yaw_error_rad`` wrapped): the wrist rolls about the gripper's
+    axis, so the turn waits for the gripper along the valve's."""
+    return contact & (timer_s >= push_s) & (jnp.abs(yaw_error_rad) < tolerance_rad)
+
+
 def transition(mode, timer, *, contact, skill_at_end, pushed, turned, abort, home, valve_finished, last_valve):
     """The next mode ``()`` (int) and whether the mode changed. Booleans ``()`` for each event."""
     nxt = mode

@@ -46,7 +46,7 @@ along the body axis through P, the valve stays near the camera axis as P nears i
 tip is a pivot, and the sway force turns the vehicle about it (moment ``-p_x Y``): the yaw is aligned before the
 wrist turns (``MissionConfig.turn_yaw_tolerance_rad``). Its limit: a steady surge disturbance (current, the panel's
 push) must be resisted by X, and X brings the yaw moment 0.2432 X, so free-floating there is no equilibrium at a
-fixed heading, and the heading drifts (0.5-1.9 rad at the first contact in the failed trials). No static feedback
+fixed heading, and the heading drifts (1.0-1.8 rad off the valve axis at the first contact in most failed trials). No static feedback
 of the two thrusters fixes that: forward progress at a heading below 90 degrees needs a positive surge, which
 turns the vehicle further (a guard that traded P's x error for the heading beyond 0.6 rad: 4/16 against 5/16,
 dropped); a time-varying surge-sway cycle (the Lie bracket of the two inputs) would be the next step.

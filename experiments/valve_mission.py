@@ -170,6 +170,7 @@ def batch_size_for(trials: int, backend: str | None = None) -> int | None:
     None (all at once) on an accelerator or for at most :data:`CPU_CHUNK` trials, else :data:`CPU_CHUNK`: on the
     2-core CPU one vmapped program of 256 trials or more never returned (XLA:CPU, jaxlib 0.10.2: every worker
     thread idle in its pool; docs/benchmarks.md), chunks of 32 run (the same outcomes)."""
+    validation.check_int("trials", trials, 1)
     backend = jax.default_backend() if backend is None else backend
     return CPU_CHUNK if backend == "cpu" and trials > CPU_CHUNK else None
 

@@ -199,6 +199,8 @@ def test_valve_mission_statistics_against_scipy_and_by_hand():
     # many trials on the CPU run in vmapped chunks (one vmapped program of 256+ trials never returned there)
     assert vm.batch_size_for(1000, "cpu") == vm.CPU_CHUNK == 32
     assert vm.batch_size_for(vm.CPU_CHUNK, "cpu") is None and vm.batch_size_for(1000, "gpu") is None
+    with pytest.raises(ValueError, match="trials"):
+        vm.batch_size_for(0, "cpu")
     # every broken-thruster condition breaks the thruster, the tank's on the tank's trials
     for name, (overrides, broken, _) in vm.CONDITIONS.items():
         assert broken == ("broken" in name), name

@@ -237,6 +237,10 @@ def test_the_turn_waits_for_the_push_time_and_the_heading_along_the_valve_axis()
     assert not bool(ready(True, 3.0, 1.5, -0.25, 0.2)) and not bool(ready(True, 3.0, 1.5, 0.25, 0.2))  # off the axis
     # the mission wraps the error: a heading 2 pi away is on the axis
     assert bool(ready(True, 3.0, 1.5, execution.wrap(jnp.asarray(2 * np.pi - 0.05)), 0.2))
+    with pytest.raises(ValueError, match="tolerance_rad"):
+        op.ready_to_turn(True, 3.0, 1.5, 0.0, 0.0)
+    with pytest.raises(ValueError, match="push_s"):
+        op.ready_to_turn(True, 3.0, -1.0, 0.0, 0.2)
 
 
 def test_rate_limit_scales_the_joint_rates_and_keeps_the_tip_direction():

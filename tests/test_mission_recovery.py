@@ -125,7 +125,13 @@ def test_recovery_validation(tmp_path):
                              ("wrench", jnp.zeros(6), "wrench"), ("eta", jnp.zeros(3), "eta")):
         with pytest.raises(ValueError, match=match):
             R.vehicle_thrust(**dict(good, **{name: bad}))
-    for name, bad in (("target", jnp.zeros(3)), ("nu", jnp.zeros(5)), ("configuration", np.zeros((6, 4)))):
+    with pytest.raises(ValueError, match="wrench: expected finite"):
+        R.vehicle_thrust(**dict(good, wrench=jnp.array([1.0, np.nan, 0.0, 0.0])))
+    for name, bad in (("kp", -1.0), ("yaw_kd", float("nan"))):
+        with pytest.raises(ValueError, match=name):
+            R.TipPointGains(**{name: bad})
+    for name, bad in (("target", jnp.zeros(3)), ("nu", jnp.zeros(5)), ("configuration", np.zeros((6, 4))),
+                      ("eta", jnp.full(6, np.nan))):
         args = dict(configuration=configuration, wrench=wrench, eta=eta, nu=nu, target=target, contact=0.0, held=0.0)
         with pytest.raises(ValueError, match=name):
             R.tip_point_thrust(**dict(args, **{name: bad}))

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from vjax.validation import check_range
+
 APPROACH, PUSH, TURN, RETRACT, DONE = 0, 1, 2, 3, 4
 MODE_NAMES = ("approach", "push", "turn", "retract", "done")
 
@@ -24,7 +26,10 @@ def contact_detected(normal_force_n, threshold_n):
 def ready_to_turn(contact, timer_s, push_s, yaw_error_rad, tolerance_rad):
     """``()`` bool, the push is done: contact for at least ``push_s`` in this mode (``timer_s``) and the heading
     within ``tolerance_rad`` of the valve axis (``yaw_error_rad`` wrapped): the wrist rolls about the gripper's
-    axis, so the turn waits for the gripper along the valve's."""
+    axis, so the turn waits for the gripper along the valve's. ValueError for a concrete ``push_s`` below 0 or a
+    concrete ``tolerance_rad`` not above 0 (traced values pass)."""
+    check_range("push_s", push_s, 0.0, None)
+    check_range("tolerance_rad", tolerance_rad, 0.0, None, lo_open=True)
     return contact & (timer_s >= push_s) & (jnp.abs(yaw_error_rad) < tolerance_rad)
 
 

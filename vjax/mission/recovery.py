@@ -118,10 +118,17 @@ def policy_thrust(weights, configuration, wrench, phi):
     validation.check_shape("wrench", wrench, (4,), "(X, Y, Z, N)")
     validation.check_shape("phi", phi, (NUM_FEATURES,), f"the features {FEATURES}")
     u = U_MAX * jnp.clip(jnp.asarray(weights, phi.dtype) @ phi, -1.0, 1.0)
-    b = jnp.asarray(configuration, phi.dtype)[jnp.asarray([2, 4])][:, jnp.asarray(HEAVE)]
-    heave = jnp.linalg.pinv(b)[:, 0] * wrench[2]
-    out = jnp.zeros(5, phi.dtype)
-    return out.at[jnp.asarray(WORKING)].set(u).at[jnp.asarray(HEAVE)].set(heave)
+    return _with_heave(configuration, u, wrench[2])
+
+
+def _with_heave(configuration, working, heave_force):
+    """``(5,)`` [N]: ``working (2,)`` on thrusters :data:`WORKING`, the heave pair by the pseudo-inverse of their
+    (Z, M) columns for (Z = ``heave_force``, M = 0) (the chapter: heave keeps its original controller), thruster 1
+    none."""
+    dtype = working.dtype
+    b = jnp.asarray(configuration, dtype)[jnp.asarray([2, 4])][:, jnp.asarray(HEAVE)]
+    heave = jnp.linalg.pinv(b)[:, 0] * heave_force
+    return jnp.zeros(5, dtype).at[jnp.asarray(WORKING)].set(working).at[jnp.asarray(HEAVE)].set(heave)
 
 
 def check_weights(weights) -> None:
@@ -163,6 +170,10 @@ class TipPointGains:
     yaw_kp: float = 300.0
     yaw_kd: float = 400.0
 
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            validation.check_real(f.name, getattr(self, f.name), 0.0, None)  # finite, >= 0
+
 
 def grasp_tip_xy():
     """``(2,)`` [m] the tip's horizontal position in the body frame (FRD) with the arm at the grasp pose
@@ -190,27 +201,22 @@ def tip_point_thrust(configuration, wrench, eta, nu, target, contact, held, gain
     push / turn modes (X is then ``wrench[0]``, the hybrid push; else P's PD), ``held ()`` 0 / 1 the jaws closed
     on the bar (Y aligns the yaw; else P's PD). Thrusters 0 and 4 by the pseudo-inverse of their (X, Y)
     columns, the heave thrusters as :func:`policy_thrust`, thruster 1 none. ValueError naming the argument for a
-    wrong shape."""
+    wrong shape or a concrete NaN / inf."""
     for name, x, shape in (("configuration", configuration, (6, 5)), ("wrench", wrench, (4,)), ("eta", eta, (6,)),
                            ("nu", nu, (6,)), ("target", target, (4,))):
-        validation.check_shape(name, x, shape)
+        validation.check_array(name, x, shape)
     dtype = wrench.dtype
-    px, py = (jnp.asarray(v, dtype) for v in grasp_tip_xy())
-    c, s = jnp.cos(eta[5]), jnp.sin(eta[5])
-    cr, sr = jnp.cos(target[3]), jnp.sin(target[3])
-    # P's set-point minus P, world frame, then in the body frame
-    dx = target[0] + cr * px - sr * py - (eta[0] + c * px - s * py)
-    dy = target[1] + sr * px + cr * py - (eta[1] + s * px + c * py)
-    e = jnp.stack([c * dx + s * dy, -s * dx + c * dy])
-    v_p = jnp.stack([nu[0] - nu[5] * py, nu[1] + nu[5] * px])
+    p = jnp.asarray(grasp_tip_xy(), dtype)
+    rot = execution.yaw_matrix(eta[5])[:2, :2]
+    # P's set-point minus P (world frame), in the body frame
+    e = rot.T @ (target[:2] + execution.yaw_matrix(target[3])[:2, :2] @ p - (eta[:2] + rot @ p))
+    v_p = jnp.stack([nu[0] - nu[5] * p[1], nu[1] + nu[5] * p[0]])
     f = gains.kp * e - gains.kd * v_p
     contact, held = jnp.asarray(contact, dtype) > 0.5, jnp.asarray(held, dtype) > 0.5
-    align = -(gains.yaw_kp * execution.wrap(target[3] - eta[5]) - gains.yaw_kd * nu[5]) / px
+    align = -(gains.yaw_kp * execution.wrap(target[3] - eta[5]) - gains.yaw_kd * nu[5]) / p[0]
     xy = jnp.stack([jnp.where(contact, wrench[0], f[0]), jnp.where(held, align, f[1])])
-    b = jnp.asarray(configuration, dtype)
-    u = jnp.linalg.pinv(b[jnp.asarray([0, 1])][:, jnp.asarray(WORKING)]) @ xy
-    heave = jnp.linalg.pinv(b[jnp.asarray([2, 4])][:, jnp.asarray(HEAVE)])[:, 0] * wrench[2]
-    return jnp.zeros(5, dtype).at[jnp.asarray(WORKING)].set(u).at[jnp.asarray(HEAVE)].set(heave)
+    b = jnp.asarray(configuration, dtype)[jnp.asarray([0, 1])][:, jnp.asarray(WORKING)]
+    return _with_heave(configuration, jnp.linalg.pinv(b) @ xy, wrench[2])
 
 
 def vehicle_thrust(configuration, wrench, health, recovery, eta, nu, target, valve_ned, contact, weights=None,
@@ -222,11 +228,11 @@ def vehicle_thrust(configuration, wrench, health, recovery, eta, nu, target, val
     they were made for is broken (health < 0.05), else the re-allocation. ``wrench (4,)`` the station keeper's
     (X, Y, Z, N) (the push in contact), ``eta, nu (6,)``, ``target (4,)`` its set-point (x, y, z, yaw NED),
     ``valve_ned (3,)`` the estimated valve, ``contact ()`` the push / turn modes, ``held ()`` the jaws closed on the
-    bar. ValueError naming the argument for a wrong shape, a concrete ``health`` outside [0, 1] or a concrete
-    ``recovery`` not in :data:`RECOVERY_MODES` (traced values pass)."""
+    bar. ValueError naming the argument for a wrong shape, a concrete NaN / inf, a concrete ``health`` outside
+    [0, 1] or a concrete ``recovery`` not in :data:`RECOVERY_MODES` (traced values pass)."""
     for name, x, shape in (("wrench", wrench, (4,)), ("health", health, (5,)), ("eta", eta, (6,)), ("nu", nu, (6,)),
                            ("target", target, (4,)), ("valve_ned", valve_ned, (3,))):
-        validation.check_shape(name, x, shape)
+        validation.check_array(name, x, shape)
     validation.check_range("health", health, 0.0, 1.0)
     if not validation.is_traced(recovery) and recovery not in RECOVERY_MODES:
         raise ValueError(f"recovery: expected one of {RECOVERY_MODES} (none, the learned policy, the re-allocation, "

@@ -17,11 +17,11 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
 * ``no_rfdm`` (plain DMP, decision 1), ``no_ekf`` (raw camera), ``no_force_control`` (position push);
 * ``broken_thruster`` (the right surge thruster's health 0, allocation unaware of it),
   ``broken_thruster_recovery`` (the learned recovery policy, ``MissionConfig.recovery`` 1:
-  :mod:`vjax.mission.recovery`, trained by ``python -m vjax.mission.recovery``) and
+  :mod:`vjax.mission.recovery`, searched in the MJX missions by ``experiments/mission_recovery.py``) and
   ``broken_thruster_reallocation`` (the health-aware re-allocation, ``recovery`` 2) and
   ``broken_thruster_tip_point`` (the model-based tip-point control, ``recovery`` 3:
-  :func:`vjax.mission.recovery.tip_point_thrust`); ``paper_broken_thruster`` and
-  ``paper_broken_thruster_tip_point``: the same two under the tank's conditions (``paper``'s trials). The thruster
+  :func:`vjax.mission.recovery.tip_point_thrust`); ``paper_broken_thruster``, ``paper_broken_thruster_recovery``
+  and ``paper_broken_thruster_tip_point``: the same three under the tank's conditions (``paper``'s trials). The thruster
   is broken through the conditions' ``health``. The ablation switches are traced config numbers
   (:data:`vjax.mission.mission.STATIC_FIELDS`), so every condition runs one program: in runs of more than
   ``RECORD_MAX`` trials the main one; in smaller runs (whose SHARED conditions are recorded) the ablations
@@ -101,13 +101,15 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
     "broken_thruster_tip_point": ({"recovery": 3}, True, "a thruster, with tip-point control (heading free, "
                                                          "aligned on the held tip)"),
     "paper_broken_thruster": (PAPER_OVERRIDES, True, "the tank's conditions with a thruster broken (no recovery)"),
+    "paper_broken_thruster_recovery": ({**PAPER_OVERRIDES, "recovery": 1}, True,
+                                       "the tank's conditions with a thruster broken, the learned recovery policy"),
     "paper_broken_thruster_tip_point": ({**PAPER_OVERRIDES, "recovery": 3}, True,
                                         "the tank's conditions with a thruster broken, tip-point control"),
     "beyond": ({}, False, f"nothing: current and oscillation ranges x{BEYOND:g} (degradation curve)"),
 }
 ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
-             "paper_broken_thruster_tip_point")
+             "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
 # movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
 # 0.94 - 1.9 m for a movement m in [0, 1] with a fresh camera (Table I: Small -> Forward, Medium -> Stop, Big ->
@@ -412,7 +414,7 @@ def main(argv=None):
     conditions = {name: break_thruster(base) if broken else base for name, (_, broken, _) in CONDITIONS.items()}
     conditions["beyond"] = trial_inputs(args.seed, trials, beyond_config)[1]
     conditions["paper"] = trial_inputs(args.seed, trials, paper_config)[1]
-    for name in ("paper_broken_thruster", "paper_broken_thruster_tip_point"):
+    for name in ("paper_broken_thruster", "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point"):
         conditions[name] = break_thruster(conditions["paper"])
     hand_keys, hand_conditions = handmade_conditions(base, args.seed)
     hand_labels = [f"handmade-{h}" for h in range(len(HANDMADE))]

@@ -205,3 +205,11 @@ def test_valve_mission_statistics_against_scipy_and_by_hand():
     for name, (overrides, broken, _) in vm.CONDITIONS.items():
         assert broken == ("broken" in name), name
         assert (overrides.get("current_max_mps") == 0.0) == name.startswith("paper"), name
+
+
+def test_mission_recovery_cost_ranks_failures_by_how_close_they_came():
+    """The in-world search's cost: 0 for a success, 1 + 0.25 (1 - exp(-closest / 0.1)) for a failure (by hand)."""
+    import numpy as np
+    from experiments import mission_recovery as mr
+    cost = mr.trial_cost([True, False, False, False], [0.5, 0.0, 0.1, 10.0])
+    np.testing.assert_allclose(cost, [0.0, 1.0, 1.0 + 0.25 * (1 - math.exp(-1.0)), 1.25], rtol=1e-12, atol=1e-12)

@@ -17,6 +17,7 @@ from vjax.fuzzy.tsk import from_vector, to_vector
 from vjax.mission import execution, layer1, layer2, plant, strategic
 from vjax.mission import mission as M
 from vjax.mission import operational as op
+from vjax.mission import recovery as R
 
 
 @pytest.fixture(scope="module")
@@ -213,10 +214,11 @@ def test_bad_inputs_raise_before_anything_is_compiled(skill):
         M.lower_missions(keys, config, model, r2, r3, jax.tree.map(lambda x: x[0], cond))
     with pytest.raises(ValueError, match="rfdm2"):
         M.mission(keys[0], config, model, r3, r3)
-    with pytest.raises(ValueError, match=r"recovery_weights: expected shape \(2, 14\) or \(2, 2, 14\)"):
-        M.missions(keys, config, model, r2, r3, cond, np.zeros((3, 2, 14)))
+    f = R.NUM_FEATURES
+    with pytest.raises(ValueError, match=rf"recovery_weights: expected shape \(2, {f}\) or \(2, 2, {f}\)"):
+        M.missions(keys, config, model, r2, r3, cond, np.zeros((3, 2, f)))
     with pytest.raises(ValueError, match="recovery_weights: expected finite"):
-        M.mission(keys[0], config, model, r2, r3, recovery_weights=np.full((2, 14), np.nan))
+        M.mission(keys[0], config, model, r2, r3, recovery_weights=np.full((2, f), np.nan))
     with pytest.raises(ValueError, match="valves"):
         M.MissionConfig(valves=(7,))
     with pytest.raises(ValueError, match="dropout_max"):
@@ -405,6 +407,6 @@ def test_call_compiled_passes_what_the_lowered_program_takes(skill):
     args = M.call_compiled(lambda *a: a, keys, config, model, r2, r3, cond)
     static_free = lowered.in_tree.children()[0]  # the positional arguments the compiled program takes
     assert jax.tree.structure(args) == static_free
-    assert args[-1].shape == (2, 2, 14)
+    assert args[-1].shape == (2, 2, R.NUM_FEATURES)
     with pytest.raises(ValueError, match="recovery_weights"):
-        M.call_compiled(lambda *a: a, keys, config, model, r2, r3, cond, np.zeros((3, 2, 14)))
+        M.call_compiled(lambda *a: a, keys, config, model, r2, r3, cond, np.zeros((3, 2, R.NUM_FEATURES)))

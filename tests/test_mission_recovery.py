@@ -30,11 +30,16 @@ def _inputs():
     return wrench, eta, nu, target, valve
 
 
+def _phi(wrench, eta, nu, target, valve, contact, held):
+    e_tip, v_tip = R.tip_point_errors(eta, nu, target)
+    return R.features(wrench, R.body_errors(eta, target), nu, R.bearing(eta, valve), contact, e_tip, v_tip, held)
+
+
 def test_reallocation_weights_reproduce_the_health_aware_allocation(configuration):
     """The search's start W0 gives the pseudo-inverse of B diag(h) (thruster 1 dead) on thrusters 0, 4, and the
     heave pair the pseudo-inverse of its (Z, M) columns for M = 0 (independent NumPy least squares)."""
     wrench, eta, nu, target, valve = _inputs()
-    phi = R.features(wrench, R.body_errors(eta, target), nu, R.bearing(eta, valve), 0.0)
+    phi = _phi(wrench, eta, nu, target, valve, 0.0, 0.0)
     got = np.asarray(R.policy_thrust(R.reallocation_weights(configuration), configuration, wrench, phi))
     b = configuration[[0, 1, 2, 5]] * BROKEN
     want = np.linalg.lstsq(b, np.asarray(wrench), rcond=None)[0]
@@ -58,7 +63,7 @@ def test_traced_recovery_switch_selects_policy_reallocation_or_none(configuratio
                                atol=1e-5)
     np.testing.assert_allclose(np.asarray(f(2.0, h)), np.asarray(execution.allocate(configuration, wrench, h, True)),
                                atol=1e-5)
-    phi = R.features(wrench, R.body_errors(eta, target), nu, R.bearing(eta, valve), 0.0)
+    phi = _phi(wrench, eta, nu, target, valve, 0.0, 0.0)
     want = np.asarray(R.policy_thrust(w, configuration, wrench, phi))
     np.testing.assert_allclose(np.asarray(f(1.0, h)), want, rtol=1e-5, atol=1e-4)
     assert float(f(1.0, h)[1]) == 0.0
@@ -110,6 +115,22 @@ def test_tip_point_control_steers_the_tip_and_pivots_on_it(configuration):
                                np.asarray(execution.allocate(configuration, wrench, jnp.ones(5), False)), atol=1e-4)
 
 
+def test_tip_point_weights_reproduce_tip_point_control(configuration):
+    """The learned policy's start (tip_point_weights) is tip-point control written as a linear map of the gated
+    features: equal to tip_point_thrust free-floating, pushing and held (inside the policy's saturation)."""
+    wrench, eta, nu, target, valve = _inputs()
+    w = R.tip_point_weights(configuration)
+    for contact, held in ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0)):
+        got = R.policy_thrust(w, configuration, wrench, _phi(wrench, eta, nu, target, valve, contact, held))
+        want = R.tip_point_thrust(configuration, wrench, eta, nu, target, contact, held)
+        assert np.all(np.abs(np.asarray(want)[[0, 4]]) < R.U_MAX)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-4)
+    # and the traced switch's learned branch (mode 1) with these weights is the same thrust
+    f = R.vehicle_thrust(configuration, wrench, jnp.asarray(BROKEN), 1, eta, nu, target, valve, 1.0, weights=w, held=1.0)
+    np.testing.assert_allclose(np.asarray(f), np.asarray(R.tip_point_thrust(configuration, wrench, eta, nu, target,
+                                                                            1.0, 1.0)), rtol=1e-5, atol=1e-4)
+
+
 def test_recovery_validation(tmp_path):
     with pytest.raises(ValueError, match="recovery"):
         M.MissionConfig(recovery=4)
@@ -148,21 +169,71 @@ def test_recovery_validation(tmp_path):
 
 @pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",
                     reason="~30 s on 2 CPU cores (the episode's compile); VJAX_SLOW_TESTS=1 runs it")
-def test_learned_policy_holds_the_camera_on_the_valve_in_the_onboard_model():
-    """On held-out on-board episodes (seed 7; one substep per control step, for a cheap compile), the health-aware re-allocation turns the vehicle
-    past the camera's 0.52 rad half field of view (the surge-yaw coupling of thruster 0); the learned policy keeps
-    the heading inside it."""
+def test_tip_point_start_grips_and_aligns_in_the_onboard_model():
+    """On two on-board episodes (seed 7; one substep per control step, for a cheap compile) the health-aware
+    re-allocation turns the vehicle ~1 rad off the valve axis (the surge-yaw coupling of thruster 0) and never
+    grips (the outcome term w_fail is paid); tip-point control, the searches' start, written as the linear policy
+    (tip_point_weights), ends both held and aligned within the turn gate's tolerance, with no failure."""
     skill, _, _ = layer1.recorded_skill()
-    task = R.TrainingTask(batch=2, horizon_s=24.0, substeps=1)
+    task = R.TrainingTask(batch=2, horizon_s=32.0, substeps=1)
     params = cola2_params()
     cond = R.sample_training_conditions(jax.random.PRNGKey(7), task)
-    w = jnp.asarray(R.learned_weights())
-    run = jax.jit(jax.vmap(lambda s, c, o, p: R.episode_cost(w, skill, task, params, s, c, o, p, record=True)[1]["eta"],
+    w = jnp.asarray(R.tip_point_weights(params.configuration), jnp.float32)
+    run = jax.jit(jax.vmap(lambda s, c, o, p: R.episode_cost(w, skill, task, params, s, c, o, p, record=True),
                            in_axes=(0, 0, 0, None)))
-    yaw_realloc = np.abs(np.asarray(run(*cond, False))[:, :, 5]).max(axis=1)
-    yaw_learned = np.abs(np.asarray(run(*cond, True))[:, :, 5]).max(axis=1)
-    assert (yaw_realloc > 0.52).all(), yaw_realloc
-    assert (yaw_learned < 0.45).all(), yaw_learned
+    for use_policy in (False, True):
+        cost, trace = run(*cond, use_policy)
+        yaw, grip, failed = (np.asarray(trace[k])[:, -1] for k in ("eta", "grip", "failed"))
+        yaw = yaw[:, 5]
+        if use_policy:
+            assert (grip == 1).all() and (np.abs(yaw) < task.yaw_tolerance_rad).all() and not failed.any(), (yaw, grip)
+            assert (np.asarray(cost) < task.w_fail).all(), cost
+        else:
+            assert (grip == 0).all() and (np.abs(yaw) > 0.52).all(), (yaw, grip)
+            assert (np.asarray(cost) > task.w_fail).all(), cost
+
+
+def test_structured_weights_start_at_tip_point_and_add_heading_forces(configuration):
+    """theta = 0 is tip-point control; a log-scale multiplies its column; a heading term adds 100 N/rad x theta
+    of surge / sway force per radian of heading error (through the working thrusters' pseudo-inverse); traced
+    under jit as called directly."""
+    w0 = np.asarray(R.structured_weights(jnp.zeros(R.NUM_THETA), configuration))
+    np.testing.assert_allclose(w0, R.tip_point_weights(configuration), rtol=1e-6, atol=1e-7)
+    k = R.TIP_COLUMNS.index("(1-c) pex")
+    theta = np.zeros(R.NUM_THETA, np.float32)
+    theta[k] = np.log(2.0)
+    theta[len(R.TIP_COLUMNS) + 2] = 0.3  # Y from the heading error (the second pair's first column)
+    w = np.asarray(R.structured_weights(jnp.asarray(theta), configuration))
+    col = R.FEATURES.index("(1-c) pex")
+    np.testing.assert_allclose(w[:, col], 2.0 * w0[:, col], rtol=1e-6)
+    phi = np.zeros(R.NUM_FEATURES)
+    phi[R.FEATURES.index("epsi")] = 0.1
+    forces = _wrench_of(configuration, _on_working(R.U_MAX * (w @ phi)))  # only the heading error is nonzero
+    np.testing.assert_allclose(forces[:2], [0.0, 100.0 * 0.3 * 0.1], atol=1e-4)
+    jitted = jax.jit(lambda th: R.structured_weights(th, configuration))(jnp.asarray(theta))
+    np.testing.assert_allclose(np.asarray(jitted), w, rtol=1e-6)
+    with pytest.raises(ValueError, match="theta"):
+        R.structured_weights(jnp.zeros(R.NUM_THETA + 1), configuration)
+
+
+def _on_working(u):
+    """``(5,)`` thrust with ``u (2,)`` on the working horizontal thrusters."""
+    out = np.zeros(5)
+    out[list(R.WORKING)] = u
+    return out
+
+
+def test_policy_file_round_trip_and_stale_features(tmp_path, configuration):
+    w = R.tip_point_weights(configuration)
+    path = str(tmp_path / "policy.npz")
+    R.save_policy(path, w, theta=np.zeros(R.NUM_THETA), seed=3)
+    np.testing.assert_allclose(R.learned_weights(path), w.astype(np.float32))
+    stale = str(tmp_path / "stale.npz")
+    np.savez(stale, weights=np.zeros((2, 14)), features=np.array(["a"] * 14))
+    with pytest.raises(ValueError, match="features"):
+        R.learned_weights(stale)
+    with pytest.raises(ValueError, match="weights"):
+        R.save_policy(str(tmp_path / "bad.npz"), np.full((2, R.NUM_FEATURES), np.nan))
 
 
 def test_training_task_draws_the_missions_disturbances():

@@ -15,28 +15,32 @@ lever of ~1.3 m about the tip.
 **Policy.** A linear state-feedback map (the chapter's "linear function of the state"), saturated:
 ``(u0, u4) = u_max clip(W phi, -1, 1)``, ``W (2, F)``, on :func:`features`: the station keeper's wrench (which
 carries the hybrid push in contact), the body-frame pose errors and velocities, the bearing of the estimated
-valve from the vehicle's camera axis, and the same errors gated by the contact flag. The heave thrusters stay
-with the original controller (the chapter: "the heave movement ... is always controlled by its original
-controller"): the pseudo-inverse of their columns for (Z, M = 0). The broken thruster gets no command.
+valve from the vehicle's camera axis, the contact flag, and the tip point's errors and velocities
+(:func:`tip_point_errors`) gated by the contact / held flags as tip-point control gates them, so that both the
+health-aware re-allocation (:func:`reallocation_weights`) and tip-point control (:func:`tip_point_weights`) are
+members of the family. The heave thrusters stay with the original controller (the chapter: "the heave movement
+... is always controlled by its original controller"): the pseudo-inverse of their columns for (Z, M = 0). The
+broken thruster gets no command.
 
-**On-board model and search** (:func:`episode_cost`, :func:`train`): the pure-JAX Fossen model of
-:mod:`vjax.auv` (COLA2 parameters: 180 kg, the arm included) with the mission's control step, station keeper,
-DMP (the recorded 8-DoF skill, decision 1), hybrid push (chapter eq. 2) and a simple contact: the tip rigidly on
-the vehicle at the arm's grasp pose (the arm absorbs small lateral / vertical offsets), a one-sided spring on the
-handle face and, once the tip touches within the capture radius, the jaws' saturated lateral spring. Randomised
-per episode as the mission draws its trials: start pose, ocean current, the panel oscillation's fictitious force.
-The cost keeps the camera on the valve (bearing well inside the 0.52 rad half field of view, an extra price per
-second outside it), the tip near the DMP's reference and, in contact, the grip and the push. CMA-ES
-(:class:`vjax.optim.CMAES`) from the health-aware re-allocation's gains (so the search starts at the re-allocation).
+**Search in the world** (``experiments/mission_recovery.py``; what :data:`POLICY_FILE` holds, stored by
+:func:`save_policy`, loaded by :func:`learned_weights`): CMA-ES over the 11 parameters of
+:func:`structured_weights` (log-scales of the tip-point terms, heading terms added to the surge / sway forces) on
+complete MJX missions with the thruster dead, from ``theta = 0`` (tip-point control); the results are in
+docs/benchmarks.md.
 
-The trained weights are an artefact (:data:`POLICY_FILE`, written by ``python -m vjax.mission.recovery``, seed 0),
-loaded by :func:`learned_weights`. Units: m, rad, s, N. Frames: NED world, FRD body.
-
-**What it does in the MJX missions** (docs/benchmarks.md, ninth session): nothing measurable (8 trials: 1/8 with
-and without it). In the skill's first back-and-down stretch the vehicle surges backwards 0.3-1.2 m while its yaw
-grows (every yaw correction surges), and the on-board model's contact and rigid arm are kinder than the world's; a
-CMA-ES fine-tune of ``W`` in the missions themselves (``vjax.mission.mission.missions(..., recovery_weights)``)
-gained one of four training trials and was not kept.
+**On-board model and search** (the chapter's method; :func:`episode_cost`, :func:`train`): the pure-JAX Fossen
+model of :mod:`vjax.auv` (COLA2 parameters: 180 kg, the arm included) with the mission's control step, station
+keeper, DMP (the recorded 8-DoF skill, decision 1), hybrid push (chapter eq. 2) and a simple contact: the tip
+rigidly on the vehicle at the arm's grasp pose (the arm absorbs small lateral / vertical offsets), a one-sided
+spring on the handle face and, once the tip touches within the capture radius, the jaws' saturated lateral
+spring. Randomised per episode as the mission draws its trials: start pose, ocean current, the panel
+oscillation's fictitious force. The running cost keeps the camera on the valve, the tip near the DMP's reference
+and, in contact, the grip and the push; the outcome (held and aligned at the end, no collision, the valve never
+out of view for ``lost_s``) adds ``w_fail``. CMA-ES (:class:`vjax.optim.CMAES`) from tip-point control. In that
+model the search improves on its start (32 held-out episodes: 23 -> 28 held and aligned), but the policy it finds
+fails in the MJX world (docs/benchmarks.md, twelfth session): the on-board contact and rigid arm
+are kinder than the world's, and its gains push harder than the world's wrist force limit allows. Units: m, rad,
+s, N. Frames: NED world, FRD body.
 
 **Tip-point control** (:func:`tip_point_thrust`, ``MissionConfig.recovery`` 3; model-based, not learned): what
 the two working thrusters *can* hold is a point, not a pose. The tip's grasp position P (fixed in the body, ~1.26 m
@@ -71,7 +75,8 @@ TRAINED_THRUSTER = 1  # the right (starboard) surge thruster, as experiments/fau
 WORKING = (0, 4)  # the horizontal thrusters the policy drives with thruster 1 dead (port surge, sway)
 HEAVE = (2, 3)
 U_MAX = 100.0  # [N] the policy's output scale (the thrusters saturate at +95.1 / -104.7 N)
-FEATURES = ("X/100", "Y/100", "N/25", "ex", "ey", "epsi", "u", "v", "r", "bearing", "c", "c ey", "c epsi", "c r")
+FEATURES = ("X/100", "Y/100", "N/25", "ex", "ey", "epsi", "u", "v", "r", "bearing", "c", "c X/100",
+            "(1-c) pex", "(1-c) vpx", "(1-h) pey", "(1-h) vpy", "h epsi", "h r")
 NUM_FEATURES = len(FEATURES)
 POLICY_FILE = __file__.rsplit("/", 1)[0] + "/recovery_policy.npz"
 
@@ -89,13 +94,28 @@ def bearing(eta, valve_ned):
     return execution.wrap(jnp.arctan2(valve_ned[1] - eta[1], valve_ned[0] - eta[0]) - eta[5])
 
 
-def features(wrench, error, nu, bearing_rad, contact):
+def tip_point_errors(eta, nu, target):
+    """``(error (2,), velocity (2,))`` of the tip point P (:func:`grasp_tip_xy`, fixed in the body) in the body
+    frame [m, m/s]: P's set-point (the target's P) minus P, and P's velocity ``(u - r p_y, v + r p_x)``."""
+    dtype = nu.dtype
+    p = jnp.asarray(grasp_tip_xy(), dtype)
+    rot = execution.yaw_matrix(eta[5])[:2, :2]
+    e = rot.T @ (target[:2] + execution.yaw_matrix(target[3])[:2, :2] @ p - (eta[:2] + rot @ p))
+    return e, jnp.stack([nu[0] - nu[5] * p[1], nu[1] + nu[5] * p[0]])
+
+
+def features(wrench, error, nu, bearing_rad, contact, tip_error, tip_velocity, held):
     """phi ``(NUM_FEATURES,)`` (:data:`FEATURES`): ``wrench (4,)`` the station keeper's (X, Y, Z, N) [N, N m]
     (the push in contact), ``error (3,)`` :func:`body_errors`, ``nu (6,)`` body velocity, ``bearing_rad ()``,
-    ``contact ()`` 0 / 1 (the operational level's push or turn)."""
+    ``contact ()`` 0 / 1 (the operational level's push or turn), ``tip_error, tip_velocity (2,)``
+    (:func:`tip_point_errors`) and ``held ()`` 0 / 1 (the jaws closed on the bar), the tip point's terms gated
+    as :func:`tip_point_thrust` gates them (so that a linear ``W`` can reproduce it, :func:`tip_point_weights`)."""
     c = jnp.asarray(contact, wrench.dtype)
+    h = jnp.asarray(held, wrench.dtype)
     return jnp.stack([wrench[0] / 100.0, wrench[1] / 100.0, wrench[3] / 25.0, error[0], error[1], error[2],
-                      nu[0], nu[1], nu[5], bearing_rad, c, c * error[1], c * error[2], c * nu[5]])
+                      nu[0], nu[1], nu[5], bearing_rad, c, c * wrench[0] / 100.0,
+                      (1 - c) * tip_error[0], (1 - c) * tip_velocity[0], (1 - h) * tip_error[1],
+                      (1 - h) * tip_velocity[1], h * error[2], h * nu[5]])
 
 
 def reallocation_weights(configuration) -> np.ndarray:
@@ -140,6 +160,10 @@ def check_weights(weights) -> None:
 @functools.lru_cache(maxsize=4)
 def _load(path: str) -> np.ndarray:
     data = np.load(path)
+    if "features" in data.files and list(data["features"]) != list(FEATURES):
+        stored = [str(f) for f in data["features"]]
+        raise ValueError(f"path: the policy at {path!r} was trained on the features {stored}, not on "
+                         f"{list(FEATURES)}; search it again (experiments/mission_recovery.py --install)")
     w = np.asarray(data["weights"], np.float32)
     check_weights(w)
     return w
@@ -207,16 +231,56 @@ def tip_point_thrust(configuration, wrench, eta, nu, target, contact, held, gain
         validation.check_array(name, x, shape)
     dtype = wrench.dtype
     p = jnp.asarray(grasp_tip_xy(), dtype)
-    rot = execution.yaw_matrix(eta[5])[:2, :2]
-    # P's set-point minus P (world frame), in the body frame
-    e = rot.T @ (target[:2] + execution.yaw_matrix(target[3])[:2, :2] @ p - (eta[:2] + rot @ p))
-    v_p = jnp.stack([nu[0] - nu[5] * p[1], nu[1] + nu[5] * p[0]])
+    e, v_p = tip_point_errors(eta, nu.astype(dtype), target)
     f = gains.kp * e - gains.kd * v_p
     contact, held = jnp.asarray(contact, dtype) > 0.5, jnp.asarray(held, dtype) > 0.5
     align = -(gains.yaw_kp * execution.wrap(target[3] - eta[5]) - gains.yaw_kd * nu[5]) / p[0]
     xy = jnp.stack([jnp.where(contact, wrench[0], f[0]), jnp.where(held, align, f[1])])
     b = jnp.asarray(configuration, dtype)[jnp.asarray([0, 1])][:, jnp.asarray(WORKING)]
     return _with_heave(configuration, jnp.linalg.pinv(b) @ xy, wrench[2])
+
+
+def tip_point_weights(configuration, gains: TipPointGains = TipPointGains()) -> np.ndarray:
+    """``W (2, NUM_FEATURES)`` with which :func:`policy_thrust` reproduces :func:`tip_point_thrust` (within the
+    policy's +-:data:`U_MAX` saturation): the tip point's PD on the ``(1-c)`` / ``(1-h)`` gated features, the push
+    on ``c X``, the yaw PD about the held tip on ``h epsi`` / ``h r``, each through the pseudo-inverse of the
+    working thrusters' (X, Y) columns. The learned policy's search starts here (:func:`train`)."""
+    b = np.asarray(configuration, float)[[0, 1]][:, list(WORKING)]  # (X, Y) x (u0, u4)
+    p = np.linalg.pinv(b) / U_MAX  # (2, 2)
+    px = float(grasp_tip_xy()[0])
+    i = {name: k for k, name in enumerate(FEATURES)}
+    w = np.zeros((2, NUM_FEATURES))
+    w[:, i["c X/100"]] = p[:, 0] * 100.0
+    w[:, i["(1-c) pex"]] = p[:, 0] * gains.kp
+    w[:, i["(1-c) vpx"]] = -p[:, 0] * gains.kd
+    w[:, i["(1-h) pey"]] = p[:, 1] * gains.kp
+    w[:, i["(1-h) vpy"]] = -p[:, 1] * gains.kd
+    w[:, i["h epsi"]] = -p[:, 1] * gains.yaw_kp / px
+    w[:, i["h r"]] = p[:, 1] * gains.yaw_kd / px
+    return w
+
+
+TIP_COLUMNS = ("c X/100", "(1-c) pex", "(1-c) vpx", "(1-h) pey", "(1-h) vpy", "h epsi", "h r")
+TRADE_COLUMNS = ("epsi", "bearing")  # the heading terms the in-world search may add to the (X, Y) channels
+NUM_THETA = len(TIP_COLUMNS) + 2 * len(TRADE_COLUMNS)
+
+
+def structured_weights(theta, configuration, gains: TipPointGains = TipPointGains()):
+    """``W (2, NUM_FEATURES)`` of the in-world search's policy family (``experiments/mission_recovery.py``):
+    ``theta (NUM_THETA,)``: the first ``len(TIP_COLUMNS)`` entries scale :func:`tip_point_weights`' columns
+    :data:`TIP_COLUMNS` by ``exp(theta_i)`` (0: tip-point control), the last four add the (X, Y) forces
+    ``100 N/rad x theta`` on :data:`TRADE_COLUMNS` (the heading error and the valve's bearing; X from the
+    first pair, Y from the second) through the working thrusters' pseudo-inverse. A linear state feedback, so
+    ``policy_thrust`` / ``MissionConfig.recovery`` 1 runs it as it runs any ``W``. Traceable in ``theta``."""
+    validation.check_array("theta", theta, (NUM_THETA,), what=f"{NUM_THETA} policy parameters")
+    b = np.asarray(configuration, float)[[0, 1]][:, list(WORKING)]
+    p = jnp.asarray(np.linalg.pinv(b) / U_MAX, jnp.result_type(theta, jnp.float32))  # (2, 2): (X, Y) -> (u0, u4)
+    i = {name: k for k, name in enumerate(FEATURES)}
+    w = jnp.asarray(tip_point_weights(configuration, gains), p.dtype)
+    tip = jnp.asarray([i[n] for n in TIP_COLUMNS])
+    w = w.at[:, tip].multiply(jnp.exp(theta[:len(TIP_COLUMNS)]))
+    trade = 100.0 * theta[len(TIP_COLUMNS):].reshape(2, len(TRADE_COLUMNS))  # (X, Y) x columns [N/rad]
+    return w.at[:, jnp.asarray([i[n] for n in TRADE_COLUMNS])].add(p @ trade)
 
 
 def vehicle_thrust(configuration, wrench, health, recovery, eta, nu, target, valve_ned, contact, weights=None,
@@ -241,7 +305,8 @@ def vehicle_thrust(configuration, wrench, health, recovery, eta, nu, target, val
     mode = jnp.asarray(recovery, jnp.float32)
     unaware = execution.allocate(configuration, wrench, health, False)
     aware = execution.allocate(configuration, wrench, health, True)
-    phi = features(wrench, body_errors(eta, target), nu, bearing(eta, valve_ned), contact)
+    e_tip, v_tip = tip_point_errors(eta, nu, target)
+    phi = features(wrench, body_errors(eta, target), nu, bearing(eta, valve_ned), contact, e_tip, v_tip, held)
     learned = policy_thrust(weights, configuration, wrench, phi.astype(wrench.dtype))
     tip = tip_point_thrust(configuration, wrench, eta, nu, target, contact, held)
     broken = health[TRAINED_THRUSTER] < 0.05
@@ -287,6 +352,13 @@ class TrainingTask:
     w_collision: float = 50.0
     w_yaw: float = 20.0
     yaw_soft: float = 0.4  # [rad] the heading off the valve axis the cost starts at (the gripper along the axis)
+    # the episode's outcome as the mission judges it: held at the end, within the turn gate's heading tolerance
+    # (MissionConfig.turn_yaw_tolerance_rad), no collision and the valve never out of view for lost_s, else w_fail; the running cost enters as log1p(cost /
+    # cost_scale), so that one diverging episode cannot outweigh the others in the batch mean
+    yaw_tolerance_rad: float = 0.2
+    lost_s: float = 8.0  # MissionConfig.lost_s
+    w_fail: float = 5.0
+    cost_scale: float = 100.0
     valve_ned: tuple = (1.89, 0.0, 0.725)  # valve 1's handle (vjax.mission.plant.valve_handles_ned)
     panel_north_m: float = 2.0  # the panel's face (vjax.sim.mjcf.WorldConfig.panel_pos_ned)
     bow_m: float = 0.75  # vjax.mission.mission.BOW_M
@@ -364,7 +436,7 @@ def episode_cost(weights, model, task: TrainingTask, params: VehicleParams, star
         return body, eta[:3] + rot @ body
 
     def body(carry, _):
-        state, integral, dmp, contact, grip, timer, f_act, cost = carry
+        state, integral, dmp, contact, grip, timer, f_act, cost, unseen, failed = carry
         eta, nu = state["eta"], state["nu"]
         ref = dmp.position
         target = jnp.concatenate([ref[:3] + valve, ref[3:4]])
@@ -375,7 +447,8 @@ def episode_cost(weights, model, task: TrainingTask, params: VehicleParams, star
         integral = integral.at[0].set(jnp.where(contact, 0.0, integral[0]))
         err = body_errors(eta, target)
         beta = bearing(eta, valve)
-        phi = features(w, err, nu, beta, contact)
+        e_tip, v_tip = tip_point_errors(eta, nu, target)
+        phi = features(w, err, nu, beta, contact, e_tip, v_tip, grip & contact)
         thrust_cmd = jnp.where(use_policy, policy_thrust(weights, params.configuration, w, phi),
                                execution.allocate(params.configuration, w, health, True))
         # the arm's lateral target in contact is the valve axis (mission: tip_ref * (1, 0, 0))
@@ -429,23 +502,28 @@ def episode_cost(weights, model, task: TrainingTask, params: VehicleParams, star
         step_cost = dt * (c_cam + c_tip + c_contact + c_safe)
         finished = timer[0] >= task.contact_s
         step_cost = jnp.where(finished, 0.0, step_cost)
+        # the mission's failures: the bow at the panel, the valve out of the camera's view for lost_s
+        unseen_n = jnp.where(angle > task.fov_half, unseen + dt, 0.0)
+        failed_n = failed | (~finished & ((bow > task.panel_north_m - task.clearance_m) | (unseen_n > task.lost_s)))
         finite = jnp.all(jnp.isfinite(eta_n)) & jnp.all(jnp.isfinite(nu_n))
         eta_n = jnp.where(finite, eta_n, eta)
         nu_n = jnp.where(finite, nu_n, jnp.zeros_like(nu))
         # a diverged episode costs inf: the optimiser counts it (status.non_finite) and ranks it worst
         step_cost = jnp.where(finite, step_cost, jnp.inf)
         new = (dict(eta=eta_n, nu=nu_n, thrust=thrust_n), integral, dmp_n, contact_n, grip_n > 0.5, timer_n,
-               f_ax, cost + step_cost)
-        trace = dict(eta=eta_n, bearing=angle, contact=contact_n, grip=grip_n, force=f_ax, tip=p, ref=ref) if record else None
+               f_ax, cost + step_cost, unseen_n, failed_n)
+        trace = dict(eta=eta_n, bearing=angle, contact=contact_n, grip=grip_n, force=f_ax, tip=p, ref=ref, failed=failed_n) if record else None
         return new, trace
 
     state = dict(eta=start_eta, nu=jnp.zeros(6, f32), thrust=jnp.zeros(5, f32))
     carry = (state, jnp.zeros(4, f32), initial_state(model, pose0), jnp.zeros((), bool), jnp.zeros((), bool),
-             jnp.zeros(2, f32), jnp.zeros((), f32), jnp.zeros((), f32))
+             jnp.zeros(2, f32), jnp.zeros((), f32), jnp.zeros((), f32), jnp.zeros((), f32), jnp.zeros((), bool))
     final, trace = jax.lax.scan(body, carry, None, length=task.num_steps)
     # a contact never reached / held costs what it would have cost to wait it out
     missing = jnp.maximum(task.contact_s - final[5][0], 0.0) * (task.w_grip + task.w_force)
-    cost = final[7] + missing
+    aligned = jnp.abs(execution.wrap(final[0]["eta"][5] - final[2].position[3])) < task.yaw_tolerance_rad
+    success = final[4] & aligned & ~final[9]
+    cost = jnp.log1p((final[7] + missing) / task.cost_scale) + task.w_fail * (1.0 - success)
     return (cost, trace) if record else cost
 
 
@@ -460,7 +538,7 @@ def batch_cost(weights_flat, model, task: TrainingTask, params, conditions, use_
 def train(key, model, task: TrainingTask = TrainingTask(), generations: int = 60, population: int = 16,
           initial_std: float = 0.3, params: VehicleParams | None = None):
     """CMA-ES over ``W`` (flattened) on :func:`batch_cost` with one fixed batch of conditions drawn from ``key``
-    (common random numbers), from :func:`reallocation_weights`. Returns ``(weights (2, F), result)`` with the
+    (common random numbers), from :func:`tip_point_weights` (the model-based controller as the search's start). Returns ``(weights (2, F), result)`` with the
     optimiser's :class:`vjax.optim.OptimiserResult`."""
     from vjax.optim import CMAES
     validation.check_key("key", key)
@@ -469,35 +547,17 @@ def train(key, model, task: TrainingTask = TrainingTask(), generations: int = 60
     params = cola2_params() if params is None else params
     k_cond, k_opt = jax.random.split(key)
     conditions = sample_training_conditions(k_cond, task)
-    x0 = jnp.asarray(reallocation_weights(params.configuration).ravel(), jnp.float32)
+    x0 = jnp.asarray(tip_point_weights(params.configuration).ravel(), jnp.float32)
     objective = jax.jit(jax.vmap(lambda x: batch_cost(x, model, task, params, conditions)))
     result = CMAES(population_size=population, initial_std=initial_std).run(k_opt, objective, x0, generations)
     return np.asarray(result.best_x, np.float32).reshape(2, NUM_FEATURES), result
 
 
-TRAINING = dict(seed=0, generations=80, population=16, initial_std=0.3)  # what POLICY_FILE was trained with
-
-
-def train_and_save(path: str = POLICY_FILE, **settings):
-    """:func:`train` on the recorded skill (:func:`vjax.mission.layer1.recorded_skill`) with :data:`TRAINING`
-    (``settings`` override it) and store the weights at ``path``. Returns ``(weights, result)``."""
-    from vjax.mission import layer1
-    s = dict(TRAINING, **settings)
-    skill, _, _ = layer1.recorded_skill()
-    w, res = train(jax.random.PRNGKey(s["seed"]), skill, generations=s["generations"], population=s["population"],
-                   initial_std=s["initial_std"])
-    status = {f"status_{k}": np.asarray(getattr(res.status, k)) for k in ("non_finite", "stalled", "diverged")}
-    with atomic_open(path, "wb") as f:  # a crash leaves the previous policy, never half a file
-        np.savez(f, weights=w, features=np.array(FEATURES), best_value=float(res.best_value),
-                 **status, **{k: np.asarray(v) for k, v in s.items()})
+def save_policy(path, weights, **metadata) -> None:
+    """Store ``weights (2, NUM_FEATURES)`` (checked) at ``path`` atomically (a crash leaves the previous file),
+    with :data:`FEATURES` and ``metadata`` (numbers / arrays: how it was found), for :func:`learned_weights`."""
+    w = np.asarray(weights, np.float32)
+    check_weights(w)
+    with atomic_open(path, "wb") as f:
+        np.savez(f, weights=w, features=np.array(FEATURES), **{k: np.asarray(v) for k, v in metadata.items()})
     _load.cache_clear()
-    return w, res
-
-
-if __name__ == "__main__":
-    import time
-    t0 = time.time()
-    _w, _res = train_and_save()
-    _s = _res.status
-    print(f"trained in {time.time() - t0:.0f} s: best cost {float(_res.best_value):.3f} -> {POLICY_FILE}; "
-          f"non-finite evaluations {int(_s.non_finite)}, stalled {bool(_s.stalled)}, diverged {bool(_s.diverged)}")

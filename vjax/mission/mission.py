@@ -158,7 +158,13 @@ class MissionConfig:
     # success 8/16; at -0.8: none, 10/16, the 5 blocked valves still reported; -0.85 let a blocked valve be forced
     # to 54 N low-passed)
     abort_threshold: float = -0.8
-    abort_hold_s: float = 0.5  # [s] how long r must stay below abort_threshold in contact to abort
+    # [s] how long r must stay below abort_threshold in contact to abort. A blocked valve holds gamma high for as
+    # long as the wrist turns; the panel oscillation's push raises it for about half a period (2-2.5 s at the top
+    # of the randomised 0.05-0.25 Hz, where the push, ~ amplitude x omega^2, is largest). Measured (untuned RFDMs,
+    # 'strong' as force_gain's comment, 32 trials a set): 0.5 s: strong seeds 1 + 2: 45/64, held-out seeds 3 + 4:
+    # 46/64; 2 s: 50/64 and 52/64 (3 s: 50/64 on seeds 1 + 2); the plain DMP 51/64 and 55/64; main seed 0: 31/32
+    # and held-out seed 1: 27/32 (every free valve) for both, every blocked valve still reported
+    abort_hold_s: float = 2.0
     # layer 2 inputs
     force_max_n: float = 30.0
     beta: float = 10.0

@@ -34,7 +34,7 @@ MIN_RETREAT_S = 0.5  # [s] a retraction counts when it undid at least this much 
 GAP_FACTOR = 1.5  # a camera gap: no sample for more than this many camera periods
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -214,7 +214,7 @@ def plot_curves(out, curves: dict, paper=None, gap_goal=None) -> None:
     """Success rate (free-valve trials, 95 % Wilson) binned by current speed and by oscillation amplitude;
     ``paper``: the paper-conditions rate dict (``success_rate``, ``interval``), drawn at 0;
     ``gap_goal``: ``(paper_rate, goal)`` lines."""
-    plt = _pyplot()
+    plt = pyplot()
     paper_rate, goal = gap_goal if gap_goal is not None else (None, None)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, key, xlabel in ((axes[0], "current_mps", "ocean current speed [m/s]"),
@@ -252,7 +252,7 @@ def plot_curves(out, curves: dict, paper=None, gap_goal=None) -> None:
 def plot_episode(out, episode: dict, config, outcome: str) -> None:
     """One episode's overview: top view, the tip relative to the handle, decision / phase, forces, valve
     angle, the operational FSM (``fig_episode.png``)."""
-    plt = _pyplot()
+    plt = pyplot()
     e = {k: np.asarray(v) for k, v in episode.items() if k != "trial"}
     t = e["time"]
     fig, axes = plt.subplots(3, 2, figsize=(11, 9))
@@ -312,7 +312,7 @@ def plot_reproduction_8dof(out, demo_times, demos, episode: dict, outcome: str) 
     """Carrera et al. 2014 Fig. 10-12: the 8 DoF in the valve frame against time: the demonstrations
     ``demos (M, T_d, 8)`` at ``demo_times (T_d,)`` [s], the DMP's reference and the robot's pose in the
     closed-loop ``episode`` (``fig_reproduction_8dof.png``)."""
-    plt = _pyplot()
+    plt = pyplot()
     t = np.asarray(episode["time"])
     pose, ref, mode = (np.asarray(episode[k]) for k in ("pose", "reference", "mode"))
     demos = np.asarray(demos)
@@ -343,7 +343,7 @@ def plot_ekf(out, episode: dict, period_s: float, outcome: str, rmse: dict | Non
     """Carrera et al. 2012's EKF figure: per axis of tip - handle in the valve frame, the truth, the
     camera samples (only where received), the EKF estimate, the camera gaps shaded; a fourth panel with
     the 3-D errors of the EKF and of the held camera (``fig_ekf.png``)."""
-    plt = _pyplot()
+    plt = pyplot()
     t = np.asarray(episode["time"])
     p_true, p_hat, camera = (np.asarray(episode[k], float) for k in ("p_true", "p_hat", "camera"))
     received = np.asarray(episode["received"], bool)
@@ -386,7 +386,7 @@ def plot_retract_resume(out, episode: dict, segment: dict | None, title: str) ->
     """Ahmadzadeh et al. 2013 Fig. 5 analogue: the RFDM's decision and its inputs, the DMP phase, the
     distance to the valve and the operational mode over time, the retractions of the approach shaded
     (``fig_retract_resume.png``)."""
-    plt = _pyplot()
+    plt = pyplot()
     t = np.asarray(episode["time"])
     mode, decision, phase = (np.asarray(episode[k]) for k in ("mode", "decision", "phase"))
     fig, axes = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
@@ -463,7 +463,7 @@ def render_frames(out, mj_model, episode: dict, count: int = 8, height: int = 24
         name = f"frame_{int(k):05d}.png"
         matplotlib.image.imsave(folder / name, frame)
         names.append(f"frames/{name}")
-    plt = _pyplot()
+    plt = pyplot()
     cols = min(4, len(frames))
     rows = -(-len(frames) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.9 * rows), squeeze=False)

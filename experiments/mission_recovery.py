@@ -39,7 +39,7 @@ import numpy as np
 from experiments import valve_mission as V
 from experiments.common import (Parts, Progress, base_parser, bounded, cli, format_table, parse_args,
                                 positive_float, positive_int, success_rate)
-from experiments.mission_figures import _pyplot
+from experiments.mission_figures import pyplot
 from vjax.auv.params import cola2_params
 from vjax.io import save_figure, write_json
 from vjax.mission import mission as M
@@ -58,6 +58,22 @@ def trial_cost(success, closest_m):
     success = np.asarray(success, bool)
     near = 1.0 - np.exp(-np.asarray(closest_m, float) / CLOSE_M)
     return np.where(success, 0.0, 1.0 + CLOSE_WEIGHT * near)
+
+
+def plot_learning_curve(path, history: list, trials: int) -> None:
+    """The search's cost per generation (best candidate, population mean) as a PNG at ``path``."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    gens = [h["generation"] + 1 for h in history]
+    ax.plot(gens, [h["best"] for h in history], "o-", label="best candidate")
+    ax.plot(gens, [h["mean"] for h in history], "s--", label="population mean")
+    ax.set_xlabel("CMA-ES generation")
+    ax.set_ylabel(f"mean mission cost ({trials} trials)")
+    ax.set_title("recovery policy searched in the MJX missions\n(right surge thruster dead)", fontsize=10)
+    ax.legend()
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+    plt.close(fig)
 
 
 def main(argv=None):
@@ -180,17 +196,7 @@ def main(argv=None):
     if args.install:
         R.save_policy(R.POLICY_FILE, w_world, theta=theta, **settings)
         progress(f"installed the policy as {R.POLICY_FILE}")
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.plot([h["generation"] + 1 for h in history], [h["best"] for h in history], "o-", label="best candidate")
-    ax.plot([h["generation"] + 1 for h in history], [h["mean"] for h in history], "s--", label="population mean")
-    ax.set_xlabel("CMA-ES generation")
-    ax.set_ylabel(f"mean mission cost ({trials} training trials)")
-    ax.set_title("in-world search of the recovery policy (thruster 1 dead)")
-    ax.legend()
-    fig.tight_layout()
-    save_figure(fig, args.out / "learning_curve.png", dpi=120)
-    plt.close(fig)
+    plot_learning_curve(args.out / "learning_curve.png", history, trials)
     table = [[name, f"{r['successes']}/{r['n']}", f"[{r['interval'][0]:.2f}, {r['interval'][1]:.2f}]",
               ", ".join(f"{k} {v}" for k, v in r["failure_causes"].items() if k != "none" and v)]
              for name, r in rows.items()]

@@ -25,8 +25,10 @@ broken thruster gets no command.
 **Search in the world** (``experiments/mission_recovery.py``; what :data:`POLICY_FILE` holds, stored by
 :func:`save_policy`, loaded by :func:`learned_weights`): CMA-ES over the 11 parameters of
 :func:`structured_weights` (log-scales of the tip-point terms, heading terms added to the surge / sway forces) on
-complete MJX missions with the thruster dead, from ``theta = 0`` (tip-point control); the results are in
-docs/benchmarks.md.
+complete MJX missions with the thruster dead, from ``theta = 0`` (tip-point control). The stored policy (seed 0,
+8 candidates x 12 training trials x 8 generations) on valve_mission's 32 trials of seed 0 (abort_hold_s 0.5): 16/32,
+tip-point control 17/32, no recovery 5/32, the re-allocation 3/32: the policy family is what recovers; the search
+did not improve on its start within its budget (docs/benchmarks.md, twelfth session).
 
 **On-board model and search** (the chapter's method; :func:`episode_cost`, :func:`train`): the pure-JAX Fossen
 model of :mod:`vjax.auv` (COLA2 parameters: 180 kg, the arm included) with the mission's control step, station

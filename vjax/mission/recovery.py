@@ -355,8 +355,9 @@ class TrainingTask:
     w_yaw: float = 20.0
     yaw_soft: float = 0.4  # [rad] the heading off the valve axis the cost starts at (the gripper along the axis)
     # the episode's outcome as the mission judges it: held at the end, within the turn gate's heading tolerance
-    # (MissionConfig.turn_yaw_tolerance_rad), no collision and the valve never out of view for lost_s, else w_fail; the running cost enters as log1p(cost /
-    # cost_scale), so that one diverging episode cannot outweigh the others in the batch mean
+    # (MissionConfig.turn_yaw_tolerance_rad), no collision and the valve never out of view for lost_s, else
+    # w_fail; the running cost enters as log1p(cost / cost_scale), so that one diverging episode cannot outweigh
+    # the others in the batch mean
     yaw_tolerance_rad: float = 0.2
     lost_s: float = 8.0  # MissionConfig.lost_s
     w_fail: float = 5.0
@@ -408,7 +409,8 @@ def episode_cost(weights, model, task: TrainingTask, params: VehicleParams, star
                  use_policy=True, record: bool = False):
     """One on-board episode (module docstring) from ``start_eta (6,)`` (NED, the mission's start) in a current
     ``(3,)`` [m/s] with the panel oscillation ``osc (3,)``: ``cost ()`` or, with ``record``, ``(cost, trace)``,
-    trace a dict of ``(T, ...)`` arrays (``eta``, ``bearing``, ``contact``, ``grip``, ``force``, ``tip``).
+    trace a dict of ``(T, ...)`` arrays (``eta``, ``bearing``, ``contact``, ``grip``, ``force``, ``tip``, ``ref``,
+    ``failed``). The cost: ``log1p(running / cost_scale) + w_fail (1 - success)`` (:class:`TrainingTask`).
     ``use_policy`` False runs the health-aware re-allocation instead (the comparison). A state that turns
     non-finite makes the cost inf (counted by the optimiser as a non-finite evaluation)."""
     from vjax.dmp.rollout import initial_state
@@ -514,7 +516,8 @@ def episode_cost(weights, model, task: TrainingTask, params: VehicleParams, star
         step_cost = jnp.where(finite, step_cost, jnp.inf)
         new = (dict(eta=eta_n, nu=nu_n, thrust=thrust_n), integral, dmp_n, contact_n, grip_n > 0.5, timer_n,
                f_ax, cost + step_cost, unseen_n, failed_n)
-        trace = dict(eta=eta_n, bearing=angle, contact=contact_n, grip=grip_n, force=f_ax, tip=p, ref=ref, failed=failed_n) if record else None
+        trace = (dict(eta=eta_n, bearing=angle, contact=contact_n, grip=grip_n, force=f_ax, tip=p, ref=ref,
+                      failed=failed_n) if record else None)
         return new, trace
 
     state = dict(eta=start_eta, nu=jnp.zeros(6, f32), thrust=jnp.zeros(5, f32))
@@ -540,8 +543,8 @@ def batch_cost(weights_flat, model, task: TrainingTask, params, conditions, use_
 def train(key, model, task: TrainingTask = TrainingTask(), generations: int = 60, population: int = 16,
           initial_std: float = 0.3, params: VehicleParams | None = None):
     """CMA-ES over ``W`` (flattened) on :func:`batch_cost` with one fixed batch of conditions drawn from ``key``
-    (common random numbers), from :func:`tip_point_weights` (the model-based controller as the search's start). Returns ``(weights (2, F), result)`` with the
-    optimiser's :class:`vjax.optim.OptimiserResult`."""
+    (common random numbers), from :func:`tip_point_weights` (the model-based controller as the search's start).
+    Returns ``(weights (2, F), result)`` with the optimiser's :class:`vjax.optim.OptimiserResult`."""
     from vjax.optim import CMAES
     validation.check_key("key", key)
     validation.check_int("generations", generations, 1)

@@ -49,7 +49,8 @@ TRAIN_SEED_OFFSET = 1000  # the training trials' seed is --seed + this (disjoint
 CLOSE_M = 0.1  # [m] the closest-approach scale of the cost
 CLOSE_WEIGHT = 0.25
 POLICIES = ("none", "re-allocation", "tip-point", "learned (in world)", "learned (on-board model)")
-QUICK_TIME = "2 candidates x 2 training trials, 1 generation, 2 evaluation trials: ~5 min on 2 CPU cores"
+QUICK_TIME = ("2 candidates x 2 training trials, 1 generation, 2 evaluation trials: 2 min 27 s measured on the "
+              "2-core CPU beside two other runs (two mission compilations)")
 
 
 def trial_cost(success, closest_m):

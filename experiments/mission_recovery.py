@@ -103,6 +103,7 @@ def main(argv=None):
     # -- the in-world search: one compiled program for population x trials missions
     keys, cond = V.trial_inputs(args.seed + TRAIN_SEED_OFFSET, trials, V.mission_config())
     cond = V.break_thruster(cond)
+
     def tile(a):  # candidate i runs the rows i * trials ... (i + 1) * trials - 1
         return jnp.concatenate([a] * pop)
 

@@ -57,8 +57,9 @@ def trial_cost(success, closest_m):
     """``(N,)`` the search's cost of each mission: 0 for a success, else ``1 + CLOSE_WEIGHT (1 - exp(-closest /
     CLOSE_M))`` (in [1, 1.25]: a failure that came closer to the handle costs less)."""
     success = np.asarray(success, bool)
-    near = 1.0 - np.exp(-np.asarray(closest_m, float) / CLOSE_M)
-    return np.where(success, 0.0, 1.0 + CLOSE_WEIGHT * near)
+    closest = np.asarray(closest_m, float)
+    near = np.where(np.isfinite(closest), 1.0 - np.exp(-np.where(np.isfinite(closest), closest, 0.0) / CLOSE_M), 1.0)
+    return np.where(success, 0.0, 1.0 + CLOSE_WEIGHT * near)  # a non-finite distance counts as the farthest
 
 
 def plot_learning_curve(path, history: list, trials: int) -> None:
@@ -121,7 +122,8 @@ def main(argv=None):
             compiled = lowered.compile()
         out = jax.block_until_ready(M.call_compiled(compiled, keys_all, config, model, rfdm2, rfdm3, cond_all, w))
         cost = trial_cost(out.success, out.closest_m).reshape(pop, trials)
-        return {"cost": cost.mean(1).tolist(), "success": np.asarray(out.success).reshape(pop, trials).sum(1).tolist()}
+        return {"cost": cost.mean(1).tolist(), "success": np.asarray(out.success).reshape(pop, trials).sum(1).tolist(),
+                "non_finite": int(np.sum(~np.isfinite(np.asarray(out.closest_m))))}
 
     from evosax.algorithms import CMA_ES
     x0 = jnp.zeros(R.NUM_THETA, jnp.float32)
@@ -146,11 +148,18 @@ def main(argv=None):
             best = {"cost": result["cost"][i], "success": result["success"][i], "theta": result["population"][i],
                     "generation": g}
         history.append({"generation": g, "best": min(result["cost"]), "mean": float(np.mean(result["cost"])),
-                        "best_success": max(result["success"])})
+                        "best_success": max(result["success"]), "non_finite": result.get("non_finite", 0)})
         progress(f"generation {g + 1}/{generations}: best cost {history[-1]['best']:.3f} "
                  f"(successes {history[-1]['best_success']}/{trials}), mean {history[-1]['mean']:.3f}; "
                  f"{time.perf_counter() - start:.0f} s")
     search_s = time.perf_counter() - start
+    # the search's status, as vjax.optim reports it: non-finite evaluations, and stalled (the best candidate of the
+    # first generation never beaten)
+    non_finite = sum(h["non_finite"] for h in history)
+    stalled = best["generation"] == 0 and generations > 1
+    if non_finite or stalled:
+        progress(f"search status: {non_finite} missions with a non-finite distance (costed as the farthest)"
+                 + ("; stalled: no generation beat the first" if stalled else ""))
     theta = np.asarray(best["theta"], np.float32)
     w_world = np.asarray(R.structured_weights(jnp.asarray(theta), configuration), np.float32)
 
@@ -188,6 +197,7 @@ def main(argv=None):
     summary = {"evaluation": rows, "eval_trials": eval_trials, "seed": args.seed,
                "search": {"population": pop, "trials": trials, "generations": generations,
                           "train_seed": args.seed + TRAIN_SEED_OFFSET, "best": best, "history": history,
+                          "status": {"non_finite": non_finite, "stalled": stalled},
                           "wall_s": search_s, "theta_names": list(R.TIP_COLUMNS) + [
                               f"{f} -> {c}" for f in ("X", "Y") for c in R.TRADE_COLUMNS]},
                "onboard": {"generations": onboard_generations, "cost": board["cost"]}}

@@ -214,6 +214,18 @@ def test_structured_weights_start_at_tip_point_and_add_heading_forces(configurat
     np.testing.assert_allclose(np.asarray(jitted), w, rtol=1e-6)
     with pytest.raises(ValueError, match="theta"):
         R.structured_weights(jnp.zeros(R.NUM_THETA + 1), configuration)
+    with pytest.raises(ValueError, match="theta"):
+        R.structured_weights(jnp.full(R.NUM_THETA, np.nan), configuration)
+    for bad in (np.zeros((6, 4)), np.full((6, 5), np.nan)):
+        with pytest.raises(ValueError, match="configuration"):
+            R.structured_weights(jnp.zeros(R.NUM_THETA), bad)
+        with pytest.raises(ValueError, match="configuration"):
+            R.tip_point_weights(bad)
+    wrench, eta, nu, target, valve = _inputs()
+    for name, bad in (("eta", jnp.zeros(5)), ("nu", jnp.full(6, np.inf)), ("target", jnp.zeros(3))):
+        args = dict(eta=eta, nu=nu, target=target)
+        with pytest.raises(ValueError, match=name):
+            R.tip_point_errors(**dict(args, **{name: bad}))
 
 
 def _on_working(u):

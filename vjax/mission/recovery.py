@@ -98,7 +98,10 @@ def bearing(eta, valve_ned):
 
 def tip_point_errors(eta, nu, target):
     """``(error (2,), velocity (2,))`` of the tip point P (:func:`grasp_tip_xy`, fixed in the body) in the body
-    frame [m, m/s]: P's set-point (the target's P) minus P, and P's velocity ``(u - r p_y, v + r p_x)``."""
+    frame [m, m/s]: P's set-point (the target's P) minus P, and P's velocity ``(u - r p_y, v + r p_x)``.
+    ValueError naming the argument for a wrong shape or a concrete NaN / inf."""
+    for name, x, shape in (("eta", eta, (6,)), ("nu", nu, (6,)), ("target", target, (4,))):
+        validation.check_array(name, x, shape)
     dtype = nu.dtype
     p = jnp.asarray(grasp_tip_xy(), dtype)
     rot = execution.yaw_matrix(eta[5])[:2, :2]
@@ -246,7 +249,9 @@ def tip_point_weights(configuration, gains: TipPointGains = TipPointGains()) -> 
     """``W (2, NUM_FEATURES)`` with which :func:`policy_thrust` reproduces :func:`tip_point_thrust` (within the
     policy's +-:data:`U_MAX` saturation): the tip point's PD on the ``(1-c)`` / ``(1-h)`` gated features, the push
     on ``c X``, the yaw PD about the held tip on ``h epsi`` / ``h r``, each through the pseudo-inverse of the
-    working thrusters' (X, Y) columns. The learned policy's search starts here (:func:`train`)."""
+    working thrusters' (X, Y) columns. The learned policy's search starts here (:func:`train`).
+    ValueError naming ``configuration`` unless it is a finite ``(6, 5)`` matrix."""
+    validation.check_array("configuration", configuration, (6, 5), what="the thruster configuration matrix")
     b = np.asarray(configuration, float)[[0, 1]][:, list(WORKING)]  # (X, Y) x (u0, u4)
     p = np.linalg.pinv(b) / U_MAX  # (2, 2)
     px = float(grasp_tip_xy()[0])
@@ -275,6 +280,7 @@ def structured_weights(theta, configuration, gains: TipPointGains = TipPointGain
     first pair, Y from the second) through the working thrusters' pseudo-inverse. A linear state feedback, so
     ``policy_thrust`` / ``MissionConfig.recovery`` 1 runs it as it runs any ``W``. Traceable in ``theta``."""
     validation.check_array("theta", theta, (NUM_THETA,), what=f"{NUM_THETA} policy parameters")
+    validation.check_array("configuration", configuration, (6, 5), what="the thruster configuration matrix")
     b = np.asarray(configuration, float)[[0, 1]][:, list(WORKING)]
     p = jnp.asarray(np.linalg.pinv(b) / U_MAX, jnp.result_type(theta, jnp.float32))  # (2, 2): (X, Y) -> (u0, u4)
     i = {name: k for k, name in enumerate(FEATURES)}

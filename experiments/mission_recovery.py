@@ -55,9 +55,17 @@ QUICK_TIME = ("2 candidates x 2 training trials, 1 generation, 2 evaluation tria
 
 def trial_cost(success, closest_m):
     """``(N,)`` the search's cost of each mission: 0 for a success, else ``1 + CLOSE_WEIGHT (1 - exp(-closest /
-    CLOSE_M))`` (in [1, 1.25]: a failure that came closer to the handle costs less)."""
-    success = np.asarray(success, bool)
+    CLOSE_M))`` (in [1, 1.25]: a failure that came closer to the handle costs less; a NaN / inf distance counts
+    as the farthest). ValueError for empty or mismatched ``(N,)`` inputs or a negative distance."""
+    success = np.asarray(success)
     closest = np.asarray(closest_m, float)
+    if success.ndim != 1 or success.size == 0 or closest.shape != success.shape:
+        raise ValueError(f"trial_cost: expected success and closest_m of one shape (N,), N >= 1; got "
+                         f"{success.shape} and {closest.shape}")
+    if success.dtype != bool:
+        raise ValueError(f"trial_cost: success must be booleans, got dtype {success.dtype}")
+    if np.any(closest < 0):
+        raise ValueError(f"trial_cost: closest_m must be >= 0 [m], got min {np.nanmin(closest)}")
     near = np.where(np.isfinite(closest), 1.0 - np.exp(-np.where(np.isfinite(closest), closest, 0.0) / CLOSE_M), 1.0)
     return np.where(success, 0.0, 1.0 + CLOSE_WEIGHT * near)  # a non-finite distance counts as the farthest
 

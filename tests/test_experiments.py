@@ -214,3 +214,6 @@ def test_mission_recovery_cost_ranks_failures_by_how_close_they_came():
     cost = mr.trial_cost([True, False, False, False], [0.5, 0.0, 0.1, 10.0])
     np.testing.assert_allclose(cost, [0.0, 1.0, 1.0 + 0.25 * (1 - math.exp(-1.0)), 1.25], rtol=1e-12, atol=1e-12)
     assert mr.trial_cost([False], [np.nan])[0] == 1.25  # a non-finite distance is costed as the farthest
+    for success, closest in (([], []), ([True, False], [0.1]), ([1, 0], [0.1, 0.2]), ([False], [-0.1])):
+        with pytest.raises(ValueError, match="trial_cost"):
+            mr.trial_cost(success, closest)

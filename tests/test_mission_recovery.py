@@ -156,6 +156,13 @@ def test_recovery_validation(tmp_path):
         args = dict(configuration=configuration, wrench=wrench, eta=eta, nu=nu, target=target, contact=0.0, held=0.0)
         with pytest.raises(ValueError, match=name):
             R.tip_point_thrust(**dict(args, **{name: bad}))
+    phi_args = dict(wrench=wrench, error=jnp.zeros(3), nu=nu, bearing_rad=0.1, contact=0.0, tip_error=jnp.zeros(2),
+                    tip_velocity=jnp.zeros(2), held=1.0)
+    assert R.features(**phi_args).shape == (R.NUM_FEATURES,)
+    for name, bad in (("wrench", jnp.zeros(3)), ("error", jnp.zeros(2)), ("tip_velocity", jnp.zeros(3)),
+                      ("contact", jnp.zeros(2)), ("bearing_rad", float("nan"))):
+        with pytest.raises(ValueError, match=name):
+            R.features(**dict(phi_args, **{name: bad}))
     with pytest.raises(ValueError, match="phi"):
         R.policy_thrust(R.learned_weights(), configuration, wrench, jnp.zeros(R.NUM_FEATURES + 1))
     with pytest.raises(ValueError, match="weights"):

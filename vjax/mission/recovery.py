@@ -114,7 +114,12 @@ def features(wrench, error, nu, bearing_rad, contact, tip_error, tip_velocity, h
     (the push in contact), ``error (3,)`` :func:`body_errors`, ``nu (6,)`` body velocity, ``bearing_rad ()``,
     ``contact ()`` 0 / 1 (the operational level's push or turn), ``tip_error, tip_velocity (2,)``
     (:func:`tip_point_errors`) and ``held ()`` 0 / 1 (the jaws closed on the bar), the tip point's terms gated
-    as :func:`tip_point_thrust` gates them (so that a linear ``W`` can reproduce it, :func:`tip_point_weights`)."""
+    as :func:`tip_point_thrust` gates them (so that a linear ``W`` can reproduce it, :func:`tip_point_weights`).
+    ValueError naming the argument for a wrong shape or a concrete NaN / inf."""
+    for name, x, shape in (("wrench", wrench, (4,)), ("error", error, (3,)), ("nu", nu, (6,)),
+                           ("bearing_rad", bearing_rad, ()), ("contact", contact, ()),
+                           ("tip_error", tip_error, (2,)), ("tip_velocity", tip_velocity, (2,)), ("held", held, ())):
+        validation.check_array(name, x, shape)
     c = jnp.asarray(contact, wrench.dtype)
     h = jnp.asarray(held, wrench.dtype)
     return jnp.stack([wrench[0] / 100.0, wrench[1] / 100.0, wrench[3] / 25.0, error[0], error[1], error[2],

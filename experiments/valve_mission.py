@@ -293,6 +293,19 @@ def summarise(name: str, record: dict, free) -> dict:
     return summary
 
 
+def paired_time(main: dict, other: dict) -> dict | None:
+    """The time cost of a condition against ``main`` on the same trials: over the ``n`` trials that both turned,
+    the median and mean of ``time_s(other) - time_s(main)`` [s] and the mean's 95 % normal interval (None when
+    no trial succeeded in both). A part that succeeds no more often can still make the mission faster."""
+    both = np.asarray(main["success"], bool) & np.asarray(other["success"], bool)
+    if not both.any():
+        return None
+    diff = np.asarray(other["time_s"], float)[both] - np.asarray(main["time_s"], float)[both]
+    half = 1.96 * float(np.std(diff, ddof=1)) / np.sqrt(diff.size) if diff.size > 1 else float("nan")
+    return {"n": int(diff.size), "median_s": float(np.median(diff)), "mean_s": float(np.mean(diff)),
+            "mean_interval_s": [float(np.mean(diff)) - half, float(np.mean(diff)) + half]}
+
+
 def _pct(r: dict) -> list:
     return [f"{r['success_rate']:.1%}", "[{:.1%}, {:.1%}]".format(*r["interval"]), r["n"]]
 
@@ -574,13 +587,21 @@ def main(argv=None):
         summary["paper_comparison"] = verdict
         print("\nvs the paper (goal >= 90 % under the paper's conditions):\n" + table
               + f"\nverdict: {verdict['verdict']} ({verdict['compared_condition']})\n")
-    summary["ablations"] = {name: {k: per[name][k] for k in keys_out} for name in ABLATIONS if name in per}
+    summary["ablations"] = {name: {k: per[name][k] for k in (*keys_out, "time_s_median_success")}
+                            for name in ABLATIONS if name in per}
+    if "main" in records:
+        for name in summary["ablations"]:
+            summary["ablations"][name]["time_s_vs_main"] = paired_time(records["main"], records[name])
     if "main" in per and (summary["ablations"] or "paper" in per):
+        def slower(name):
+            t = paired_time(records["main"], records[name]) if name in ABLATIONS else None
+            return "-" if t is None else f"{t['median_s']:+.1f} / {t['mean_s']:+.1f} (n {t['n']})"
         rows = [[name, per[name]["success_rate"], per[name]["free_valves"]["success_rate"],
-                 "[{:.3f}, {:.3f}]".format(*per[name]["interval"]),
+                 "[{:.3f}, {:.3f}]".format(*per[name]["interval"]), slower(name),
                  ", ".join(f"{k} {v}" for k, v in per[name]["failure_causes"].items())]
                 for name in ("main", "paper", *ABLATIONS) if name in per]
-        print(format_table(["condition", "success", "free valves", "95 % Wilson", "causes"], rows, "{:.3f}"))
+        print(format_table(["condition", "success", "free valves", "95 % Wilson",
+                            "time vs main [s] median / mean", "causes"], rows, "{:.3f}"))
     if "beyond" in per:
         summary["beyond"] = {k: per["beyond"][k] for k in ("success_rate", "interval", "failure_causes", "free_valves")}
     compile_total = sum(r["compile_s"] for r in records.values())

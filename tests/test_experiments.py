@@ -217,3 +217,16 @@ def test_mission_recovery_cost_ranks_failures_by_how_close_they_came():
     for success, closest in (([], []), ([True, False], [0.1]), ([1, 0], [0.1, 0.2]), ([False], [-0.1])):
         with pytest.raises(ValueError, match="trial_cost"):
             mr.trial_cost(success, closest)
+
+
+def test_valve_mission_paired_time_compares_only_trials_both_turned():
+    """The ablations' time cost: differences over the trials both conditions turned (by hand)."""
+    import numpy as np
+    from experiments import valve_mission as vm
+    main = {"success": [True, True, False, True], "time_s": [30.0, 40.0, 90.0, 20.0]}
+    other = {"success": [True, False, True, True], "time_s": [33.0, 90.0, 50.0, 21.0]}
+    got = vm.paired_time(main, other)
+    half = 1.96 * np.std([3.0, 1.0], ddof=1) / np.sqrt(2)
+    assert got["n"] == 2 and got["median_s"] == 2.0 and got["mean_s"] == 2.0
+    np.testing.assert_allclose(got["mean_interval_s"], [2.0 - half, 2.0 + half], rtol=1e-12)
+    assert vm.paired_time(main, {"success": [False] * 4, "time_s": [0.0] * 4}) is None

@@ -26,6 +26,9 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
   (:data:`vjax.mission.mission.STATIC_FIELDS`), so every condition runs one program: in runs of more than
   ``RECORD_MAX`` trials the main one; in smaller runs (whose SHARED conditions are recorded) the ablations
   share one unrecorded program;
+* ``heavy_dropout`` and ``heavy_dropout_no_ekf``: the main trials with the camera drop-out drawn up to
+  :data:`HEAVY_DROPOUT` (the same draws scaled), with and without the EKF: what its gap filling contributes
+  where the nominal drop-outs (up to 20 %) leave the raw camera good enough;
 * ``beyond``: the main program with the current and oscillation ranges doubled (the same draws scaled),
   for the degradation curve beyond the nominal ranges;
 * ``episode``: a few trials re-run with ``record=True`` for the episode figures, with :data:`HANDMADE` rows
@@ -86,6 +89,7 @@ SHARED = ("main", "paper", "broken_thruster", "beyond")  # the conditions run by
 RECORD_MAX = 64  # runs of at most this many trials record the main run's traces (~0.5 MB per trial)
 EPISODES = 4  # trials re-run with record=True for the episode figure
 BEYOND = 2.0  # the "beyond" condition's current / oscillation ranges, times the nominal maxima
+HEAVY_DROPOUT = 0.8  # the heavy_dropout conditions' camera drop-out maximum (nominal MissionConfig.dropout_max 0.2)
 # Carrera et al. 2014 / Kormushev et al. §3: the tank (no current, a fixed panel, the valves free); sensor noise,
 # camera drop-outs and the pose uncertainty stay as nominal. Numbers only: the main program runs it.
 PAPER_OVERRIDES = {"current_max_mps": 0.0, "oscillation_max_m": 0.0, "blocked_probability": 0.0}
@@ -105,11 +109,16 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
                                        "the tank's conditions with a thruster broken, the learned recovery policy"),
     "paper_broken_thruster_tip_point": ({**PAPER_OVERRIDES, "recovery": 3}, True,
                                         "the tank's conditions with a thruster broken, tip-point control"),
+    "heavy_dropout": ({"dropout_max": HEAVY_DROPOUT}, False, f"nothing: camera drop-outs up to {HEAVY_DROPOUT:.0%} "
+                                                              "(the EKF's gap filling under test)"),
+    "heavy_dropout_no_ekf": ({"dropout_max": HEAVY_DROPOUT, "use_ekf": False}, False,
+                             f"the EKF, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
     "beyond": ({}, False, f"nothing: current and oscillation ranges x{BEYOND:g} (degradation curve)"),
 }
 ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
-             "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point")
+             "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point", "heavy_dropout",
+             "heavy_dropout_no_ekf")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
 # movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
 # 0.94 - 1.9 m for a movement m in [0, 1] with a fresh camera (Table I: Small -> Forward, Medium -> Stop, Big ->
@@ -429,6 +438,8 @@ def main(argv=None):
     conditions["paper"] = trial_inputs(args.seed, trials, paper_config)[1]
     for name in ("paper_broken_thruster", "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point"):
         conditions[name] = break_thruster(conditions["paper"])
+    heavy = trial_inputs(args.seed, trials, dataclasses.replace(config, dropout_max=HEAVY_DROPOUT))[1]
+    conditions["heavy_dropout"] = conditions["heavy_dropout_no_ekf"] = heavy  # the same draws, drop-outs x4
     hand_keys, hand_conditions = handmade_conditions(base, args.seed)
     hand_labels = [f"handmade-{h}" for h in range(len(HANDMADE))]
     locked = {name: np.asarray(c.locked)[:, list(config.valves)] for name, c in conditions.items()}

@@ -302,3 +302,76 @@ def test_sensor_models_feed_the_filter_and_the_gate_rejects_their_outliers(seq, 
     assert used[good].mean() > 0.9
     error = np.linalg.norm(np.asarray(out.mean[:, :3]) - seq["p"], axis=1)
     assert np.max(error[50:]) < 0.04
+
+
+def _aided_run(seq, prior, velocity, velocity_mask, velocity_std=0.05):
+    """:func:`vjax.mission.sensing.ekf_step` (the mission's filter step) scanned over ``seq`` with the AHRS in
+    the valve frame (identity rotation) and a velocity measurement per step."""
+    from vjax.mission import sensing
+
+    def step(carry, inputs):
+        zc, mc, za, zv, mv = inputs
+        mean, cov, _ = sensing.ekf_step(PARAMS, *carry, zc, mc, za, jnp.ones((), bool), zv, velocity_std, mv)
+        return (mean, cov), (mean, cov)
+
+    camera = np.where(seq["camera_mask"][:, None], seq["camera"], 0.0)
+    _, (mean, cov) = jax.jit(lambda xs: jax.lax.scan(step, (prior.mean, prior.cov), xs))(
+        (camera, seq["camera_mask"], seq["imu_valve"], velocity, velocity_mask))
+    return np.asarray(mean), np.asarray(cov)
+
+
+@pytest.fixture(scope="module")
+def long_gap(seq):
+    """``seq`` with a 2.5 s camera gap, the AHRS in the valve frame and a navigation velocity (0.05 m/s noise)."""
+    rng = np.random.default_rng(1)
+    t = DT * np.arange(1, T + 1)
+    _, v, a = truth(t)
+    mask = seq["camera_mask"].copy()
+    mask[50:] = False
+    return {**seq, "camera_mask": mask, "imu_valve": a + 0.5 * rng.standard_normal((T, 3)),
+            "velocity": v + 0.05 * rng.standard_normal((T, 3)), "v": v}
+
+
+def test_velocity_aid_equals_the_exact_kalman_filter(long_gap, prior):
+    """The navigation aid of the mission's filter step: the stacked exact KF with the row H = [0 I 0]."""
+    s = long_gap
+    every_other = np.arange(T) % 2 == 0  # the aid's own mask
+    mean, cov = _aided_run(s, prior, s["velocity"], every_other)
+    f, q = (np.asarray(m) for m in transition_matrices(DT, 2.0))
+    x, p = np.asarray(prior.mean).copy(), np.asarray(prior.cov).copy()
+    eye, zero = np.eye(3), np.zeros((3, 3))
+    for k in range(T):
+        x, p = f @ x, f @ p @ f.T + q
+        rows, zs, rs = [np.hstack([zero, zero, eye])], [s["imu_valve"][k]], [0.25] * 3
+        if s["camera_mask"][k]:
+            rows.append(np.hstack([eye, zero, zero]))
+            zs.append(s["camera"][k])
+            rs += [0.005 ** 2] * 3
+        if every_other[k]:
+            rows.append(np.hstack([zero, eye, zero]))
+            zs.append(s["velocity"][k])
+            rs += [0.05 ** 2] * 3
+        h, z, r = np.vstack(rows), np.concatenate(zs), np.diag(rs)
+        gain = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
+        x = x + gain @ (z - h @ x)
+        p = (np.eye(9) - gain @ h) @ p
+        np.testing.assert_allclose(mean[k], x, rtol=1e-7, atol=1e-10, err_msg=f"step {k}")
+    np.testing.assert_allclose(cov[-1], p, rtol=1e-6, atol=1e-12)
+
+
+def test_velocity_aid_bounds_the_drift_through_a_long_gap(long_gap, prior):
+    """Through a 2.5 s camera gap the AHRS alone lets the position error grow (its velocity error integrates);
+    a 0.05 m/s velocity measurement holds it (seed 1: 0.9 cm against 57 cm at the gap's end, velocity errors
+    after 2 s 0.05 against 0.35 m/s)."""
+    s = long_gap
+    aided, aided_cov = _aided_run(s, prior, s["velocity"], np.ones(T, bool))
+    alone, alone_cov = _aided_run(s, prior, s["velocity"], np.zeros(T, bool))
+    err = lambda m: np.linalg.norm(m[:, :3] - s["p"], axis=1)  # noqa: E731
+    assert np.max(err(aided)[30:50]) < 0.02 and np.max(err(alone)[30:50]) < 0.02  # both at the camera's precision
+    assert err(aided)[-1] < 0.03 and err(alone)[-1] > 0.2
+    v_err = lambda m: np.max(np.linalg.norm(m[200:, 3:6] - s["v"][200:], axis=1))  # noqa: E731
+    assert v_err(aided) < 0.1 < 0.2 < v_err(alone)
+    # the aided covariance stays small and the filter consistent (errors within 4.5 standard deviations)
+    assert aided_cov[-1, 0, 0] < 0.01 * alone_cov[-1, 0, 0]
+    sd = np.sqrt(aided_cov[:, [0, 1, 2], [0, 1, 2]])
+    assert np.max(np.abs(aided[:, :3] - s["p"]) / sd) < 4.5

@@ -227,6 +227,9 @@ def test_bad_inputs_raise_before_anything_is_compiled(skill):
         M.MissionConfig(gamma_bending_weight=-0.5)
     with pytest.raises(ValueError, match="turn_yaw_tolerance_rad"):
         M.MissionConfig(turn_yaw_tolerance_rad=0.0)
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="ekf_velocity_std"):
+            M.MissionConfig(ekf_velocity_std=bad)
     with pytest.raises(ValueError, match="batch_size"):
         M.missions(keys, config, model, r2, r3, cond, batch_size=0)
 

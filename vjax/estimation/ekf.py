@@ -24,6 +24,9 @@ tracked point (the end-effector) in the valve frame. Per filter step of ``dt`` [
   commanded) acceleration to the AHRS reading, or tracks the vehicle's point. The valve frame is
   taken as inertial: a moving (oscillating) panel enters only through the process noise.
 
+:func:`velocity_model` (``z = v + w``) is the velocity row for a navigation aid
+(:func:`vjax.mission.sensing.ekf_step`; not in the 2012 filter).
+
 Each update is the EKF update with the measurement Jacobian ``H = dh/dx`` evaluated by ``jax.jacfwd``
 at the predicted mean, and the Joseph-form covariance ``P <- (I - K H) P (I - K H)^T + K R K^T`` (as
 filterpy's ``ExtendedKalmanFilter.update``). The updates are sequential (camera first, then IMU), which
@@ -120,6 +123,12 @@ def camera_model(x):
 def imu_model(x, rotation):
     """h_imu(x, R) = R^T a, ``(3,)``: the valve-frame acceleration seen in the AHRS frame."""
     return matmul(rotation.T, x[6:9])
+
+
+def velocity_model(x):
+    """h_velocity(x) = v, ``(3,)``: a velocity measurement of the tracked point (the navigation aid of
+    :func:`vjax.mission.sensing.ekf_step`)."""
+    return x[3:6]
 
 
 def _update(mean, cov, z, h, std, gate, mask):

@@ -199,6 +199,11 @@ class MissionConfig:
     jerk_psd: float = 0.1  # [m^2/s^5] the EKF's constant-acceleration process noise (tuned on a calm approach)
     ekf_imu_std: float = 1.0  # [m/s^2] the filter's AHRS noise (the 0.5 m/s^2 sensor, inflated 2x for robustness)
     camera_gate: float = 16.3  # chi^2(3) 99.9 % (outliers rejected)
+    # [m/s] the EKF's navigation aid (not in the 2012 filter; 0: off): the tip's own velocity from navigation
+    # (nav_std_mps) taken as a measurement of the relative velocity d(tip - valve)/dt, its noise the panel's
+    # velocity the filter cannot see (a 5 cm oscillation at 0.25 Hz moves at up to 0.079 m/s) and the navigation's;
+    # it bounds the velocity error that dead-reckoning the AHRS accumulates through long camera gaps
+    ekf_velocity_std: float = 0.0
     lost_s: float = 8.0
     collision_clearance_m: float = 0.05
     # randomisation
@@ -240,6 +245,7 @@ class MissionConfig:
         validation.check_int("camera_period_steps", self.camera_period_steps, 1)
         validation.check_int("max_retries", self.max_retries, 0)
         validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
+        validation.check_real("ekf_velocity_std", self.ekf_velocity_std, 0.0, None)  # 0: no navigation aid
         for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction",
                      "gamma_bending_weight"):
             validation.check_real(name, getattr(self, name), 0.0, 1.0)
@@ -436,8 +442,11 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         wrench_f = (1 - config.ft_smoothing) * cr["wrench_f"] + config.ft_smoothing * jnp.concatenate([force, torque])
         gamma = force_torque_level_raw(wrench_f[:3], wrench_f[3:], config.beta, config.force_max_n,
                                        config.gamma_bending_weight)
-        # -- estimation
-        mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool))
+        # -- estimation (the tip's velocity from navigation, ocean frame: the panel frame's velocity + the panel's)
+        tip_nav_vel = vel + osc_vel + config.nav_std_mps * jax.random.normal(k_nav, (3,))
+        mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool),
+                                        tip_nav_vel, jnp.maximum(config.ekf_velocity_std, 1e-3),
+                                        config.ekf_velocity_std > 0)
         raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])
         raw_p = jnp.where(received, z_cam, cr["raw_p"])
         age = jnp.where(received, 0.0, cr["age"] + dt)
@@ -451,7 +460,6 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         # navigation (ocean frame: the panel frame's velocity + the panel's, module docstring) minus the
         # estimated relative velocity v_hat = d(tip - valve)/dt; ~0 for a calm panel
         deviation = p_hat - ref[4:7]
-        tip_nav_vel = vel + osc_vel + config.nav_std_mps * jax.random.normal(k_nav, (3,))
         valve_vel = (1 - config.movement_smoothing) * cr["valve_vel"] + config.movement_smoothing * (tip_nav_vel - v_hat)
         move = jnp.linalg.norm(valve_vel) / config.movement_scale
         dist = jnp.linalg.norm(p_hat)

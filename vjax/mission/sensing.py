@@ -15,7 +15,10 @@ the panel):
   grasp torque about the approach axis, plus N(0, ft_std^2) noise.
 
 The EKF is :mod:`vjax.estimation.ekf`'s constant-acceleration model and gated Joseph update run one
-step at a time (the same ``_update``), so the mission's estimate is the tested filter's.
+step at a time (the same ``_update``), so the mission's estimate is the tested filter's. Optionally (not in
+the 2012 filter) a **navigation aid**: the tip's velocity from the vehicle's navigation (DVL, AHRS and the
+arm's kinematics) as a measurement of the relative velocity, whose noise holds the panel's own unseen velocity;
+the AHRS alone (0.5 m/s^2) dead-reckons a velocity error that grows through long camera gaps.
 """
 
 from __future__ import annotations
@@ -53,9 +56,12 @@ def ekf_init(p0, position_std: float = 0.1, dtype=jnp.float32):
     return mean, jnp.diag(var)
 
 
-def ekf_step(params: ekf.EKFParams, mean, cov, z_camera, camera_mask, z_imu, imu_mask):
-    """One predict + camera update + IMU update (2012 §3.1; :func:`vjax.estimation.ekf._filter`'s body).
-    Returns ``(mean, cov, camera_used)``."""
+def ekf_step(params: ekf.EKFParams, mean, cov, z_camera, camera_mask, z_imu, imu_mask, z_velocity=None,
+             velocity_std=None, velocity_mask=None):
+    """One predict + camera update + IMU update (2012 §3.1; :func:`vjax.estimation.ekf._filter`'s body), then,
+    where ``z_velocity (3,)`` is given and ``velocity_mask`` set, a velocity update ``z = v + w``,
+    ``w ~ N(0, velocity_std^2 I)`` (the navigation aid: not in the 2012 filter). Returns
+    ``(mean, cov, camera_used)``."""
     f, q = ekf.transition_matrices(params.dt, params.jerk_psd)
     f, q = f.astype(mean.dtype), q.astype(mean.dtype)
     mean = matmul(f, mean)
@@ -65,4 +71,7 @@ def ekf_step(params: ekf.EKFParams, mean, cov, z_camera, camera_mask, z_imu, imu
     eye = jnp.eye(3, dtype=mean.dtype)
     mean, cov, _, _ = ekf._update(mean, cov, z_imu, lambda x: ekf.imu_model(x, eye), params.imu_std,
                                   params.imu_gate, imu_mask)
+    if z_velocity is not None:
+        mean, cov, _, _ = ekf._update(mean, cov, z_velocity, ekf.velocity_model, velocity_std, float("inf"),
+                                      velocity_mask)
     return mean, cov, used

@@ -371,7 +371,7 @@ def binned_rates(values, success, edges) -> list:
 
 def degradation_curves(config, conditions_by_name: dict, records: dict, free_by_name: dict, bins: int) -> dict:
     """Success rate (free-valve trials) binned by current speed and by oscillation amplitude, over the main run
-    and (where run) the ``beyond`` run together."""
+    and the ``beyond`` run together (either where only one ran)."""
     names = [n for n in ("main", "beyond") if n in records]
     speed = np.concatenate([np.linalg.norm(np.asarray(conditions_by_name[n].current_ned), axis=1) for n in names])
     amp = np.concatenate([np.asarray(conditions_by_name[n].oscillation_m) for n in names])
@@ -645,12 +645,14 @@ def main(argv=None):
     if config.valves != (0, 1, 2, 3):
         notes.append(f"Each trial is a mission over valves {list(config.valves)} (the paper's tank run: 4 valves).")
     out = args.out
-    if "main" in records:
+    if "main" in records or "beyond" in records:
         curves = degradation_curves(config, conditions, records, free_by_name, args.bins)
         summary["degradation"] = curves
         plot_curves(out, curves, per["paper"]["free_valves"] if "paper" in per else None, (PAPER_SUCCESS, GOAL))
         if "beyond" not in records:
             notes.append("The degradation curve covers only the nominal ranges (the beyond run is missing).")
+        if "main" not in records:
+            notes.append("The degradation curve is the beyond run's alone (its draws span the nominal ranges too).")
         header = ["condition", "trial", "success", "cause", "valves_turned", "time_s", "retries", "current_mps",
                   "oscillation_m", "oscillation_hz", "dropout", "blocked"]
         rows = []

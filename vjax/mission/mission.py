@@ -445,8 +445,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         # -- estimation (the tip's velocity from navigation, ocean frame: the panel frame's velocity + the panel's)
         tip_nav_vel = vel + osc_vel + config.nav_std_mps * jax.random.normal(k_nav, (3,))
         mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool),
-                                        tip_nav_vel, jnp.maximum(config.ekf_velocity_std, 1e-3),
-                                        config.ekf_velocity_std > 0)
+                                        tip_nav_vel, jnp.where(config.ekf_velocity_std > 0, config.ekf_velocity_std, 1.0),
+                                        config.ekf_velocity_std > 0)  # (1.0 only keeps the masked-out update finite)
         raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])
         raw_p = jnp.where(received, z_cam, cr["raw_p"])
         age = jnp.where(received, 0.0, cr["age"] + dt)

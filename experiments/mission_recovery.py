@@ -66,8 +66,8 @@ def trial_cost(success, closest_m):
         raise ValueError(f"trial_cost: success must be booleans, got dtype {success.dtype}")
     if np.any(closest < 0):
         raise ValueError(f"trial_cost: closest_m must be >= 0 [m], got min {np.nanmin(closest)}")
-    near = np.where(np.isfinite(closest), 1.0 - np.exp(-np.where(np.isfinite(closest), closest, 0.0) / CLOSE_M), 1.0)
-    return np.where(success, 0.0, 1.0 + CLOSE_WEIGHT * near)  # a non-finite distance counts as the farthest
+    near = 1.0 - np.exp(-np.nan_to_num(closest, nan=np.inf) / CLOSE_M)  # NaN / inf: the farthest (near 1)
+    return np.where(success, 0.0, 1.0 + CLOSE_WEIGHT * near)
 
 
 def plot_learning_curve(path, history: list, trials: int) -> None:

@@ -375,3 +375,16 @@ def test_velocity_aid_bounds_the_drift_through_a_long_gap(long_gap, prior):
     assert aided_cov[-1, 0, 0] < 0.01 * alone_cov[-1, 0, 0]
     sd = np.sqrt(aided_cov[:, [0, 1, 2], [0, 1, 2]])
     assert np.max(np.abs(aided[:, :3] - s["p"]) / sd) < 4.5
+
+
+def test_velocity_aid_rejects_a_partial_or_misshapen_aid(prior):
+    from vjax.mission import sensing
+    args = (PARAMS, prior.mean, prior.cov, jnp.zeros(3), jnp.ones((), bool), jnp.zeros(3), jnp.ones((), bool))
+    with pytest.raises(ValueError, match="velocity_std"):
+        sensing.ekf_step(*args, jnp.zeros(3))
+    with pytest.raises(ValueError, match="z_velocity"):
+        sensing.ekf_step(*args, jnp.zeros(2), 0.1, jnp.ones((), bool))
+    with pytest.raises(ValueError, match="velocity_std"):
+        sensing.ekf_step(*args, jnp.zeros(3), jnp.full(3, 0.1), jnp.ones((), bool))
+    with pytest.raises(ValueError, match="z_velocity"):
+        sensing.ekf_step(*args, jnp.array([0.0, jnp.nan, 0.0]), 0.1, jnp.ones((), bool))

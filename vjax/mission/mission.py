@@ -444,9 +444,9 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                                        config.gamma_bending_weight)
         # -- estimation (the tip's velocity from navigation, ocean frame: the panel frame's velocity + the panel's)
         tip_nav_vel = vel + osc_vel + config.nav_std_mps * jax.random.normal(k_nav, (3,))
+        aid = config.ekf_velocity_std > 0  # (1.0 below only keeps the masked-out update finite)
         mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool),
-                                        tip_nav_vel, jnp.where(config.ekf_velocity_std > 0, config.ekf_velocity_std, 1.0),
-                                        config.ekf_velocity_std > 0)  # (1.0 only keeps the masked-out update finite)
+                                        tip_nav_vel, jnp.where(aid, config.ekf_velocity_std, 1.0), aid)
         raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])
         raw_p = jnp.where(received, z_cam, cr["raw_p"])
         age = jnp.where(received, 0.0, cr["age"] + dt)

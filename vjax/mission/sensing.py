@@ -28,6 +28,7 @@ import jax.numpy as jnp
 
 from vjax.estimation import ekf
 from vjax.numerics import matmul
+from vjax.validation import check_array
 
 
 def camera_visible(tip, gripper_axis, handle, fov_deg: float, max_range: float):
@@ -61,7 +62,13 @@ def ekf_step(params: ekf.EKFParams, mean, cov, z_camera, camera_mask, z_imu, imu
     """One predict + camera update + IMU update (2012 §3.1; :func:`vjax.estimation.ekf._filter`'s body), then,
     where ``z_velocity (3,)`` is given and ``velocity_mask`` set, a velocity update ``z = v + w``,
     ``w ~ N(0, velocity_std^2 I)`` (the navigation aid: not in the 2012 filter). Returns
-    ``(mean, cov, camera_used)``."""
+    ``(mean, cov, camera_used)``. ValueError naming the argument for an aid given in part or of a wrong shape."""
+    if z_velocity is not None:
+        if velocity_std is None or velocity_mask is None:
+            raise ValueError("ekf_step: z_velocity needs velocity_std (> 0) and velocity_mask too")
+        for name, x, shape in (("z_velocity", z_velocity, (3,)), ("velocity_std", velocity_std, ()),
+                               ("velocity_mask", velocity_mask, ())):
+            check_array(name, x, shape)
     f, q = ekf.transition_matrices(params.dt, params.jerk_psd)
     f, q = f.astype(mean.dtype), q.astype(mean.dtype)
     mean = matmul(f, mean)

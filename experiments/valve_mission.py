@@ -6,9 +6,9 @@ N trials of :func:`vjax.mission.mission.missions` (every trial's conditions draw
 amplitude / frequency / phase, ocean current, camera drop-outs, valve friction, blocked valves), each
 condition in ONE vmapped, jitted call on the same trial keys and conditions:
 
-* ``main``: the full stack (RFDM-2/3 untuned, EKF, hybrid force/motion push, healthy thrusters) under the
-  randomised disturbance (current up to ``current_max_mps``, panel oscillation up to ``oscillation_max_m``,
-  valves blocked with ``blocked_probability``);
+* ``main``: the full stack (RFDM-2/3 untuned, EKF with its navigation aid, hybrid force/motion push, healthy
+  thrusters) under the randomised disturbance (current up to ``current_max_mps``, panel oscillation up to
+  ``oscillation_max_m``, valves blocked with ``blocked_probability``);
 * ``paper``: the 2014 paper's tank conditions (Carrera et al. 2014: a controlled water tank, no current, a
   fixed panel; a perturbed environment is its future work): the same trials with no current, no oscillation
   and no blocked valve (:data:`PAPER_OVERRIDES`), sensor noise, camera drop-outs and the pose uncertainty as
@@ -29,9 +29,10 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
 * ``heavy_dropout`` and ``heavy_dropout_no_ekf``: the main trials with the camera drop-out drawn up to
   :data:`HEAVY_DROPOUT` (the same draws scaled), with and without the EKF: what its gap filling contributes
   where the nominal drop-outs (up to 20 %) leave the raw camera good enough;
-* ``nav_aid`` and ``heavy_dropout_nav_aid``: the main and the heavy drop-out trials with the EKF's navigation
-  aid (``MissionConfig.ekf_velocity_std`` = :data:`NAV_AID`, not in the 2012 filter): the tip's own velocity
-  from navigation bounds the velocity error that dead-reckoning the AHRS builds up through camera gaps;
+* ``ekf_2012`` and ``heavy_dropout_ekf_2012``: the main and the heavy drop-out trials with the 2012 filter, i.e.
+  without the EKF's navigation aid (``MissionConfig.ekf_velocity_std`` 0; every other condition has the default
+  aid, not in the 2012 filter: the tip's own velocity from navigation bounds the velocity error that
+  dead-reckoning the AHRS builds up through camera gaps);
 * ``beyond``: the main program with the current and oscillation ranges doubled (the same draws scaled),
   for the degradation curve beyond the nominal ranges;
 * ``episode``: a few trials re-run with ``record=True`` for the episode figures, with :data:`HANDMADE` rows
@@ -93,10 +94,6 @@ RECORD_MAX = 64  # runs of at most this many trials record the main run's traces
 EPISODES = 4  # trials re-run with record=True for the episode figure
 BEYOND = 2.0  # the "beyond" condition's current / oscillation ranges, times the nominal maxima
 HEAVY_DROPOUT = 0.8  # the heavy_dropout conditions' camera drop-out maximum (nominal MissionConfig.dropout_max 0.2)
-# [m/s] the nav_aid conditions' MissionConfig.ekf_velocity_std: the panel's speed the filter cannot see, bounded by
-# the nominal oscillation's 0.05 m x 2 pi 0.25 Hz = 0.079 m/s, and the navigation's 0.01 m/s (chosen from that bound;
-# a probe on seed 1, 64 trials at HEAVY_DROPOUT, turned 55, 56 and 56 of 56 free valves with 0.05, 0.1 and 0.2)
-NAV_AID = 0.1
 # Carrera et al. 2014 / Kormushev et al. §3: the tank (no current, a fixed panel, the valves free); sensor noise,
 # camera drop-outs and the pose uncertainty stay as nominal. Numbers only: the main program runs it.
 PAPER_OVERRIDES = {"current_max_mps": 0.0, "oscillation_max_m": 0.0, "blocked_probability": 0.0}
@@ -120,15 +117,15 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
                                                               "(the EKF's gap filling under test)"),
     "heavy_dropout_no_ekf": ({"dropout_max": HEAVY_DROPOUT, "use_ekf": False}, False,
                              f"the EKF, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
-    "nav_aid": ({"ekf_velocity_std": NAV_AID}, False, "nothing: the EKF with the navigation aid (added)"),
-    "heavy_dropout_nav_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_velocity_std": NAV_AID}, False,
-                              f"nothing: the navigation aid (added), with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
+    "ekf_2012": ({"ekf_velocity_std": 0.0}, False, "the EKF's navigation aid (the 2012 filter: camera + AHRS only)"),
+    "heavy_dropout_ekf_2012": ({"dropout_max": HEAVY_DROPOUT, "ekf_velocity_std": 0.0}, False,
+                               f"the EKF's navigation aid, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
     "beyond": ({}, False, f"nothing: current and oscillation ranges x{BEYOND:g} (degradation curve)"),
 }
 ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
              "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point", "heavy_dropout",
-             "heavy_dropout_no_ekf", "nav_aid", "heavy_dropout_nav_aid")
+             "heavy_dropout_no_ekf", "ekf_2012", "heavy_dropout_ekf_2012")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
 # movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
 # 0.94 - 1.9 m for a movement m in [0, 1] with a fresh camera (Table I: Small -> Forward, Medium -> Stop, Big ->
@@ -449,7 +446,7 @@ def main(argv=None):
     for name in ("paper_broken_thruster", "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point"):
         conditions[name] = break_thruster(conditions["paper"])
     heavy = trial_inputs(args.seed, trials, dataclasses.replace(config, dropout_max=HEAVY_DROPOUT))[1]
-    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_nav_aid"):
+    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_ekf_2012"):
         conditions[name] = heavy  # the same draws, drop-outs x4
     hand_keys, hand_conditions = handmade_conditions(base, args.seed)
     hand_labels = [f"handmade-{h}" for h in range(len(HANDMADE))]

@@ -33,6 +33,10 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
   without the EKF's navigation aid (``MissionConfig.ekf_velocity_std`` 0; every other condition has the default
   aid, not in the 2012 filter: the tip's own velocity from navigation bounds the velocity error that
   dead-reckoning the AHRS builds up through camera gaps);
+* ``strong_oscillation`` and ``strong_oscillation_no_rfdm``: the main trials with the panel oscillation redrawn
+  at the top of its nominal range (:data:`STRONG_OSCILLATION`: 4-5 cm at 0.20-0.25 Hz, the push on the vehicle
+  largest; :func:`strong_oscillation`), with the RFDM and with the plain DMP: where the RFDM's decisions cost or
+  save the most;
 * ``beyond``: the main program with the current and oscillation ranges doubled (the same draws scaled),
   for the degradation curve beyond the nominal ranges;
 * ``episode``: a few trials re-run with ``record=True`` for the episode figures, with :data:`HANDMADE` rows
@@ -94,6 +98,9 @@ RECORD_MAX = 64  # runs of at most this many trials record the main run's traces
 EPISODES = 4  # trials re-run with record=True for the episode figure
 BEYOND = 2.0  # the "beyond" condition's current / oscillation ranges, times the nominal maxima
 HEAVY_DROPOUT = 0.8  # the heavy_dropout conditions' camera drop-out maximum (nominal MissionConfig.dropout_max 0.2)
+# the strong_oscillation conditions' ranges: amplitude [m] and frequency [Hz], the top of the nominal 0-0.05 m and
+# 0.05-0.25 Hz (MissionConfig.oscillation_max_m / oscillation_hz), as the sets of MissionConfig.force_gain's comment
+STRONG_OSCILLATION = ((0.04, 0.05), (0.20, 0.25))
 # Carrera et al. 2014 / Kormushev et al. §3: the tank (no current, a fixed panel, the valves free); sensor noise,
 # camera drop-outs and the pose uncertainty stay as nominal. Numbers only: the main program runs it.
 PAPER_OVERRIDES = {"current_max_mps": 0.0, "oscillation_max_m": 0.0, "blocked_probability": 0.0}
@@ -120,12 +127,16 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
     "ekf_2012": ({"ekf_velocity_std": 0.0}, False, "the EKF's navigation aid (the 2012 filter: camera + AHRS only)"),
     "heavy_dropout_ekf_2012": ({"dropout_max": HEAVY_DROPOUT, "ekf_velocity_std": 0.0}, False,
                                f"the EKF's navigation aid, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
+    "strong_oscillation": ({}, False, "nothing: the panel oscillation at the top of its range (4-5 cm, 0.20-0.25 Hz)"),
+    "strong_oscillation_no_rfdm": ({"use_rfdm": False}, False,
+                                   "RFDM-2/3 (plain DMP), under the strongest oscillation"),
     "beyond": ({}, False, f"nothing: current and oscillation ranges x{BEYOND:g} (degradation curve)"),
 }
 ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
              "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point", "heavy_dropout",
-             "heavy_dropout_no_ekf", "ekf_2012", "heavy_dropout_ekf_2012")
+             "heavy_dropout_no_ekf", "ekf_2012", "heavy_dropout_ekf_2012", "strong_oscillation",
+             "strong_oscillation_no_rfdm")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
 # movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
 # 0.94 - 1.9 m for a movement m in [0, 1] with a fresh camera (Table I: Small -> Forward, Medium -> Stop, Big ->
@@ -172,6 +183,22 @@ def trial_inputs(seed: int, trials: int, config: M.MissionConfig):
 
 def break_thruster(conditions: M.Conditions, thruster: int = BROKEN_THRUSTER) -> M.Conditions:
     return conditions._replace(health=conditions.health.at[:, thruster].set(0.0))
+
+
+def strong_oscillation(conditions: M.Conditions, seed: int, ranges=STRONG_OSCILLATION) -> M.Conditions:
+    """``conditions`` with each trial's panel oscillation amplitude and frequency redrawn uniformly in ``ranges``
+    (``((m_lo, m_hi), (hz_lo, hz_hi))``) from a key of their own (``seed`` folded with 2,000,000: independent of the
+    trial keys); the phase and every other draw kept. ``.at[].set`` keeps the arrays' dtypes and weak types, so the
+    batch runs the main program."""
+    (m_lo, m_hi), (hz_lo, hz_hi) = ranges
+    if not 0.0 <= m_lo <= m_hi or not 0.0 < hz_lo <= hz_hi:
+        raise ValueError(f"ranges: expected 0 <= m_lo <= m_hi and 0 < hz_lo <= hz_hi, got {ranges!r}")
+    n = conditions.oscillation_m.shape[0]
+    k_m, k_hz = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 2_000_000))
+    amplitude = jax.random.uniform(k_m, (n,), minval=m_lo, maxval=m_hi)
+    frequency = jax.random.uniform(k_hz, (n,), minval=hz_lo, maxval=hz_hi)
+    return conditions._replace(oscillation_m=conditions.oscillation_m.at[:].set(amplitude),
+                               oscillation_hz=conditions.oscillation_hz.at[:].set(frequency))
 
 
 def skill_and_rfdms():
@@ -448,6 +475,8 @@ def main(argv=None):
     heavy = trial_inputs(args.seed, trials, dataclasses.replace(config, dropout_max=HEAVY_DROPOUT))[1]
     for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_ekf_2012"):
         conditions[name] = heavy  # the same draws, drop-outs x4
+    for name in ("strong_oscillation", "strong_oscillation_no_rfdm"):
+        conditions[name] = strong_oscillation(base, args.seed)
     hand_keys, hand_conditions = handmade_conditions(base, args.seed)
     hand_labels = [f"handmade-{h}" for h in range(len(HANDMADE))]
     locked = {name: np.asarray(c.locked)[:, list(config.valves)] for name, c in conditions.items()}

@@ -230,3 +230,29 @@ def test_valve_mission_paired_time_compares_only_trials_both_turned():
     assert got["n"] == 2 and got["median_s"] == 2.0 and got["mean_s"] == 2.0
     np.testing.assert_allclose(got["mean_interval_s"], [2.0 - half, 2.0 + half], rtol=1e-12)
     assert vm.paired_time(main, {"success": [False] * 4, "time_s": [0.0] * 4}) is None
+
+
+def test_valve_mission_strong_oscillation_redraws_only_the_oscillation():
+    """The strong-oscillation trials: amplitude and frequency inside the top of the range, everything else (and
+    the arrays' dtypes, so the compiled program) the main trials', the same draws for the same seed."""
+    import jax
+    import numpy as np
+    from experiments import valve_mission as vm
+    from vjax.mission import mission as M
+    _, base = vm.trial_inputs(0, 64, M.MissionConfig())
+    strong = vm.strong_oscillation(base, 0)
+    (m_lo, m_hi), (hz_lo, hz_hi) = vm.STRONG_OSCILLATION
+    amp, hz = np.asarray(strong.oscillation_m), np.asarray(strong.oscillation_hz)
+    assert (m_lo <= amp).all() and (amp <= m_hi).all() and (hz_lo <= hz).all() and (hz <= hz_hi).all()
+    assert amp.std() > 0.1 * (m_hi - m_lo) and hz.std() > 0.1 * (hz_hi - hz_lo)  # drawn, not a constant
+    assert (np.asarray(base.oscillation_m) < m_lo).mean() > 0.5  # the nominal draws were mostly below: changed
+    for name in M.Conditions._fields:
+        a, b = getattr(base, name), getattr(strong, name)
+        assert a.dtype == b.dtype and a.shape == b.shape and a.weak_type == b.weak_type, name
+        if name not in ("oscillation_m", "oscillation_hz"):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    again = vm.strong_oscillation(base, 0)
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool((a == b).all()), strong, again))
+    assert not np.array_equal(np.asarray(vm.strong_oscillation(base, 1).oscillation_m), amp)
+    with pytest.raises(ValueError, match="ranges"):
+        vm.strong_oscillation(base, 0, ((0.05, 0.04), (0.2, 0.25)))

@@ -70,6 +70,16 @@ IAUV_SUCCESS_RATE = 0.80
 IAUV_GAUSSIANS = 20
 IAUV_DEMONSTRATIONS = 3
 
+# CARRERA2012 §3.1: the EKF "fills the gaps" of the low-rate camera with the AHRS (a claim, no number).
+EKF_CLAIM = "the EKF fills the camera's gaps (camera 0.005 m, AHRS 0.5 m/s^2)"
+# CARRERA2012 Fig. 5-6: the complete grasp-and-turn loop under the valve's perturbation (a claim, no rate).
+GRASP_TURN_CLAIM = "the valve is grasped and turned in closed loop while the panel is perturbed"
+# ICRA2013 Fig. 5 / CHAPTER §3.5: the RFDM's negative decision retracts along the skill and the approach resumes.
+RETRACT_RESUME_CLAIM = "the RFDM retracts along the learned path while the valve moves, then resumes"
+# CHAPTER §2 / the PANDORA tank mission: 29 valves turned in over 3 hours (currents, blocked valves, unknown panel pose).
+TANK_VALVES = 29
+TANK_HOURS = 3.0
+
 # ICRA 2013 §IV, Fig. 2: six demonstrations, one reproduction reaching the valve.
 FIG2_DEMONSTRATIONS = 6
 

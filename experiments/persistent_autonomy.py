@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.common import Parts, Progress, base_parser, cli, format_table, parse_args, positive_float, positive_int
+from experiments.paper_numbers import TANK_HOURS, TANK_VALVES  # the PANDORA tank mission
 from experiments.valve_mission import cause_counts, skill_and_rfdms
 from vjax.io import save_figure, write_csv, write_json
 from vjax.mission import mission as M
@@ -55,8 +56,6 @@ from vjax.sim import frames
 
 QUICK_TIME = "3 segments x 4 valves (one compilation, about 3-4 CPU min at idle)"
 VALVES = (0, 1, 2, 3)
-TANK_VALVES = 29  # the PANDORA tank mission: 29 valves turned
-TANK_HOURS = 3.0  # "in over 3 hours"
 SWITCH_M = 0.1  # [m] a jump of the tip-to-handle vector above this is a move to the next valve (handles >= 0.25 m apart)
 TRACE_FIELDS = ("time", "mode", "valve_angle", "p_true", "valve_index")
 

@@ -25,7 +25,7 @@ from pathlib import Path
 from experiments import paper_numbers as P
 
 EXPERIMENTS = ("fuzzy_tuning", "fuzzy_tuning_human", "sweep_fuzzy", "price_variants", "dmp_reaching",
-               "dmp_lasa", "fault_recovery", "failure_atlas")
+               "dmp_lasa", "fault_recovery", "failure_atlas", "valve_mission", "persistent_autonomy")
 NOT_RUN = "not run"
 TOL = P.TOLERANCES
 
@@ -242,6 +242,36 @@ def chapter(s: dict, out: Path) -> Section:
                             "reproduced" if ok else "differs", f"state policy < {TOL['reach_m']} m <= original"))
     else:
         sec.rows.append(Row("Fig. 14 simulated recovery", P.FIG14_CLAIM, NOT_RUN, NOT_RUN, "fault_recovery has no summary"))
+    mission = s["valve_mission"]
+    found = get(mission, "retract_resume", "plotted")
+    if mission is None:
+        sec.rows.append(Row("Fig. 5 retract and resume in the closed-loop mission", P.RETRACT_RESUME_CLAIM, NOT_RUN,
+                            NOT_RUN, "valve_mission has no summary"))
+    else:
+        ok = bool(found) and get(found, "segment") is not None
+        sec.rows.append(Row("Fig. 5 retract and resume in the closed-loop mission", P.RETRACT_RESUME_CLAIM,
+                            f"{get(found, 'conditions')}: {get(found, 'outcome')}, retreat "
+                            f"{fmt(number(get(found, 'segment', 'retreat_s')), 3)} s of the skill" if ok
+                            else "no recorded episode retracted and resumed",
+                            "reproduced" if ok else "differs",
+                            "an approach retraction by the untuned RFDM-2 followed by progress (valve_mission)"))
+    sec.rows.append(Row("§4 broken thruster in the complete mission (learned recovery)", "-",
+                        mission_rates(mission, ("broken_thruster", "broken_thruster_recovery")),
+                        "vjax only" if mission else NOT_RUN, "the chapter recovers the vehicle alone, not a valve-turning mission"))
+    persistent = s["persistent_autonomy"]
+    m0 = get(persistent, "missions", 0)
+    if m0 is None:
+        sec.rows.append(Row("§2 persistent autonomy (tank mission)", f"{P.TANK_VALVES} valves in over {P.TANK_HOURS:g} h",
+                            NOT_RUN, NOT_RUN, "persistent_autonomy has no summary (not in reproduce)"))
+    else:
+        minutes = number(m0.get("total_time_s"))
+        sec.rows.append(Row("§2 persistent autonomy (tank mission)", f"{P.TANK_VALVES} valves in over {P.TANK_HOURS:g} h",
+                            f"{m0.get('valves_turned')} of {m0.get('valve_tasks')} valve tasks turned, "
+                            f"{m0.get('blocked_reported_correctly')} of {m0.get('locked_valves')} blocked ones reported, "
+                            + (f"{minutes / 60:.1f} min simulated" if minutes is not None else "time " + NOT_RUN),
+                            "not comparable",
+                            "the tank's attempts and re-configurations are not public; simulated time leaves out "
+                            "transit and re-configuration"))
     sec.rows.append(Row("Fig. 14 real-robot trajectory", "the learned policy on Girona 500 behaves as in simulation", "-",
                         "not implemented", "vjax has no real robot"))
     atlas = s["failure_atlas"]
@@ -250,6 +280,8 @@ def chapter(s: dict, out: Path) -> Section:
                                                       f"of {atlas.get('cells')} cells", "vjax only" if atlas else NOT_RUN,
                         "an extension beyond the chapter"))
     for label, rel in (("Fig. 5 reversal mid-way", "dmp_reaching/fig5_retract.png"),
+                       ("Fig. 5 retract and resume in the mission", "valve_mission/fig_retract_resume.png"),
+                       ("persistent-autonomy timeline", "persistent_autonomy/fig_timeline.png"),
                        ("§3.7 3-input RFDM surfaces", "fuzzy_tuning/rfdm3/fig7_surfaces.png"),
                        ("Fig. 12 thruster commands", "fault_recovery/fig12_thruster_commands.png"),
                        ("Fig. 13 policies", "fault_recovery/fig13_policies.png"),
@@ -315,23 +347,65 @@ def iauv2014(s: dict, out: Path) -> Section:
                             "reproduced" if ok else "differs", "vjax-consistent <= 1.2 x movement_primitives-mean"))
     else:
         sec.rows.append(Row("LASA shapes: vjax vs movement_primitives", "-", NOT_RUN, NOT_RUN, "dmp_lasa has no summary"))
+    mission = s["valve_mission"]
+    tank = number(get(mission, "paper_conditions", "success_rate"))
+    verdict, why = compare(tank, ">=", P.IAUV_SUCCESS_RATE, "success under the tank's conditions ")
+    sec.rows.append(Row("§V valve turning in the tank (complete mission)",
+                        f"{P.IAUV_SUCCESS_RATE:.0%} success ({P.IAUV_VALVES} valves, water tank)",
+                        NOT_RUN if tank is None else
+                        f"{tank:.3f} of {mission.get('trials')} simulated tank missions (valves {mission.get('valves')})",
+                        verdict, why if tank is None else why + " (MJX tank: no current, fixed panel, valves free)"))
     for label, rel in (("Fig. 10-12 (8-DoF AUV + end-effector)", "dmp_reaching/auv8dof.png"),
+                       ("Fig. 10-12 closed-loop 8-DoF reproduction vs the demonstrations",
+                        "valve_mission/fig_reproduction_8dof.png"),
+                       ("a complete mission episode", "valve_mission/fig_episode.png"),
+                       ("success vs disturbance", "valve_mission/fig_success_vs_disturbance.png"),
                        ("LASA shapes", "dmp_lasa/lasa_shapes.png")):
         sec.figures.append(figure(out, label, rel))
     return sec
 
 
+def mission_rates(mission, names) -> str:
+    """The vjax cell of valve_mission's success rates for ``names`` (``main``, ``paper`` or ablations)."""
+    if mission is None:
+        return NOT_RUN
+    cells = []
+    for name in names:
+        rec = mission if name == "main" else get(mission, "paper_conditions") if name == "paper" else \
+            get(mission, "ablations", name)
+        rate = number(get(rec, "success_rate"))
+        cells.append(f"{name} {NOT_RUN}" if rate is None else f"{name} {rate:.3f}")
+    return "; ".join(cells) + f" ({mission.get('trials')} trials)"
+
+
 def carrera2012(s: dict, out: Path) -> Section:
     sec = Section("Carrera et al. 2012: towards autonomous valve turning", P.PAPERS["CARRERA2012"])
-    import importlib.util
-
-    ekf = importlib.util.find_spec("vjax.estimation") is not None
-    sec.rows.append(Row("§3.1 EKF (constant acceleration, camera + AHRS)", "fills the camera's gaps", "-",
-                        NOT_RUN if ekf else "not implemented",
-                        "vjax.estimation has the filter; no experiment of reproduce writes a summary for it yet"
-                        if ekf else "not in vjax yet (see docs/equations.md)"))
-    sec.rows.append(Row("Fig. 5-6 grasp-and-turn loop with perturbations", "the valve is grasped and turned", "-",
-                        "not implemented", "the complete grasp-and-turn mission is not in vjax yet"))
+    mission = s["valve_mission"]
+    if mission is not None:
+        sec.setting = (f"valve_mission: {mission.get('trials')} randomised trials, valves {mission.get('valves')}, "
+                       f"{mission.get('rfdm')}")
+    ekf = get(mission, "ekf")
+    gap_ekf, gap_cam = number(get(ekf, "gaps_rmse_ekf_m", "norm")), number(get(ekf, "gaps_rmse_camera_held_m", "norm"))
+    if gap_ekf is None or gap_cam is None:
+        sec.rows.append(Row("§3.1 EKF (constant acceleration, camera + AHRS)", P.EKF_CLAIM, NOT_RUN, NOT_RUN,
+                            "valve_mission has no recorded episode with a camera gap"))
+    else:
+        verdict, why = compare(gap_ekf, "<=", gap_cam, "RMSE in the gaps (m), EKF vs the held camera sample: ")
+        sec.rows.append(Row("§3.1 EKF (constant acceleration, camera + AHRS)", P.EKF_CLAIM,
+                            f"RMSE in the gaps {gap_ekf:.4f} m (held camera {gap_cam:.4f} m), overall "
+                            f"{fmt(number(get(ekf, 'rmse_ekf_m', 'norm')))} m over {get(ekf, 'steps')} steps",
+                            verdict, why))
+    free = number(get(mission, "success_rate_free_valves", "success_rate"))
+    verdict, why = compare(free, ">=", TOL["success_rate_min"], "free-valve trials turned ")
+    sec.rows.append(Row("Fig. 5-6 grasp-and-turn loop with perturbations", P.GRASP_TURN_CLAIM,
+                        NOT_RUN if free is None else
+                        f"{free:.3f} of the free-valve trials turned under the randomised disturbance "
+                        f"(all trials {fmt(number(mission.get('success_rate')), 3)}, {mission.get('trials')} trials)",
+                        verdict, why if free is None else why + " (panel oscillation, current, drop-outs; MJX world)"))
+    sec.rows.append(Row("ablations of the complete mission (same trials)", "-",
+                        mission_rates(mission, ("main", "no_rfdm", "no_ekf", "no_force_control", "ekf_2012")),
+                        "vjax only" if mission else NOT_RUN, "each part removed in turn; the ones not run are 'not run'"))
+    sec.figures.append(figure(out, "EKF vs camera and truth, gaps filled", "valve_mission/fig_ekf.png"))
     sec.rows.append(Row("Table 1 fuzzy rule base (2 inputs)", "9 rules",
                         fmt(len([n for n in (get(s["fuzzy_tuning"], "parameter_names") or []) if n.startswith("y")]) or None),
                         "vjax only" if s["fuzzy_tuning"] else NOT_RUN, "output constants of the 2-input RFDM (ICRA 2013 Table I)"))

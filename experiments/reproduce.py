@@ -18,6 +18,10 @@ from __future__ import annotations
 
 import importlib.util
 import os
+
+if __name__ == "__main__" and not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # before MuJoCo's first import (valve_mission, below): headless frames, also in
+    # the experiments' processes (they inherit it)
 import signal
 import subprocess
 import sys
@@ -34,6 +38,7 @@ from experiments import (
     fuzzy_tuning,
     price_variants,
     sweep_fuzzy,
+    valve_mission,
 )
 from experiments.common import QUIET_INTERRUPT, base_parser, bounded, cli, format_table, parse_args
 
@@ -46,10 +51,11 @@ EXPERIMENTS = {
     "price_variants": (price_variants.main, []),
     "fault_recovery": (fault_recovery.main, []),
     "failure_atlas": (failure_atlas.main, []),
+    "valve_mission": (valve_mission.main, []),
 }
-RESUMABLE = ("dmp_lasa", "sweep_fuzzy", "price_variants", "fault_recovery")
+RESUMABLE = ("dmp_lasa", "sweep_fuzzy", "price_variants", "fault_recovery", "valve_mission")
 # Rough quick-mode CPU seconds (2 cores, cold cache): the longest start first, so that the jobs end together.
-QUICK_SECONDS = {"fault_recovery": 90, "fuzzy_tuning": 85, "sweep_fuzzy": 50, "price_variants": 42,
+QUICK_SECONDS = {"valve_mission": 110, "fault_recovery": 90, "fuzzy_tuning": 85, "sweep_fuzzy": 50, "price_variants": 42,
                  "fuzzy_tuning_human": 36, "dmp_reaching": 21, "dmp_lasa": 17, "failure_atlas": 9}
 
 

@@ -107,3 +107,41 @@ def test_bad_arguments(tmp_path):
 def test_cli(results, capsys):
     assert report.main(["--out", str(results), "--full"]) == 0
     assert "setting**: full" in (results / "report.md").read_text()
+
+
+def test_mission_rows_read_valve_mission_and_persistent_autonomy(results):
+    """The complete mission's rows: the EKF, the grasp-and-turn loop, the tank's 80 %, retract-and-resume and the
+    persistent-autonomy run, each from its summary (missing ones 'not run')."""
+    rows = rows_by_item(results)
+    for item in ("§3.1 EKF (constant acceleration, camera + AHRS)", "Fig. 5-6 grasp-and-turn loop with perturbations",
+                 "§V valve turning in the tank (complete mission)", "§2 persistent autonomy (tank mission)",
+                 "Fig. 5 retract and resume in the closed-loop mission"):
+        assert rows[item].verdict == "not run", item
+    write(results / "valve_mission" / "summary.json", {
+        "trials": 8, "valves": [1], "rfdm": "untuned", "success_rate": 0.75,
+        "success_rate_free_valves": {"success_rate": 6 / 7},
+        "paper_conditions": {"success_rate": 0.75},  # below the paper's 80 %: differs
+        "ablations": {"no_rfdm": {"success_rate": 0.5}},
+        "ekf": {"steps": 100, "rmse_ekf_m": {"norm": 0.01}, "gaps_rmse_ekf_m": {"norm": 0.02},
+                "gaps_rmse_camera_held_m": {"norm": 0.03}},
+        "retract_resume": {"plotted": {"conditions": "random trial 3 of the main run", "outcome": "success",
+                                       "segment": {"retreat_s": 1.5}}}})
+    write(results / "persistent_autonomy" / "summary.json", {"missions": [
+        {"valves_turned": 20, "valve_tasks": 32, "blocked_reported_correctly": 8, "locked_valves": 8,
+         "total_time_s": 1800.0}]})
+    rows = rows_by_item(results)
+    ekf = rows["§3.1 EKF (constant acceleration, camera + AHRS)"]
+    assert ekf.verdict == "reproduced" and "0.0200 m (held camera 0.0300 m)" in ekf.vjax
+    loop = rows["Fig. 5-6 grasp-and-turn loop with perturbations"]
+    assert loop.verdict == "reproduced" and loop.vjax.startswith("0.857")  # 6/7 >= 0.8
+    tank = rows["§V valve turning in the tank (complete mission)"]
+    assert tank.verdict == "differs" and tank.vjax.startswith("0.750 of 8")
+    ablations = rows["ablations of the complete mission (same trials)"]
+    assert "main 0.750" in ablations.vjax and "no_rfdm 0.500" in ablations.vjax and "no_ekf not run" in ablations.vjax
+    assert rows["Fig. 5 retract and resume in the closed-loop mission"].verdict == "reproduced"
+    persistent = rows["§2 persistent autonomy (tank mission)"]
+    assert persistent.vjax.startswith("20 of 32 valve tasks turned, 8 of 8") and "30.0 min" in persistent.vjax
+    data = json.loads((results / "valve_mission" / "summary.json").read_text())
+    data["ekf"]["gaps_rmse_ekf_m"]["norm"] = 0.05  # the EKF worse than the held sample in the gaps: differs
+    write(results / "valve_mission" / "summary.json", data)
+    assert rows_by_item(results)["§3.1 EKF (constant acceleration, camera + AHRS)"].verdict == "differs"

@@ -403,7 +403,7 @@ def carrera2012(s: dict, out: Path) -> Section:
                         f"(all trials {fmt(number(mission.get('success_rate')), 3)}, {mission.get('trials')} trials)",
                         verdict, why if free is None else why + " (panel oscillation, current, drop-outs; MJX world)"))
     sec.rows.append(Row("ablations of the complete mission (same trials)", "-",
-                        mission_rates(mission, ("main", "no_rfdm", "no_ekf", "no_force_control", "ekf_2012")),
+                        mission_rates(mission, ("main", "no_rfdm", "no_ekf", "no_force_control", "nav_aid")),
                         "vjax only" if mission else NOT_RUN, "each part removed in turn; the ones not run are 'not run'"))
     sec.figures.append(figure(out, "EKF vs camera and truth, gaps filled", "valve_mission/fig_ekf.png"))
     sec.rows.append(Row("Table 1 fuzzy rule base (2 inputs)", "9 rules",

@@ -6,9 +6,9 @@ N trials of :func:`vjax.mission.mission.missions` (every trial's conditions draw
 amplitude / frequency / phase, ocean current, camera drop-outs, valve friction, blocked valves), each
 condition in ONE vmapped, jitted call on the same trial keys and conditions:
 
-* ``main``: the full stack (RFDM-2/3 untuned, EKF with its navigation aid, hybrid force/motion push, healthy
-  thrusters) under the randomised disturbance (current up to ``current_max_mps``, panel oscillation up to
-  ``oscillation_max_m``, valves blocked with ``blocked_probability``);
+* ``main``: the full stack (RFDM-2/3 untuned, the 2012 EKF, hybrid force/motion push, healthy thrusters) under
+  the randomised disturbance (current up to ``current_max_mps``, panel oscillation up to ``oscillation_max_m``,
+  valves blocked with ``blocked_probability``);
 * ``paper``: the 2014 paper's tank conditions (Carrera et al. 2014: a controlled water tank, no current, a
   fixed panel; a perturbed environment is its future work): the same trials with no current, no oscillation
   and no blocked valve (:data:`PAPER_OVERRIDES`), sensor noise, camera drop-outs and the pose uncertainty as
@@ -29,10 +29,10 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
 * ``heavy_dropout`` and ``heavy_dropout_no_ekf``: the main trials with the camera drop-out drawn up to
   :data:`HEAVY_DROPOUT` (the same draws scaled), with and without the EKF: what its gap filling contributes
   where the nominal drop-outs (up to 20 %) leave the raw camera good enough;
-* ``ekf_2012`` and ``heavy_dropout_ekf_2012``: the main and the heavy drop-out trials with the 2012 filter, i.e.
-  without the EKF's navigation aid (``MissionConfig.ekf_velocity_std`` 0; every other condition has the default
-  aid, not in the 2012 filter: the tip's own velocity from navigation bounds the velocity error that
-  dead-reckoning the AHRS builds up through camera gaps);
+* ``nav_aid`` and ``heavy_dropout_nav_aid``: the main and the heavy drop-out trials with the EKF's navigation
+  aid (``MissionConfig.ekf_velocity_std`` = :data:`NAV_AID`, not in the 2012 filter): the tip's own velocity
+  from navigation bounds the velocity error that dead-reckoning the AHRS builds up through camera gaps (and, its
+  noise modelling the panel's velocity as white, shrinks the relative movement input: see NAV_AID);
 * ``strong_oscillation`` and ``strong_oscillation_no_rfdm``: the main trials with the panel oscillation redrawn
   at the top of its nominal range (:data:`STRONG_OSCILLATION`: 4-5 cm at 0.20-0.25 Hz, the push on the vehicle
   largest; :func:`strong_oscillation`), with the RFDM and with the plain DMP: where the RFDM's decisions cost or
@@ -98,6 +98,14 @@ RECORD_MAX = 64  # runs of at most this many trials record the main run's traces
 EPISODES = 4  # trials re-run with record=True for the episode figure
 BEYOND = 2.0  # the "beyond" condition's current / oscillation ranges, times the nominal maxima
 HEAVY_DROPOUT = 0.8  # the heavy_dropout conditions' camera drop-out maximum (nominal MissionConfig.dropout_max 0.2)
+# [m/s] the nav_aid conditions' MissionConfig.ekf_velocity_std: the panel's speed the filter cannot see, bounded by
+# the nominal oscillation's 0.05 m x 2 pi 0.25 Hz = 0.079 m/s, and the navigation's 0.01 m/s (chosen from that bound;
+# a probe on seed 1, 64 trials at HEAVY_DROPOUT, turned 55, 56 and 56 of 56 free valves with 0.05, 0.1 and 0.2).
+# Not the default: the aid's measurement treats the panel's velocity as white noise about zero, so it pulls the
+# estimated relative velocity toward the tip's own and shrinks the relative movement input RFDM-2 reads (the
+# fifteenth session's probe, the HANDMADE rows: movement max 0.80 -> 0.38 and 1.01 -> 0.60, true peaks ~0.47 and
+# ~0.94): the RFDM then retracts less, and neither hand-made row retracts-and-resumes (2013 Fig. 5) any more
+NAV_AID = 0.1
 # the strong_oscillation conditions' ranges: amplitude [m] and frequency [Hz], the top of the nominal 0-0.05 m and
 # 0.05-0.25 Hz (MissionConfig.oscillation_max_m / oscillation_hz), as the sets of MissionConfig.force_gain's comment
 STRONG_OSCILLATION = ((0.04, 0.05), (0.20, 0.25))
@@ -124,9 +132,9 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
                                                               "(the EKF's gap filling under test)"),
     "heavy_dropout_no_ekf": ({"dropout_max": HEAVY_DROPOUT, "use_ekf": False}, False,
                              f"the EKF, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
-    "ekf_2012": ({"ekf_velocity_std": 0.0}, False, "the EKF's navigation aid (the 2012 filter: camera + AHRS only)"),
-    "heavy_dropout_ekf_2012": ({"dropout_max": HEAVY_DROPOUT, "ekf_velocity_std": 0.0}, False,
-                               f"the EKF's navigation aid, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
+    "nav_aid": ({"ekf_velocity_std": NAV_AID}, False, "nothing: the EKF with the navigation aid (added)"),
+    "heavy_dropout_nav_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_velocity_std": NAV_AID}, False,
+                              f"nothing: the navigation aid (added), with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
     "strong_oscillation": ({}, False, "nothing: the panel oscillation at the top of its range (4-5 cm, 0.20-0.25 Hz)"),
     "strong_oscillation_no_rfdm": ({"use_rfdm": False}, False,
                                    "RFDM-2/3 (plain DMP), under the strongest oscillation"),
@@ -135,7 +143,7 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
 ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
              "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point", "heavy_dropout",
-             "heavy_dropout_no_ekf", "ekf_2012", "heavy_dropout_ekf_2012", "strong_oscillation",
+             "heavy_dropout_no_ekf", "nav_aid", "heavy_dropout_nav_aid", "strong_oscillation",
              "strong_oscillation_no_rfdm")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
 # movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
@@ -473,7 +481,7 @@ def main(argv=None):
     for name in ("paper_broken_thruster", "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point"):
         conditions[name] = break_thruster(conditions["paper"])
     heavy = trial_inputs(args.seed, trials, dataclasses.replace(config, dropout_max=HEAVY_DROPOUT))[1]
-    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_ekf_2012"):
+    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_nav_aid"):
         conditions[name] = heavy  # the same draws, drop-outs x4
     for name in ("strong_oscillation", "strong_oscillation_no_rfdm"):
         conditions[name] = strong_oscillation(base, args.seed)

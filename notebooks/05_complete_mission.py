@@ -7,8 +7,8 @@
 # 1. the simulated camera (in-hand, field of view, drop-outs, outliers), AHRS and force-torque sensor are read
 #    from the MuJoCo MJX world (Girona 500 with Fossen added mass and damping, the ECA arm, a valve panel that
 #    oscillates in an ocean current);
-# 2. the EKF (Carrera et al. 2012 §3.1: constant acceleration, camera + AHRS, with vjax's navigation aid) estimates
-#    the end-effector in the valve frame;
+# 2. the EKF (Carrera et al. 2012 §3.1: constant acceleration, camera + AHRS) estimates the end-effector in the
+#    valve frame;
 # 3. RFDM-2 (approach: distance, relative movement) or RFDM-3 (contact: + gamma, the force-torque level) turns the
 #    estimates into the 8-DoF DMP's phase rate and direction (layer 2; a negative decision retracts along the
 #    learned path);
@@ -96,13 +96,13 @@ print(f"trial {pick}: EKF RMSE {ekf['rmse_ekf_m']['norm']:.4f} m, held camera {e
 # %% [markdown]
 # ## What each part contributes, on the same trials and the same compiled program
 # The ablations of `valve_mission` (`vm.CONDITIONS`): the plain DMP instead of the RFDM, the raw camera instead of
-# the EKF, the 2012 filter without the navigation aid, a position push instead of hybrid force/motion, and the
-# right surge thruster dead without recovery and with tip-point control. Four trials tell little; the 1,000-trial
-# numbers are in docs/benchmarks.md.
+# the EKF, the EKF with vjax's navigation aid (not in the 2012 filter), a position push instead of hybrid
+# force/motion, and the right surge thruster dead without recovery and with tip-point control. Four trials tell
+# little; the 1,000-trial numbers are in docs/benchmarks.md.
 
 # %%
 rows = {"main": table(out)}
-for name in ("no_rfdm", "no_ekf", "ekf_2012", "no_force_control", "broken_thruster", "broken_thruster_tip_point"):
+for name in ("no_rfdm", "no_ekf", "nav_aid", "no_force_control", "broken_thruster", "broken_thruster_tip_point"):
     overrides, broken, removed = vm.CONDITIONS[name]
     cfg = dataclasses.replace(config, **overrides)
     cond = vm.break_thruster(conditions) if broken else conditions

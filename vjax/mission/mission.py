@@ -199,14 +199,16 @@ class MissionConfig:
     jerk_psd: float = 0.1  # [m^2/s^5] the EKF's constant-acceleration process noise (tuned on a calm approach)
     ekf_imu_std: float = 1.0  # [m/s^2] the filter's AHRS noise (the 0.5 m/s^2 sensor, inflated 2x for robustness)
     camera_gate: float = 16.3  # chi^2(3) 99.9 % (outliers rejected)
-    # [m/s] the EKF's navigation aid (not in the 2012 filter, which is 0: off): the tip's own velocity from
+    # [m/s] the EKF's navigation aid (not in the 2012 filter; 0: off, the default): the tip's own velocity from
     # navigation (nav_std_mps) taken as a measurement of the relative velocity d(tip - valve)/dt, its noise the
     # panel's velocity the filter cannot see (bounded by the nominal oscillation: 0.05 m x 2 pi x 0.25 Hz =
     # 0.079 m/s) and the navigation's; it bounds the velocity error that dead-reckoning the AHRS accumulates through
-    # long camera gaps. 0.1 chosen from that bound; a probe on seed 1 (64 trials, drop-outs up to 80 %) turned 55,
-    # 56 and 56 of 56 free valves with 0.05, 0.1 and 0.2 (the 2012 filter: 42). Held out (seed 0, 1,000 trials,
-    # fourteenth session): 904/1000 with it (every free valve), 890/1000 with the 2012 filter
-    ekf_velocity_std: float = 0.1
+    # long camera gaps (experiments/valve_mission.py's NAV_AID, 0.1, says how it was chosen and measured). Off by
+    # default because that noise model is white about zero: it pulls the estimated relative velocity toward the
+    # tip's own, so the relative movement input (the panel's estimated speed) shrinks and RFDM-2 retracts less for
+    # a moving panel (docs/benchmarks.md, fifteenth session); a filter with the panel's velocity in its state
+    # would not
+    ekf_velocity_std: float = 0.0
     lost_s: float = 8.0
     collision_clearance_m: float = 0.05
     # randomisation

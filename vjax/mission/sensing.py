@@ -15,10 +15,12 @@ the panel):
   grasp torque about the approach axis, plus N(0, ft_std^2) noise.
 
 The EKF is :mod:`vjax.estimation.ekf`'s constant-acceleration model and gated Joseph update run one
-step at a time (the same ``_update``), so the mission's estimate is the tested filter's. With (by default; not
-in the 2012 filter, ``MissionConfig.ekf_velocity_std`` 0 turns it off) a **navigation aid**: the tip's velocity from the vehicle's navigation (DVL, AHRS and the
-arm's kinematics) as a measurement of the relative velocity, whose noise holds the panel's own unseen velocity;
-the AHRS alone (0.5 m/s^2) dead-reckons a velocity error that grows through long camera gaps.
+step at a time (the same ``_update``), so the mission's estimate is the tested filter's. Optionally (not in
+the 2012 filter; ``MissionConfig.ekf_velocity_std`` > 0) a **navigation aid**: the tip's velocity from the
+vehicle's navigation (DVL, AHRS and the arm's kinematics) as a measurement of the relative velocity, whose noise
+holds the panel's own unseen velocity; the AHRS alone (0.5 m/s^2) dead-reckons a velocity error that grows
+through long camera gaps. That noise is white about zero, so the aid also pulls the estimated panel speed toward
+zero (``MissionConfig.ekf_velocity_std``'s comment).
 """
 
 from __future__ import annotations

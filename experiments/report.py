@@ -406,6 +406,7 @@ def carrera2012(s: dict, out: Path) -> Section:
                         mission_rates(mission, ("main", "no_rfdm", "no_ekf", "no_force_control", "nav_aid")),
                         "vjax only" if mission else NOT_RUN, "each part removed in turn; the ones not run are 'not run'"))
     sec.figures.append(figure(out, "EKF vs camera and truth, gaps filled", "valve_mission/fig_ekf.png"))
+    sec.figures.append(figure(out, "Fig. 5-6 a rendered mission (MuJoCo frames)", "valve_mission/fig_rendered_episode.png"))
     sec.rows.append(Row("Table 1 fuzzy rule base (2 inputs)", "9 rules",
                         fmt(len([n for n in (get(s["fuzzy_tuning"], "parameter_names") or []) if n.startswith("y")]) or None),
                         "vjax only" if s["fuzzy_tuning"] else NOT_RUN, "output constants of the 2-input RFDM (ICRA 2013 Table I)"))

@@ -10,7 +10,7 @@ compiling): from a fresh clone quick mode takes about 4 minutes on an idle 2-cor
 from its 382 CPU-seconds; 7.8 minutes measured on 2 cores loaded by other jobs, docs/benchmarks.md).
 Compiled programs are kept in JAX's persistent compilation cache (``~/.cache/vjax/jax``), so a
 second run compiles little. The resumable experiments (sweep_fuzzy, price_variants, fault_recovery,
-dmp_lasa) keep their finished parts under ``OUT/<experiment>/parts/``: rerunning the same command
+dmp_lasa, valve_mission) keep their finished parts under ``OUT/<experiment>/parts/``: rerunning the same command
 resumes an interrupted run, ``--fresh`` recomputes everything.
 """
 
@@ -20,8 +20,10 @@ import importlib.util
 import os
 
 if __name__ == "__main__" and not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"  # before MuJoCo's first import (valve_mission, below): headless frames, also in
-    # the experiments' processes (they inherit it)
+    # headless OpenGL for valve_mission's frames, set before MuJoCo's first import (below); the experiments'
+    # processes inherit it
+    os.environ["MUJOCO_GL"] = "egl"
+
 import signal
 import subprocess
 import sys
@@ -55,8 +57,8 @@ EXPERIMENTS = {
 }
 RESUMABLE = ("dmp_lasa", "sweep_fuzzy", "price_variants", "fault_recovery", "valve_mission")
 # Rough quick-mode CPU seconds (2 cores, cold cache): the longest start first, so that the jobs end together.
-QUICK_SECONDS = {"valve_mission": 110, "fault_recovery": 90, "fuzzy_tuning": 85, "sweep_fuzzy": 50, "price_variants": 42,
-                 "fuzzy_tuning_human": 36, "dmp_reaching": 21, "dmp_lasa": 17, "failure_atlas": 9}
+QUICK_SECONDS = {"valve_mission": 110, "fault_recovery": 90, "fuzzy_tuning": 85, "sweep_fuzzy": 50,
+                 "price_variants": 42, "fuzzy_tuning_human": 36, "dmp_reaching": 21, "dmp_lasa": 17, "failure_atlas": 9}
 
 
 CHILD = ("import sys\nfrom experiments.common import cli\nfrom {module} import {function}\n"

@@ -27,6 +27,8 @@ from experiments import paper_numbers as P
 EXPERIMENTS = ("fuzzy_tuning", "fuzzy_tuning_human", "sweep_fuzzy", "price_variants", "dmp_reaching",
                "dmp_lasa", "fault_recovery", "failure_atlas", "valve_mission", "persistent_autonomy")
 NOT_RUN = "not run"
+MISSION_NOT_RUN = ("valve_mission has no summary (not in reproduce's default set: "
+                   "python -m experiments.reproduce --quick --only valve_mission)")
 TOL = P.TOLERANCES
 
 
@@ -246,7 +248,7 @@ def chapter(s: dict, out: Path) -> Section:
     found = get(mission, "retract_resume", "plotted")
     if mission is None:
         sec.rows.append(Row("Fig. 5 retract and resume in the closed-loop mission", P.RETRACT_RESUME_CLAIM, NOT_RUN,
-                            NOT_RUN, "valve_mission has no summary"))
+                            NOT_RUN, MISSION_NOT_RUN))
     else:
         ok = bool(found) and get(found, "segment") is not None
         sec.rows.append(Row("Fig. 5 retract and resume in the closed-loop mission", P.RETRACT_RESUME_CLAIM,
@@ -354,7 +356,8 @@ def iauv2014(s: dict, out: Path) -> Section:
                         f"{P.IAUV_SUCCESS_RATE:.0%} success ({P.IAUV_VALVES} valves, water tank)",
                         NOT_RUN if tank is None else
                         f"{tank:.3f} of {mission.get('trials')} simulated tank missions (valves {mission.get('valves')})",
-                        verdict, why if tank is None else why + " (MJX tank: no current, fixed panel, valves free)"))
+                        verdict, (MISSION_NOT_RUN if mission is None else why) if tank is None
+                        else why + " (MJX tank: no current, fixed panel, valves free)"))
     for label, rel in (("Fig. 10-12 (8-DoF AUV + end-effector)", "dmp_reaching/auv8dof.png"),
                        ("Fig. 10-12 closed-loop 8-DoF reproduction vs the demonstrations",
                         "valve_mission/fig_reproduction_8dof.png"),
@@ -388,7 +391,7 @@ def carrera2012(s: dict, out: Path) -> Section:
     gap_ekf, gap_cam = number(get(ekf, "gaps_rmse_ekf_m", "norm")), number(get(ekf, "gaps_rmse_camera_held_m", "norm"))
     if gap_ekf is None or gap_cam is None:
         sec.rows.append(Row("§3.1 EKF (constant acceleration, camera + AHRS)", P.EKF_CLAIM, NOT_RUN, NOT_RUN,
-                            "valve_mission has no recorded episode with a camera gap"))
+                            "valve_mission has no recorded episode with a camera gap" if mission else MISSION_NOT_RUN))
     else:
         verdict, why = compare(gap_ekf, "<=", gap_cam, "RMSE in the gaps (m), EKF vs the held camera sample: ")
         sec.rows.append(Row("§3.1 EKF (constant acceleration, camera + AHRS)", P.EKF_CLAIM,
@@ -401,7 +404,8 @@ def carrera2012(s: dict, out: Path) -> Section:
                         NOT_RUN if free is None else
                         f"{free:.3f} of the free-valve trials turned under the randomised disturbance "
                         f"(all trials {fmt(number(mission.get('success_rate')), 3)}, {mission.get('trials')} trials)",
-                        verdict, why if free is None else why + " (panel oscillation, current, drop-outs; MJX world)"))
+                        verdict, (MISSION_NOT_RUN if mission is None else why) if free is None
+                        else why + " (panel oscillation, current, drop-outs; MJX world)"))
     sec.rows.append(Row("ablations of the complete mission (same trials)", "-",
                         mission_rates(mission, ("main", "no_rfdm", "no_ekf", "no_force_control", "nav_aid")),
                         "vjax only" if mission else NOT_RUN, "each part removed in turn; the ones not run are 'not run'"))

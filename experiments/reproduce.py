@@ -55,6 +55,10 @@ EXPERIMENTS = {
     "failure_atlas": (failure_atlas.main, []),
     "valve_mission": (valve_mission.main, []),
 }
+# run only when named by --only: valve_mission's quick mode (about 180 s, most of it compiling the MJX mission) took
+# the quick reproduction from 205 s to 375 s on the 2-core CPU (docs/benchmarks.md, fifteenth session), over issue
+# 16's 5 minutes; the report's mission rows read its summary when it is there
+OPTIONAL = ("valve_mission",)
 RESUMABLE = ("dmp_lasa", "sweep_fuzzy", "price_variants", "fault_recovery", "valve_mission")
 # Rough quick-mode CPU seconds (2 cores, cold cache): the longest start first, so that the jobs end together.
 QUICK_SECONDS = {"valve_mission": 110, "fault_recovery": 90, "fuzzy_tuning": 85, "sweep_fuzzy": 50,
@@ -145,13 +149,14 @@ def run_processes(names, args, jobs: int, report) -> None:
 def main(argv=None) -> int:
     parser = base_parser(__doc__, "results", quick="about 4 minutes on an idle 2-core CPU from a fresh clone",
                          resumable=True, parts="OUT/<experiment>/parts/")
-    parser.add_argument("--only", nargs="*", choices=sorted(EXPERIMENTS), help="run only these experiments")
+    parser.add_argument("--only", nargs="*", choices=sorted(EXPERIMENTS),
+                        help="run only these experiments (default: all but " + ", ".join(OPTIONAL) + ")")
     parser.add_argument("--jobs", type=bounded(int, 1), default=None,
                         help="experiments run at once, each in its own process; 1 runs them one after another "
                              "in this process (default: 2 on a CPU with 2 or more cores, 1 with a GPU)")
     args = parse_args(parser, argv)
     jobs = args.jobs or default_jobs()
-    names = [n for n in EXPERIMENTS if not args.only or n in args.only]
+    names = [n for n in EXPERIMENTS if (n in args.only if args.only else n not in OPTIONAL)]
     times, failures = {}, []
     start_all = time.perf_counter()
 

@@ -295,3 +295,13 @@ def test_ctrl_c_stops_the_parallel_experiments(tmp_path):
         with pytest.raises(ProcessLookupError):
             os.kill(int(p.read_text()), 0)
         assert not (p.parent / "done").exists()
+
+
+def test_reproduce_runs_an_optional_experiment_only_when_named(tmp_path, monkeypatch, capsys, fake_experiments):
+    assert set(reproduce.OPTIONAL) == {"valve_mission"} and set(reproduce.OPTIONAL) <= set(reproduce.EXPERIMENTS)
+    monkeypatch.setattr(reproduce, "EXPERIMENTS", {"one": (fake_experiments.fast, []), "two": (fake_experiments.fast, [])})
+    monkeypatch.setattr(reproduce, "OPTIONAL", ("two",))
+    assert reproduce.main(["--quick", "--jobs", "1", "--out", str(tmp_path / "default")]) == 0
+    assert (tmp_path / "default" / "one" / "done").exists() and not (tmp_path / "default" / "two").exists()
+    assert reproduce.main(["--quick", "--jobs", "1", "--only", "two", "--out", str(tmp_path / "named")]) == 0
+    assert (tmp_path / "named" / "two" / "done").exists() and not (tmp_path / "named" / "one").exists()

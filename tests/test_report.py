@@ -117,6 +117,7 @@ def test_mission_rows_read_valve_mission_and_persistent_autonomy(results):
                  "§V valve turning in the tank (complete mission)", "§2 persistent autonomy (tank mission)",
                  "Fig. 5 retract and resume in the closed-loop mission"):
         assert rows[item].verdict == "not run", item
+    assert "--only valve_mission" in rows["§V valve turning in the tank (complete mission)"].why  # how to run it
     write(results / "valve_mission" / "summary.json", {
         "trials": 8, "valves": [1], "rfdm": "untuned", "success_rate": 0.75,
         "success_rate_free_valves": {"success_rate": 6 / 7},

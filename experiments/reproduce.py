@@ -1,4 +1,5 @@
-"""Run every experiment (quick or full mode), printing each one's table as it finishes.
+"""Run the experiments (quick or full mode), printing each one's table as it finishes; the ones in
+:data:`OPTIONAL` (the complete MJX mission, ``valve_mission``) only when ``--only`` names them.
 
     python -m experiments.reproduce --quick            # a quick reproduction of the papers' results
     python -m experiments.reproduce --out results      # the full budgets (far longer; a GPU helps)

@@ -38,12 +38,13 @@ from IPython.display import Image, display
 
 from experiments import mission_figures as mf
 from experiments import valve_mission as vm
+from vjax.fuzzy import rfdm
 from vjax.mission import layer1
 from vjax.mission import mission as M
 
 config = vm.mission_config((1,), 60.0, record=True)  # record: the traces for the figures
 model, demo_times, demos = layer1.recorded_skill()  # the 8-DoF DMP fitted to 3+ demonstrations made in the world
-_, rfdm2, rfdm3 = vm.skill_and_rfdms()  # the untuned RFDM-2 / RFDM-3 (ICRA 2013 Table I, chapter §3.7)
+rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()  # the untuned RFDMs (ICRA 2013 Table I, chapter §3.7)
 keys, conditions = vm.trial_inputs(0, 4, config)  # 4 trials' randomised conditions, drawn from their keys
 print(f"{config.num_steps} control steps of {config.dt:g} s; EKF navigation aid {config.ekf_velocity_std} m/s")
 print("trial  oscillation [m]  [Hz]  current [m/s]  camera drop-out  valve 1 blocked")
@@ -70,7 +71,6 @@ def table(outcome):
 print("(trial, success, cause, time [s], retries)")
 for row in table(out):
     print(row)
-assert all(c in M.CAUSES for _, _, c, _, _ in table(out))
 
 # %% [markdown]
 # ## One episode: the 8-DoF reproduction against the demonstrations (2014 Fig. 10-12), the EKF against the

@@ -369,14 +369,12 @@ def iauv2014(s: dict, out: Path) -> Section:
 
 
 def mission_rates(mission, names) -> str:
-    """The vjax cell of valve_mission's success rates for ``names`` (``main``, ``paper`` or ablations)."""
+    """The vjax cell of valve_mission's success rates for ``names`` (``main`` or ablations)."""
     if mission is None:
         return NOT_RUN
     cells = []
     for name in names:
-        rec = mission if name == "main" else get(mission, "paper_conditions") if name == "paper" else \
-            get(mission, "ablations", name)
-        rate = number(get(rec, "success_rate"))
+        rate = number(get(mission, "success_rate") if name == "main" else get(mission, "ablations", name, "success_rate"))
         cells.append(f"{name} {NOT_RUN}" if rate is None else f"{name} {rate:.3f}")
     return "; ".join(cells) + f" ({mission.get('trials')} trials)"
 

@@ -199,9 +199,12 @@ def strong_oscillation(conditions: M.Conditions, seed: int, ranges=STRONG_OSCILL
     trial keys); the phase and every other draw kept. ``.at[].set`` keeps the arrays' dtypes and weak types, so the
     batch runs the main program."""
     (m_lo, m_hi), (hz_lo, hz_hi) = ranges
-    if not 0.0 <= m_lo <= m_hi or not 0.0 < hz_lo <= hz_hi:
+    if not 0.0 <= m_lo <= m_hi or not 0.0 < hz_lo <= hz_hi:  # NaN fails these too
         raise ValueError(f"ranges: expected 0 <= m_lo <= m_hi and 0 < hz_lo <= hz_hi, got {ranges!r}")
-    n = conditions.oscillation_m.shape[0]
+    validation.check_int("seed", seed, 0)
+    n = np.shape(getattr(conditions, "oscillation_m", None))[:1]
+    M.check_conditions(conditions, n)  # batched: (N,) leading axis
+    n = n[0]
     k_m, k_hz = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 2_000_000))
     amplitude = jax.random.uniform(k_m, (n,), minval=m_lo, maxval=m_hi)
     frequency = jax.random.uniform(k_hz, (n,), minval=hz_lo, maxval=hz_hi)

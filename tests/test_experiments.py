@@ -256,3 +256,9 @@ def test_valve_mission_strong_oscillation_redraws_only_the_oscillation():
     assert not np.array_equal(np.asarray(vm.strong_oscillation(base, 1).oscillation_m), amp)
     with pytest.raises(ValueError, match="ranges"):
         vm.strong_oscillation(base, 0, ((0.05, 0.04), (0.2, 0.25)))
+    with pytest.raises(ValueError, match="ranges"):
+        vm.strong_oscillation(base, 0, ((0.04, float("nan")), (0.2, 0.25)))
+    with pytest.raises(ValueError, match="seed"):
+        vm.strong_oscillation(base, -1)
+    with pytest.raises(ValueError, match="conditions.health"):
+        vm.strong_oscillation(base._replace(health=base.health.at[0, 0].set(1.5)), 0)  # health outside [0, 1]

@@ -135,12 +135,13 @@ def world_inputs(world: World, n: int, seed: int = 0):
     return data, jnp.asarray(thrust, dtype), params, action
 
 
-def hydro_runner(world: World, steps: int):
-    """jit of S vmapped :meth:`World.physics_step` in a ``lax.scan`` (parameter terms once per call)."""
+def hydro_runner(world: World, steps: int, sensors: bool = True):
+    """jit of S vmapped :meth:`World.physics_step` in a ``lax.scan`` (parameter terms once per call;
+    ``sensors``: evaluate the force-torque sensor in every step, as an observed step does)."""
 
     def run(d, thrust, params, action):
         constants = jax.vmap(world.step_constants)(params)
-        step = jax.vmap(world.physics_step, in_axes=(0, 0, 0, 0, None, 0))
+        step = jax.vmap(lambda *a: world.physics_step(*a, sensors=sensors), in_axes=(0, 0, 0, 0, None, 0))
 
         def body(carry, _):
             return step(carry[0], carry[1], params, action, None, constants), None
@@ -193,7 +194,13 @@ def measure_c(bench: Bench, name: str, world: World, nstep: int) -> None:
 
 
 def measure_mjx(bench: Bench, name: str, world: World, mode: str, n: int) -> None:
-    runner = (stock_runner if mode == "stock" else hydro_runner)(world, bench.steps)
+    """One row: ``mode`` "hydro" (the world's step), "stock" (``mjx.step``), "capped" / "line-search"
+    (the hydro step of a world built with a capped solver / line search) or "no-sensors" (the hydro
+    step without the force-torque sensor's acceleration stage)."""
+    if mode == "stock":
+        runner = stock_runner(world, bench.steps)
+    else:
+        runner = hydro_runner(world, bench.steps, sensors=mode != "no-sensors")
     args = world_inputs(world, n, seed=n)
     start = time.perf_counter()
     compiled = runner.lower(*args).compile()
@@ -211,7 +218,9 @@ def measure_mjx(bench: Bench, name: str, world: World, mode: str, n: int) -> Non
     one, every = bench.c_rates.get((name, "1"), float("nan")), bench.c_rates.get((name, "all"), float("nan"))
     caps = (world.config.solver_iterations, world.config.ls_iterations)
     label = {"hydro": "hydro (World.physics_step)", "stock": "stock mjx.step",
-             "capped": f"hydro, solver <= {caps[0]} / line search <= {caps[1]} iterations"}[mode]
+             "capped": f"hydro, solver <= {caps[0]} / line search <= {caps[1]} iterations",
+             "line-search": f"hydro, line search <= {caps[1]} iterations (solver <= {caps[0]})",
+             "no-sensors": "hydro, no force-torque sensor stage"}[mode]
     add_row(bench.rows, [name, label, n, bench.steps, seconds, rate, rate / one, rate / every, compile_s, kernels])
 
 
@@ -253,18 +262,21 @@ def measure_generation(bench: Bench, name: str, timestep: float, episodes: int, 
                          world_steps / seconds / bench.c_rates.get((name, "all"), float("nan")), compile_s, ""])
 
 
-def plan(configs, sizes, stock_sizes, capped: bool) -> list:
+def plan(configs, sizes, stock_sizes, capped: bool, ablations: tuple = (), generation: bool = True) -> list:
     """The MJX measurements in order of priority: goal rows (hydro, N >= 16,384, the goal worlds), the
     generation, the vehicle alone at those sizes, stock mjx.step there, the capped solver (worlds with
-    constraint rows) there, then the smaller sizes."""
+    constraint rows) there, the ``ablations`` (modes of :func:`measure_mjx`, worlds with an arm, the
+    largest N), then the smaller sizes."""
     big = [n for n in sizes if n >= GOAL_N] or [max(sizes)]
     small = [n for n in sizes if n not in big]
     jobs = [(c, "hydro", n) for c in configs if c in GOALS for n in big]
-    jobs.append(("generation", None, None))
+    if generation:
+        jobs.append(("generation", None, None))
     jobs += [(c, "hydro", n) for c in configs if c not in GOALS for n in big]
     jobs += [(c, "stock", n) for c in configs for n in big if n in stock_sizes]
     if capped:
         jobs += [(c, "capped", n) for c in configs if CONFIGS[c]["arm"] != "none" for n in big]
+    jobs += [(c, mode, max(big)) for mode in ablations for c in configs if CONFIGS[c]["arm"] != "none"]
     jobs += [(c, "hydro", n) for c in configs for n in reversed(small)]
     jobs += [(c, "stock", n) for c in configs for n in reversed(small) if n in stock_sizes]
     return jobs
@@ -281,12 +293,17 @@ def notes(bench: Bench, quick: bool) -> str:
              "solver runs every step in both, its while loop until the slowest world of the batch has converged "
              "(MuJoCo's caps 100 / 50 iterations; the capped rows: mujoco_playground-like caps)."]
     for name, goal in GOALS.items():
-        rows = [r for r in bench.rows if r[0] == name and r[1].startswith("hydro") and r[2] >= GOAL_N]
-        if rows:
+        rows = [r for r in bench.rows if r[0] == name and r[1].startswith("hydro (") and r[2] >= GOAL_N]
+        if rows:  # the world's own step (MuJoCo's solver settings) only; capped and ablation rows beside it
             best = max(rows, key=lambda r: r[5])
             verdict = "met" if best[5] >= goal else "MISSED"
             lines.append(f"Goal {name} hydro >= {goal:.0e} world-steps/s at N >= {GOAL_N}: {best[5]:.3g} at "
                          f"N = {best[2]} ({verdict}{'; quick sizes, not the goal run' if quick else ''}).")
+            others = [r for r in bench.rows if r[0] == name and r[1].startswith("hydro,") and r[2] >= GOAL_N]
+            same_n = {r[2]: r[5] for r in rows}
+            lines += [f"{name} '{r[1]}' at N = {r[2]}: {r[5]:.3g}"
+                      + (f" ({r[5] / same_n[r[2]]:.2f}x the world's step there)." if r[2] in same_n else ".")
+                      for r in others]
         else:
             lines.append(f"Goal {name} hydro at N >= {GOAL_N}: not measured in this run.")
     g = bench.generation
@@ -318,12 +335,16 @@ def main(argv=None) -> Bench:
     parser.add_argument("--configs", nargs="+", default=tuple(CONFIGS), choices=tuple(CONFIGS))
     parser.add_argument("--steps", type=int, default=None, help="MuJoCo steps per timed call (default 50; quick 3)")
     parser.add_argument("--generation", type=int, nargs=2, default=None, metavar=("EPISODES", "SECONDS"),
-                        help="the generation-equivalent timing (default 4096 60; --quick 4 0.3)")
+                        help="the generation-equivalent timing (default 4096 60; --quick 4 0.3; 0 0: skip it)")
     parser.add_argument("--generation-config", default="vehicle+arm", choices=tuple(CONFIGS))
     parser.add_argument("--timestep", type=float, default=0.002, help="MuJoCo time step [s]")
     parser.add_argument("--capped-solver", type=int, nargs=2, default=(4, 8), metavar=("ITERATIONS", "LS"),
                         help="also time the hydro step of the worlds with an arm with MuJoCo's solver capped at "
                              "these iterations (mujoco_playground-like; default 4 8; 0 0: skip)")
+    parser.add_argument("--ablations", nargs="*", default=(), choices=("line-search", "no-sensors"),
+                        help="profile rows at the largest N (worlds with an arm): 'line-search' (only the line search "
+                             "capped, at --capped-solver's LS with its ITERATIONS raised to MuJoCo's 100), 'no-sensors' "
+                             "(the step without the force-torque sensor's acceleration stage)")
     parser.add_argument("--budget-s", type=float, default=None,
                         help="stop starting MJX measurements after this many seconds (default 180; quick: none)")
     parser.add_argument("--out", type=Path, default=Path("results/benchmarks_mjx"))
@@ -338,12 +359,15 @@ def main(argv=None) -> Bench:
     capped = min(args.capped_solver) > 0
     capped_worlds = {name: make_world(name, args.timestep, solver=args.capped_solver) for name in args.configs
                      if capped and CONFIGS[name]["arm"] != "none"}
+    search_worlds = {name: make_world(name, args.timestep, solver=(100, args.capped_solver[1])) for name in args.configs
+                     if "line-search" in args.ablations and CONFIGS[name]["arm"] != "none"}
     for name, world in worlds.items():
         try:
             measure_c(bench, name, world, nstep=200 if args.quick else 2000)
         except Exception as error:  # noqa: BLE001 (a baseline that fails must not end the benchmark)
             report_failure(bench.failures, f"MuJoCo C {name}", error)
-    for name, mode, n in plan(args.configs, sizes, stock_sizes, capped):
+    for name, mode, n in plan(args.configs, sizes, stock_sizes, capped, tuple(args.ablations),
+                              generation=episodes > 0):
         label = f"generation ({args.generation_config})" if name == "generation" else f"{name} {mode} N={n}"
         if bench.time_left() <= 0:
             bench.skipped.append(label)
@@ -353,7 +377,8 @@ def main(argv=None) -> Bench:
             if name == "generation":
                 measure_generation(bench, args.generation_config, args.timestep, episodes, duration)
             else:
-                measure_mjx(bench, name, (capped_worlds if mode == "capped" else worlds)[name], mode, n)
+                chosen = {"capped": capped_worlds, "line-search": search_worlds}.get(mode, worlds)
+                measure_mjx(bench, name, chosen[name], mode, n)
         except Exception as error:  # noqa: BLE001 (one failed row, e.g. out of memory, must not end the run)
             report_failure(bench.failures, label, error)
     order = {name: i for i, name in enumerate(CONFIGS)}

@@ -194,9 +194,9 @@ def measure_c(bench: Bench, name: str, world: World, nstep: int) -> None:
 
 
 def measure_mjx(bench: Bench, name: str, world: World, mode: str, n: int) -> None:
-    """One row: ``mode`` "hydro" (the world's step), "stock" (``mjx.step``), "capped" / "line-search"
-    (the hydro step of a world built with a capped solver / line search) or "no-sensors" (the hydro
-    step without the force-torque sensor's acceleration stage)."""
+    """One row: ``mode`` "hydro" (the world's step), "stock" (``mjx.step``), "capped" / "mujoco-line-search"
+    (the hydro step of a world built with a capped solver / with MuJoCo's 50-step line search) or
+    "no-sensors" (the hydro step without the force-torque sensor's acceleration stage)."""
     if mode == "stock":
         runner = stock_runner(world, bench.steps)
     else:
@@ -219,7 +219,7 @@ def measure_mjx(bench: Bench, name: str, world: World, mode: str, n: int) -> Non
     caps = (world.config.solver_iterations, world.config.ls_iterations)
     label = {"hydro": "hydro (World.physics_step)", "stock": "stock mjx.step",
              "capped": f"hydro, solver <= {caps[0]} / line search <= {caps[1]} iterations",
-             "line-search": f"hydro, line search <= {caps[1]} iterations (solver <= {caps[0]})",
+             "mujoco-line-search": f"hydro, MuJoCo's line search <= {caps[1]} iterations (solver <= {caps[0]})",
              "no-sensors": "hydro, no force-torque sensor stage"}[mode]
     add_row(bench.rows, [name, label, n, bench.steps, seconds, rate, rate / one, rate / every, compile_s, kernels])
 
@@ -291,7 +291,8 @@ def notes(bench: Bench, quick: bool) -> str:
              "(an inner solver loop counts as one). vehicle+arm+panel: every end-effector pressed on a valve handle "
              "(contact, valve friction and limit rows live); vehicle+arm has the arm's joint-limit rows: MJX's Newton "
              "solver runs every step in both, its while loop until the slowest world of the batch has converged "
-             "(MuJoCo's caps 100 / 50 iterations; the capped rows: mujoco_playground-like caps)."]
+             "(caps 100 / 8 iterations, vjax.sim.mjcf.WorldConfig: MuJoCo's 100 and a line search of 8 instead of 50, whose "
+             "scan MJX runs to its end in every world under vmap; the capped rows: mujoco_playground-like caps)."]
     for name, goal in GOALS.items():
         rows = [r for r in bench.rows if r[0] == name and r[1].startswith("hydro (") and r[2] >= GOAL_N]
         if rows:  # the world's own step (MuJoCo's solver settings) only; capped and ablation rows beside it
@@ -341,10 +342,10 @@ def main(argv=None) -> Bench:
     parser.add_argument("--capped-solver", type=int, nargs=2, default=(4, 8), metavar=("ITERATIONS", "LS"),
                         help="also time the hydro step of the worlds with an arm with MuJoCo's solver capped at "
                              "these iterations (mujoco_playground-like; default 4 8; 0 0: skip)")
-    parser.add_argument("--ablations", nargs="*", default=(), choices=("line-search", "no-sensors"),
-                        help="profile rows at the largest N (worlds with an arm): 'line-search' (only the line search "
-                             "capped, at --capped-solver's LS with its ITERATIONS raised to MuJoCo's 100), 'no-sensors' "
-                             "(the step without the force-torque sensor's acceleration stage)")
+    parser.add_argument("--ablations", nargs="*", default=(), choices=("mujoco-line-search", "no-sensors"),
+                        help="profile rows at the largest N (worlds with an arm): 'mujoco-line-search' (the world with "
+                             "MuJoCo's default 50 line-search steps instead of its 8; vjax.sim.mjcf.WorldConfig), "
+                             "'no-sensors' (the step without the force-torque sensor's acceleration stage)")
     parser.add_argument("--budget-s", type=float, default=None,
                         help="stop starting MJX measurements after this many seconds (default 180; quick: none)")
     parser.add_argument("--out", type=Path, default=Path("results/benchmarks_mjx"))
@@ -359,8 +360,8 @@ def main(argv=None) -> Bench:
     capped = min(args.capped_solver) > 0
     capped_worlds = {name: make_world(name, args.timestep, solver=args.capped_solver) for name in args.configs
                      if capped and CONFIGS[name]["arm"] != "none"}
-    search_worlds = {name: make_world(name, args.timestep, solver=(100, args.capped_solver[1])) for name in args.configs
-                     if "line-search" in args.ablations and CONFIGS[name]["arm"] != "none"}
+    search_worlds = {name: make_world(name, args.timestep, solver=(100, 50)) for name in args.configs
+                     if "mujoco-line-search" in args.ablations and CONFIGS[name]["arm"] != "none"}
     for name, world in worlds.items():
         try:
             measure_c(bench, name, world, nstep=200 if args.quick else 2000)
@@ -377,7 +378,7 @@ def main(argv=None) -> Bench:
             if name == "generation":
                 measure_generation(bench, args.generation_config, args.timestep, episodes, duration)
             else:
-                chosen = {"capped": capped_worlds, "line-search": search_worlds}.get(mode, worlds)
+                chosen = {"capped": capped_worlds, "mujoco-line-search": search_worlds}.get(mode, worlds)
                 measure_mjx(bench, name, chosen[name], mode, n)
         except Exception as error:  # noqa: BLE001 (one failed row, e.g. out of memory, must not end the run)
             report_failure(bench.failures, label, error)

@@ -55,10 +55,10 @@ def test_mjx_benchmark_plan_orders_goal_rows_first_and_ablations_at_the_largest_
     from benchmarks import mjx as mjx_benchmark
 
     jobs = mjx_benchmark.plan(("vehicle", "vehicle+arm"), [1, 16_384, 32_768], {16_384, 32_768}, capped=True,
-                              ablations=("line-search", "no-sensors"))
+                              ablations=("mujoco-line-search", "no-sensors"))
     assert jobs[:3] == [("vehicle+arm", "hydro", 16_384), ("vehicle+arm", "hydro", 32_768), ("generation", None, None)]
-    ablations = [job for job in jobs if job[1] in ("line-search", "no-sensors")]
-    assert ablations == [("vehicle+arm", "line-search", 32_768), ("vehicle+arm", "no-sensors", 32_768)]
+    ablations = [job for job in jobs if job[1] in ("mujoco-line-search", "no-sensors")]
+    assert ablations == [("vehicle+arm", "mujoco-line-search", 32_768), ("vehicle+arm", "no-sensors", 32_768)]
     assert jobs.index(ablations[0]) > jobs.index(("vehicle+arm", "capped", 32_768))
     assert jobs[-2:] == [("vehicle", "hydro", 1), ("vehicle+arm", "hydro", 1)]  # no stock row at N = 1 (not asked)
     assert len(jobs) == len(set(jobs))

@@ -73,11 +73,12 @@ def test_mjcf_composite_body_is_the_vehicle_and_thruster_sites_give_b(arm):
 
 def test_solver_caps_reach_mujoco_and_mjx_models():
     default = mujoco.MjModel.from_xml_string(mjcf.build_mjcf(config=mjcf.WorldConfig(arm="none", panel=False)))
-    capped = World(config=mjcf.WorldConfig(arm="none", panel=False, solver_iterations=4, ls_iterations=8))
-    assert (default.opt.iterations, default.opt.ls_iterations) == (mujoco.MjModel.from_xml_string(
-        "<mujoco/>").opt.iterations, mujoco.MjModel.from_xml_string("<mujoco/>").opt.ls_iterations)  # MuJoCo's own
-    assert (capped.mj_model.opt.iterations, capped.mj_model.opt.ls_iterations) == (4, 8)
-    assert (capped.model.opt.iterations, capped.model.opt.ls_iterations) == (4, 8)
+    capped = World(config=mjcf.WorldConfig(arm="none", panel=False, solver_iterations=4, ls_iterations=3))
+    mujoco_own = mujoco.MjModel.from_xml_string("<mujoco/>").opt
+    assert (default.opt.iterations, default.opt.ls_iterations) == (mujoco_own.iterations, 8)  # line search capped
+    assert mujoco_own.ls_iterations == 50  # the MuJoCo C references below set it back to this
+    assert (capped.mj_model.opt.iterations, capped.mj_model.opt.ls_iterations) == (4, 3)
+    assert (capped.model.opt.iterations, capped.model.opt.ls_iterations) == (4, 3)
 
 
 def test_frames_round_trip_and_velocity_jacobian():
@@ -458,6 +459,7 @@ def _c_model_with_point_added_mass(world, added_mass_kg):
     for b in range(source.nbody):
         model.body_invweight0[model.body(source.body(b).name).id] = source.body_invweight0[b]
     model.dof_invweight0[:] = source.dof_invweight0
+    model.opt.ls_iterations = 50  # MuJoCo's own line search: the reference of the world's capped one (8)
     return model
 
 
@@ -628,7 +630,8 @@ def test_arm_and_vehicle_step_as_mujoco_c_does(full, arm_swing):
     NumPy at every step: the coupled arm-vehicle dynamics (mass matrix, servo torques, joint-limit rows)
     are MuJoCo's."""
     states, _, target = arm_swing
-    m, layout = full.mj_model, full.layout
+    m, layout = mujoco.MjModel.from_xml_string(full.xml), full.layout
+    m.opt.ls_iterations = 50  # MuJoCo's own line search: the reference of the world's capped one (8)
     params = _hydro_off(full)
     hull, centre = (np.asarray(x) for x in hydro.hull_buoyancy(layout, params))
     lift = float(params.arm_buoyancy_ratio) * GRAVITY * m.body_mass[layout.arm_bodies]

@@ -101,10 +101,19 @@ class WorldConfig:
       arm_drag_diameter, arm_drag_coefficient: link width [m] and drag coefficient of the arm drag
         model (:func:`arm_drag_defaults`).
       solver_iterations, ls_iterations: the most iterations of MuJoCo's (and MJX's) Newton constraint
-        solver and of its line search per step (MuJoCo's defaults 100 and 50). The solver stops earlier
-        at its tolerance; under ``vmap`` MJX runs its loop until the slowest world has converged, so a
-        small cap (mujoco_playground's environments use 4-10 and 8-20) bounds the cost of a batch of
-        worlds with contacts or joint limits, at a looser constraint solution.
+        solver and of its line search per step (MuJoCo's defaults 100 and 50; here 100 and 8). The
+        solver stops earlier at its tolerance; under ``vmap`` MJX runs its ``while`` loop until the
+        slowest world has converged, so a small cap (mujoco_playground's environments use 4-10 and 8-20)
+        bounds the cost of a batch of worlds with contacts or joint limits, at a looser constraint
+        solution. MJX's line search does not stop early at all: it is a ``lax.scan`` of exactly
+        ``ls_iterations`` steps whose finished steps are a ``lax.cond`` no-op (mujoco/mjx/_src/solver.py,
+        ``_while_loop_scan``, 3.17.0, kept for reverse-mode autodiff), and under ``vmap`` a ``cond``
+        becomes a ``select`` that evaluates the step anyway: every solver iteration of every world pays
+        for all ``ls_iterations`` steps. Hence the default 8 (measured, 2026-12-22: on the CPU the
+        panel world pressed on a handle stepped 3.3x faster than at 50, its states after 25 steps of 64
+        worlds bit-identical; 8 + 8 randomised missions of :mod:`vjax.mission` gave the same outcomes,
+        times and forces, the EKF's recorded errors equal to 1e-6 relative); ``ls_iterations=50`` gives
+        MuJoCo's.
     """
 
     arm: str = "actuated"
@@ -119,7 +128,7 @@ class WorldConfig:
     arm_drag_diameter: float = 0.08
     arm_drag_coefficient: float = 1.0
     solver_iterations: int = 100
-    ls_iterations: int = 50
+    ls_iterations: int = 8
 
     def __post_init__(self):
         if self.arm not in ARM_MODES:

@@ -24,6 +24,14 @@ def device_description() -> str:
     return f"{device.platform.upper()} ({kind}, {jax.device_count()} device(s)), jax {jax.__version__}, host {platform.processor() or platform.machine()} x{os.cpu_count()}"
 
 
+def goal_device_note(goal_device: str = "H100") -> str:
+    """"" when the first JAX device is the card a goal names (``goal_device`` in its device kind), else a
+    clause saying which device measured it (a verdict on another card is not the goal's)."""
+    device = jax.devices()[0]
+    kind = getattr(device, "device_kind", device.platform)
+    return "" if goal_device.lower() in str(kind).lower() else f" (measured on {kind}, not an {goal_device})"
+
+
 def time_call(fn, *args, repeats: int = 3, min_seconds: float = 0.2):
     """Best wall time per call of ``fn(*args)`` after one warm-up call (compilation excluded)."""
     jax.block_until_ready(fn(*args))

@@ -25,7 +25,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from benchmarks.common import add_row, append_report, report_failure
+from benchmarks.common import add_row, append_report, goal_device_note, report_failure
 from experiments.common import enable_compilation_cache
 from experiments.valve_mission import compile_missions, mission_config, skill_and_rfdms, trial_inputs
 
@@ -80,7 +80,7 @@ def notes(rows, skipped, failures, quick: bool, config) -> str:
         seconds = r[3] * GOAL_MISSIONS / r[0]
         verdict = "met" if r[3] < GOAL_S else "MISSED"
         lines.append(f"Goal {GOAL_MISSIONS} complete missions < {GOAL_S:g} s on one H100: N = {r[0]} took {r[3]:.3g} s "
-                     f"(about {seconds:.3g} s per 1,000; compile {r[2]:.3g} s beside it): {verdict}"
+                     f"(about {seconds:.3g} s per 1,000; compile {r[2]:.3g} s beside it): {verdict}{goal_device_note()}"
                      + ("; quick sizes on this device, not the goal run." if quick else "."))
     else:
         lines.append(f"Goal {GOAL_MISSIONS} missions < {GOAL_S:g} s: N = {GOAL_N} not measured in this run.")

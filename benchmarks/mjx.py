@@ -48,7 +48,7 @@ import numpy as np
 from mujoco import mjx
 from mujoco import rollout as mj_rollout
 
-from benchmarks.common import add_row, append_report, loop_body_kernels, report_failure, time_call
+from benchmarks.common import add_row, append_report, goal_device_note, loop_body_kernels, report_failure, time_call
 from vjax.sim import frames, mjcf
 from vjax.sim.env import World, make_params_batch
 
@@ -299,7 +299,7 @@ def notes(bench: Bench, quick: bool) -> str:
             best = max(rows, key=lambda r: r[5])
             verdict = "met" if best[5] >= goal else "MISSED"
             lines.append(f"Goal {name} hydro >= {goal:.0e} world-steps/s at N >= {GOAL_N}: {best[5]:.3g} at "
-                         f"N = {best[2]} ({verdict}{'; quick sizes, not the goal run' if quick else ''}).")
+                         f"N = {best[2]} ({verdict}{'; quick sizes, not the goal run' if quick else ''}){goal_device_note()}.")
             others = [r for r in bench.rows if r[0] == name and r[1].startswith("hydro,") and r[2] >= GOAL_N]
             same_n = {r[2]: r[5] for r in rows}
             lines += [f"{name} '{r[1]}' at N = {r[2]}: {r[5]:.3g}"
@@ -314,7 +314,7 @@ def notes(bench: Bench, quick: bool) -> str:
         lines.append(f"Generation ({g['world']}): {g['episodes']} episodes x {g['duration_s']:g} s at "
                      f"{1 / g['control_dt_s']:g} Hz ({g['substeps']} MuJoCo steps of {g['timestep_s'] * 1e3:g} ms per "
                      f"action, {g['world_steps']:.3g} world-steps): {g['wall_s']:.3g} s run + {g['compile_s']:.3g} s "
-                     f"compile (goal < {GENERATION_GOAL_S:g} s: {verdict})"
+                     f"compile (goal < {GENERATION_GOAL_S:g} s: {verdict}){goal_device_note()}"
                      + ("." if g["measured_duration_s"] >= g["duration_s"] - 1e-9 else
                         f"; measured on {g['measured_duration_s']:g} s episodes and scaled (cost linear in length)."))
     if bench.skipped:

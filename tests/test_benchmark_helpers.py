@@ -1,10 +1,11 @@
-"""benchmarks.common.loop_body_kernels: kernels and bytes of a compiled loop iteration, from HLO text."""
+"""benchmarks.common: loop_body_kernels (kernels and bytes of a compiled loop iteration, from HLO text) and
+goal_device_note (a goal verdict names the card that measured it)."""
 
 import jax
 import jax.numpy as jnp
 import pytest
 
-from benchmarks.common import loop_body_kernels
+from benchmarks.common import goal_device_note, loop_body_kernels
 
 
 def test_counts_the_kernels_and_bytes_of_a_scan_body():
@@ -23,3 +24,10 @@ def test_counts_the_kernels_and_bytes_of_a_scan_body():
 def test_a_program_without_a_loop_is_an_error():
     with pytest.raises(ValueError, match="no while loop"):
         loop_body_kernels(jax.jit(jnp.sin).lower(jnp.ones(3)).compile().as_text())
+
+
+def test_a_goal_verdict_names_another_card():
+    kind = jax.devices()[0].device_kind  # "cpu" in CI
+    assert goal_device_note(kind) == ""
+    assert goal_device_note(kind.upper()) == ""  # case-insensitive
+    assert goal_device_note("H100") == f" (measured on {kind}, not an H100)"

@@ -112,7 +112,7 @@ class WorldConfig:
         for all ``ls_iterations`` steps. Hence the default 8 (measured, 2026-12-22: on the CPU the
         panel world pressed on a handle stepped 3.3x faster than at 50, its states after 25 steps of 64
         worlds bit-identical; 8 + 8 randomised missions of :mod:`vjax.mission` gave the same outcomes,
-        times and forces, the EKF's recorded errors equal to 1e-6 relative); ``ls_iterations=50`` gives
+        mission times and retries, the EKF's recorded errors equal to 1e-6 relative); ``ls_iterations=50`` gives
         MuJoCo's.
     """
 

@@ -27,6 +27,8 @@ def device_description() -> str:
 def goal_device_note(goal_device: str = "H100") -> str:
     """"" when the first JAX device is the card a goal names (``goal_device`` in its device kind), else a
     clause saying which device measured it (a verdict on another card is not the goal's)."""
+    if not isinstance(goal_device, str) or not goal_device.strip():
+        raise ValueError(f"goal_device: expected a card's name such as 'H100', got {goal_device!r}")
     device = jax.devices()[0]
     kind = getattr(device, "device_kind", device.platform)
     return "" if goal_device.lower() in str(kind).lower() else f" (measured on {kind}, not an {goal_device})"

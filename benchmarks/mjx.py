@@ -295,7 +295,7 @@ def notes(bench: Bench, quick: bool) -> str:
              "scan MJX runs to its end in every world under vmap; the capped rows: mujoco_playground-like caps)."]
     for name, goal in GOALS.items():
         rows = [r for r in bench.rows if r[0] == name and r[1].startswith("hydro (") and r[2] >= GOAL_N]
-        if rows:  # the world's own step (MuJoCo's solver settings) only; capped and ablation rows beside it
+        if rows:  # the world's own step (its default solver caps) only; capped and ablation rows beside it
             best = max(rows, key=lambda r: r[5])
             verdict = "met" if best[5] >= goal else "MISSED"
             lines.append(f"Goal {name} hydro >= {goal:.0e} world-steps/s at N >= {GOAL_N}: {best[5]:.3g} at "
@@ -360,7 +360,7 @@ def main(argv=None) -> Bench:
     capped = min(args.capped_solver) > 0
     capped_worlds = {name: make_world(name, args.timestep, solver=args.capped_solver) for name in args.configs
                      if capped and CONFIGS[name]["arm"] != "none"}
-    search_worlds = {name: make_world(name, args.timestep, solver=(100, 50)) for name in args.configs
+    mujoco_ls_worlds = {name: make_world(name, args.timestep, solver=(100, 50)) for name in args.configs
                      if "mujoco-line-search" in args.ablations and CONFIGS[name]["arm"] != "none"}
     for name, world in worlds.items():
         try:
@@ -378,7 +378,7 @@ def main(argv=None) -> Bench:
             if name == "generation":
                 measure_generation(bench, args.generation_config, args.timestep, episodes, duration)
             else:
-                chosen = {"capped": capped_worlds, "mujoco-line-search": search_worlds}.get(mode, worlds)
+                chosen = {"capped": capped_worlds, "mujoco-line-search": mujoco_ls_worlds}.get(mode, worlds)
                 measure_mjx(bench, name, chosen[name], mode, n)
         except Exception as error:  # noqa: BLE001 (one failed row, e.g. out of memory, must not end the run)
             report_failure(bench.failures, label, error)

@@ -31,3 +31,5 @@ def test_a_goal_verdict_names_another_card():
     assert goal_device_note(kind) == ""
     assert goal_device_note(kind.upper()) == ""  # case-insensitive
     assert goal_device_note("H100") == f" (measured on {kind}, not an H100)"
+    with pytest.raises(ValueError, match="goal_device"):
+        goal_device_note("")  # would match every card

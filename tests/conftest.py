@@ -1,5 +1,29 @@
+import os
+import shutil
+import tempfile
+
 import jax
 import pytest
+
+CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
+_OWN_CACHE = "VJAX_TEST_OWN_COMPILATION_CACHE"  # set where this session made the cache (and removes it at the end)
+
+
+def pytest_configure(config):
+    """One persistent compilation cache for the whole test session, shared by the xdist workers and the notebooks'
+    kernels (they inherit the environment): a program that several tests, experiments or notebooks compile (the
+    same shapes and options) is compiled once. A temporary folder, removed at the end, unless the user set
+    ``JAX_COMPILATION_CACHE_DIR``; ``VJAX_NO_COMPILATION_CACHE=1`` turns it off. Programs that compile in under
+    0.5 s are not stored (writing them costs more than it saves)."""
+    if os.environ.get("VJAX_NO_COMPILATION_CACHE", "") not in ("", "0"):
+        return
+    if not os.environ.get(CACHE_ENV):
+        os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="vjax-test-jax-cache-")
+        os.environ[_OWN_CACHE] = os.environ[CACHE_ENV]
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    jax.config.update("jax_compilation_cache_dir", os.environ[CACHE_ENV])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
 @pytest.fixture(scope="module")
@@ -12,6 +36,10 @@ def x64():
 
 
 def pytest_sessionfinish(session, exitstatus):
-    """A run that collected no tests is a failure, never a pass (pytest's exit code 5 becomes 1)."""
+    """A run that collected no tests is a failure, never a pass (pytest's exit code 5 becomes 1); the session's own
+    compilation cache is removed (by the process that made it, not by an xdist worker)."""
     if exitstatus == 5:
         session.exitstatus = 1
+    own = os.environ.get(_OWN_CACHE)
+    if own and not os.environ.get("PYTEST_XDIST_WORKER"):
+        shutil.rmtree(own, ignore_errors=True)

@@ -388,3 +388,52 @@ def test_velocity_aid_rejects_a_partial_or_misshapen_aid(prior):
         sensing.ekf_step(*args, jnp.zeros(3), jnp.full(3, 0.1), jnp.ones((), bool))
     with pytest.raises(ValueError, match="z_velocity"):
         sensing.ekf_step(*args, jnp.array([0.0, jnp.nan, 0.0]), 0.1, jnp.ones((), bool))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_relative_velocity_sees_an_oscillating_panel_and_the_aid_shrinks_it(seed):
+    """The mission's filter settings (:class:`vjax.mission.mission.MissionConfig`: step, camera rate and noise, the
+    filter's AHRS noise and jerk density) on the 2013 disturbance: the panel oscillates 5 cm at 0.25 Hz along the
+    approach axis while the tip advances at 0.1 m/s. The panel's velocity as the robot estimates it (the tip's
+    navigation velocity minus the estimated relative velocity: RFDM-2's relative movement input) follows the truth
+    with the 2012 filter (regression slope 1.16 for seeds 0 and 1, RMSE 0.03 m/s against the 0.079 m/s peak), while
+    the navigation aid (``MissionConfig.ekf_velocity_std``, its noise white about zero) shrinks it (slope 0.72): the
+    aid's bias (docs/benchmarks.md, fifteenth session) measured; the 2012 filter itself is not blind to the panel's
+    movement."""
+    from vjax.mission import sensing
+    from vjax.mission.mission import MissionConfig
+    c = MissionConfig()
+    dt, steps = c.dt, 400
+    rng = np.random.default_rng(seed)
+    t = dt * np.arange(1, steps + 1)
+    w, amp = 2 * np.pi * c.oscillation_hz[1], c.oscillation_max_m
+    panel_v = np.zeros((steps, 3))
+    panel_v[:, 0] = amp * w * np.cos(w * t)
+    panel_a = np.zeros((steps, 3))
+    panel_a[:, 0] = -amp * w * w * np.sin(w * t)
+    tip_v = np.tile([0.1, 0.0, 0.0], (steps, 1))
+    p = np.array([-1.2, 0.02, 0.01]) + np.cumsum(tip_v * dt, 0) - amp * np.outer(np.sin(w * t), [1.0, 0.0, 0.0])
+    mask = np.arange(steps) % c.camera_period_steps == 0
+    camera = np.where(mask[:, None], p + c.camera_std_m * rng.standard_normal((steps, 3)), 0.0)
+    imu = -panel_a + c.imu_std * rng.standard_normal((steps, 3))  # the tip's own acceleration is 0
+    nav = tip_v + c.nav_std_mps * rng.standard_normal((steps, 3))
+    params = EKFParams(camera_std=c.camera_std_m, imu_std=c.ekf_imu_std, jerk_psd=c.jerk_psd, dt=dt)
+
+    def estimate(aid_std, aid):
+        def step(carry, x):
+            zc, mc, za, zv = x
+            mean, cov, _ = sensing.ekf_step(params, *carry, zc, mc, za, jnp.ones((), bool), zv, aid_std,
+                                            jnp.asarray(aid))
+            return (mean, cov), mean
+        prior = sensing.ekf_init(jnp.asarray(p[0]), 0.1, jnp.float64)
+        _, mean = jax.lax.scan(step, prior, (jnp.asarray(camera), jnp.asarray(mask), jnp.asarray(imu),
+                                             jnp.asarray(nav)))
+        return nav[:, 0] - np.asarray(mean)[:, 3]  # the panel's estimated velocity along x
+
+    k = slice(steps // 5, None)  # after the first 4 s
+    plain, aided = estimate(1.0, False), estimate(0.1, True)
+    slope = lambda est: np.polyfit(panel_v[k, 0], est[k], 1)[0]  # noqa: E731
+    peak = amp * w  # 0.079 m/s
+    assert 0.9 < slope(plain) < 1.3, slope(plain)
+    assert np.sqrt(np.mean((plain[k] - panel_v[k, 0]) ** 2)) < 0.45 * peak
+    assert slope(aided) < 0.8 and slope(aided) < 0.7 * slope(plain), (slope(aided), slope(plain))

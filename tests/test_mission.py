@@ -82,18 +82,22 @@ def test_rfdm_driven_skill_is_differentiable(skill):
 
 @pytest.fixture(scope="module")
 def runs(skill):
+    """4 missions of 60 s on valve 1, recorded: the program notebooks/05_complete_mission.ipynb runs (its config
+    ``valve_mission.mission_config((1,), 60.0, record=True)``, 4 trials, the same skill and RFDMs), so that JAX's
+    compilation cache of the test session (tests/conftest.py) compiles it once for both."""
     model, _ = skill
-    config = M.MissionConfig(horizon_s=90.0, record=True)
-    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    config = M.MissionConfig(valves=(1,), horizon_s=60.0, record=True)
+    keys = jax.random.split(jax.random.PRNGKey(1), 4)
     base = jax.vmap(lambda k: M.sample_conditions(k, config))(keys)
     # trial 0: free valve 1, calm panel; trial 1: valve 1 blocked; trial 2: free valve 1 under the nominal
-    # disturbance (half the maximum oscillation at trial 0's frequency, 10 % camera drop-outs, 5 cm/s current)
-    cond = base._replace(locked=jnp.array([[0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0]], jnp.float32),
-                         oscillation_m=jnp.array([0.0, 0.0, 0.5 * config.oscillation_max_m]),
-                         oscillation_hz=jnp.full(3, base.oscillation_hz[0]),
-                         dropout=jnp.array([0.0, 0.0, 0.1]),
-                         current_ned=jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.05, 0.0, 0.0]]),
-                         friction_nm=jnp.broadcast_to(base.friction_nm[0], (3, 4)))
+    # disturbance (half the maximum oscillation at trial 0's frequency, 10 % camera drop-outs, 5 cm/s current);
+    # trial 3: as trial 0 from its own start pose
+    cond = base._replace(locked=jnp.array([[0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]], jnp.float32),
+                         oscillation_m=jnp.array([0.0, 0.0, 0.5 * config.oscillation_max_m, 0.0]),
+                         oscillation_hz=jnp.full(4, base.oscillation_hz[0]),
+                         dropout=jnp.array([0.0, 0.0, 0.1, 0.0]),
+                         current_ned=jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+                         friction_nm=jnp.broadcast_to(base.friction_nm[0], (4, 4)))
     out = M.missions(keys, config, model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned(), cond)
     return config, jax.tree.map(np.asarray, out)
 
@@ -335,7 +339,7 @@ def test_ablation_switches_are_traced_and_share_the_compiled_program(skill, runs
     estimate is the last camera sample (no EKF)."""
     model, _ = skill
     config, _ = runs
-    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    keys = jax.random.split(jax.random.PRNGKey(1), 4)
     cond = jax.vmap(lambda k: M.sample_conditions(k, config))(keys)
     compiled = M._missions_jit._cache_size()
     flipped = M.MissionConfig(horizon_s=config.horizon_s, record=True, use_rfdm=False, use_ekf=False,
@@ -343,10 +347,10 @@ def test_ablation_switches_are_traced_and_share_the_compiled_program(skill, runs
     out = jax.tree.map(np.asarray, M.missions(keys, flipped, model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned(), cond))
     assert M._missions_jit._cache_size() == compiled
     tr = out.trace
-    live = np.concatenate([np.ones((3, 1), bool), np.diff(tr["time"], axis=1) > 0], axis=1)  # before each trial ended
+    live = np.concatenate([np.ones((4, 1), bool), np.diff(tr["time"], axis=1) > 0], axis=1)  # before each trial ended
     np.testing.assert_array_equal(tr["decision"][live & (tr["mode"] != op.RETRACT)], 1.0)
     assert (tr["mode"] == op.PUSH).any(axis=1).all()  # every trial reached the valve
-    for i in range(3):
+    for i in range(4):
         assert tr["received"][i][live[i]].sum() > 20
         last = np.maximum.accumulate(np.where(tr["received"][i], np.arange(tr["received"].shape[1]), -1))
         k = np.nonzero(live[i] & (last >= 0))[0]
@@ -360,12 +364,12 @@ def test_recovery_weights_are_a_per_trial_input_of_the_compiled_program(skill, r
     from vjax.mission import recovery
     model, _ = skill
     config, _ = runs
-    keys = jnp.stack([jax.random.PRNGKey(5)] * 3)
+    keys = jnp.stack([jax.random.PRNGKey(5)] * 4)
     cond = jax.vmap(lambda k: M.sample_conditions(k, config))(keys)
-    cond = cond._replace(health=cond.health.at[:, 1].set(0.0), current_ned=jnp.zeros((3, 3)),
-                         oscillation_m=jnp.zeros(3), locked=jnp.zeros((3, 4)))
+    cond = cond._replace(health=cond.health.at[:, 1].set(0.0), current_ned=jnp.zeros((4, 3)),
+                         oscillation_m=jnp.zeros(4), locked=jnp.zeros((4, 4)))
     learned = jnp.asarray(recovery.learned_weights())
-    weights = jnp.stack([learned, jnp.zeros_like(learned), learned])
+    weights = jnp.stack([learned, jnp.zeros_like(learned), learned, learned])
     compiled = M._missions_jit._cache_size()
     cfg = M.MissionConfig(horizon_s=config.horizon_s, record=True, recovery=1)
     out = jax.tree.map(np.asarray, M.missions(keys, cfg, model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned(), cond,

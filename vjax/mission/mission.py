@@ -206,8 +206,8 @@ class MissionConfig:
     # long camera gaps (experiments/valve_mission.py's NAV_AID, 0.1, says how it was chosen and measured). Off by
     # default because that noise model is white about zero: it pulls the estimated relative velocity toward the
     # tip's own, so the relative movement input (the panel's estimated speed) shrinks and RFDM-2 retracts less for
-    # a moving panel (docs/benchmarks.md, fifteenth session); a filter with the panel's velocity in its state
-    # would not
+    # a moving panel (docs/benchmarks.md, fifteenth session), while the 2012 filter without it follows the panel's
+    # velocity (tests/test_ekf.py::test_relative_velocity_sees_an_oscillating_panel_and_the_aid_shrinks_it)
     ekf_velocity_std: float = 0.0
     lost_s: float = 8.0
     collision_clearance_m: float = 0.05

@@ -361,7 +361,7 @@ def main(argv=None) -> Bench:
     capped_worlds = {name: make_world(name, args.timestep, solver=args.capped_solver) for name in args.configs
                      if capped and CONFIGS[name]["arm"] != "none"}
     mujoco_ls_worlds = {name: make_world(name, args.timestep, solver=(100, 50)) for name in args.configs
-                     if "mujoco-line-search" in args.ablations and CONFIGS[name]["arm"] != "none"}
+                        if "mujoco-line-search" in args.ablations and CONFIGS[name]["arm"] != "none"}
     for name, world in worlds.items():
         try:
             measure_c(bench, name, world, nstep=200 if args.quick else 2000)

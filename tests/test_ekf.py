@@ -304,20 +304,26 @@ def test_sensor_models_feed_the_filter_and_the_gate_rejects_their_outliers(seq, 
     assert np.max(error[50:]) < 0.04
 
 
-def _aided_run(seq, prior, velocity, velocity_mask, velocity_std=0.05):
-    """:func:`vjax.mission.sensing.ekf_step` (the mission's filter step) scanned over ``seq`` with the AHRS in
-    the valve frame (identity rotation) and a velocity measurement per step."""
+def _mission_filter(params, prior, camera, camera_mask, imu, velocity, velocity_mask, velocity_std):
+    """:func:`vjax.mission.sensing.ekf_step` (the mission's filter step) scanned over ``(T, 3)`` camera, AHRS
+    (valve frame, every step) and velocity samples; returns the means ``(T, 9)`` and covariances ``(T, 9, 9)``."""
     from vjax.mission import sensing
 
     def step(carry, inputs):
         zc, mc, za, zv, mv = inputs
-        mean, cov, _ = sensing.ekf_step(PARAMS, *carry, zc, mc, za, jnp.ones((), bool), zv, velocity_std, mv)
+        mean, cov, _ = sensing.ekf_step(params, *carry, zc, mc, za, jnp.ones((), bool), zv, velocity_std, mv)
         return (mean, cov), (mean, cov)
 
-    camera = np.where(seq["camera_mask"][:, None], seq["camera"], 0.0)
-    _, (mean, cov) = jax.jit(lambda xs: jax.lax.scan(step, (prior.mean, prior.cov), xs))(
-        (camera, seq["camera_mask"], seq["imu_valve"], velocity, velocity_mask))
+    camera = np.where(np.asarray(camera_mask)[:, None], camera, 0.0)
+    _, (mean, cov) = jax.jit(lambda xs: jax.lax.scan(step, (prior[0], prior[1]), xs))(
+        (camera, camera_mask, imu, velocity, velocity_mask))
     return np.asarray(mean), np.asarray(cov)
+
+
+def _aided_run(seq, prior, velocity, velocity_mask, velocity_std=0.05):
+    """:func:`_mission_filter` over ``seq`` (:data:`PARAMS`) with a velocity measurement per step."""
+    return _mission_filter(PARAMS, (prior.mean, prior.cov), seq["camera"], seq["camera_mask"], seq["imu_valve"],
+                           velocity, velocity_mask, velocity_std)
 
 
 @pytest.fixture(scope="module")
@@ -414,21 +420,15 @@ def test_relative_velocity_sees_an_oscillating_panel_and_the_aid_shrinks_it(seed
     tip_v = np.tile([0.1, 0.0, 0.0], (steps, 1))
     p = np.array([-1.2, 0.02, 0.01]) + np.cumsum(tip_v * dt, 0) - amp * np.outer(np.sin(w * t), [1.0, 0.0, 0.0])
     mask = np.arange(steps) % c.camera_period_steps == 0
-    camera = np.where(mask[:, None], p + c.camera_std_m * rng.standard_normal((steps, 3)), 0.0)
+    camera = p + c.camera_std_m * rng.standard_normal((steps, 3))
     imu = -panel_a + c.imu_std * rng.standard_normal((steps, 3))  # the tip's own acceleration is 0
     nav = tip_v + c.nav_std_mps * rng.standard_normal((steps, 3))
     params = EKFParams(camera_std=c.camera_std_m, imu_std=c.ekf_imu_std, jerk_psd=c.jerk_psd, dt=dt)
+    prior = sensing.ekf_init(jnp.asarray(p[0]), 0.1, jnp.float64)
 
-    def estimate(aid_std, aid):
-        def step(carry, x):
-            zc, mc, za, zv = x
-            mean, cov, _ = sensing.ekf_step(params, *carry, zc, mc, za, jnp.ones((), bool), zv, aid_std,
-                                            jnp.asarray(aid))
-            return (mean, cov), mean
-        prior = sensing.ekf_init(jnp.asarray(p[0]), 0.1, jnp.float64)
-        _, mean = jax.lax.scan(step, prior, (jnp.asarray(camera), jnp.asarray(mask), jnp.asarray(imu),
-                                             jnp.asarray(nav)))
-        return nav[:, 0] - np.asarray(mean)[:, 3]  # the panel's estimated velocity along x
+    def estimate(aid_std, aid):  # the panel's estimated velocity along x
+        mean, _ = _mission_filter(params, prior, camera, mask, imu, nav, np.full(steps, aid), aid_std)
+        return nav[:, 0] - mean[:, 3]
 
     k = slice(steps // 5, None)  # after the first 4 s
     plain, aided = estimate(1.0, False), estimate(0.1, True)

@@ -50,16 +50,13 @@ def run(tmp_path_factory):
         calls.append((len(keys), int(config.recovery), np.asarray(weights)))
         return fake_outcome(config, weights, len(keys))
 
-    mp = pytest.MonkeyPatch()
-    mp.setattr(M, "lower_missions", lower)
-    mp.setattr(M, "call_compiled", call)
-    mp.setattr(R, "POLICY_FILE", str(install))
     argv = ["--population", str(POP), "--trials", str(TRIALS), "--generations", str(GENERATIONS),
             "--eval-trials", str(EVAL), "--onboard-generations", "1", "--install", "--out", str(out)]
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(M, "lower_missions", lower)
+        mp.setattr(M, "call_compiled", call)
+        mp.setattr(R, "POLICY_FILE", str(install))
         assert mr.main(argv) == 0
-    finally:
-        mp.undo()
     summary = json.loads((out / "summary.json").read_text())
     return argv, out, install, summary, calls
 

@@ -99,7 +99,9 @@ def loop_body_kernels(hlo_text: str) -> tuple[int, int]:
     work (fusions, copies, custom calls, ...; not parameters, tuples, constants, bitcasts), and the bytes
     they read and write (operands + results). The bytes are an upper bound of the memory traffic of a
     step, assuming nothing stays in cache between kernels. Raises ``ValueError`` without a loop."""
-    match = re.search(r"while\(.*?body=%?([\w.\-]+)", hlo_text)
+    entry = hlo_text.find("\nENTRY ")  # the outermost loop is the one the entry computation calls
+    loop = re.compile(r"while\(.*?body=%?([\w.\-]+)")
+    match = (loop.search(hlo_text, entry) if entry >= 0 else None) or loop.search(hlo_text)
     if match is None:
         raise ValueError("the HLO has no while loop")
     lines = hlo_text.splitlines()

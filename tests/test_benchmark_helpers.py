@@ -21,6 +21,22 @@ def test_counts_the_kernels_and_bytes_of_a_scan_body():
     assert 2 * 4 * size <= traffic <= 4 * 2 * 4 * size + 64
 
 
+def test_counts_the_outermost_loop_of_nested_loops():
+    size = 1000
+
+    def rollout(x):
+        def step(_, y):  # a data-dependent inner loop on 3 numbers, then the whole (1000,) carry
+            small = jax.lax.while_loop(lambda z: z[0] < 50.0, lambda z: z * 2.0 + 1.0, y[:3])
+            return y * jnp.tanh(small[0]) + 1.0
+
+        return jax.lax.fori_loop(0, 10, step, x)
+
+    kernels, traffic = loop_body_kernels(jax.jit(rollout).lower(jnp.ones(size)).compile().as_text())
+    # the outer body (the inner loop one of its kernels) reads and writes the (1000,) carry; the inner
+    # loop's body moves a few dozen bytes
+    assert kernels >= 2 and traffic >= 2 * 4 * size
+
+
 def test_a_program_without_a_loop_is_an_error():
     with pytest.raises(ValueError, match="no while loop"):
         loop_body_kernels(jax.jit(jnp.sin).lower(jnp.ones(3)).compile().as_text())

@@ -9,15 +9,18 @@ import pytest
 
 from experiments import valve_mission as vm
 
-TRIALS = 2
+TRIALS = 4
+HORIZON_S = 60.0
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    """One call: 2 trials of main and paper (one compiled program, recorded: at most RECORD_MAX trials), a 30 s
-    horizon (too short for every mission to end: the timeout path is exercised too), no rendered frames."""
+    """One call: 4 trials of main and paper, 60 s, no rendered frames: one compiled program (recorded: at most
+    RECORD_MAX trials), the program of tests/test_mission.py's complete missions and notebook 05 (the same lowered
+    text: 4 recorded trials of 60 s on valve 1), so that the test session's compilation cache compiles it once."""
     out = tmp_path_factory.mktemp("valve_mission")
-    argv = ["--trials", str(TRIALS), "--only", "main", "paper", "--horizon-s", "30", "--frames", "0", "--out", str(out)]
+    argv = ["--trials", str(TRIALS), "--only", "main", "paper", "--horizon-s", str(HORIZON_S), "--frames", "0",
+            "--out", str(out)]
     assert vm.main(argv) == 0
     summary = json.loads((out / "summary.json").read_text())
     with open(out / "trials.csv", newline="") as f:
@@ -27,7 +30,7 @@ def run(tmp_path_factory):
 
 def test_summary_and_trials_csv_agree(run):
     _, out, summary, rows = run
-    assert summary["trials"] == TRIALS and summary["horizon_s"] == 30.0
+    assert summary["trials"] == TRIALS and summary["horizon_s"] == HORIZON_S
     assert sorted(r["condition"] for r in rows) == ["main"] * TRIALS + ["paper"] * TRIALS
     for name, section in (("main", summary), ("paper", summary["paper_conditions"])):
         mine = [r for r in rows if r["condition"] == name]
@@ -41,7 +44,7 @@ def test_summary_and_trials_csv_agree(run):
                 causes[r["cause"]] = causes.get(r["cause"], 0) + 1
         assert {k: v for k, v in section["failure_causes"].items() if k != "none"} == causes
         for r in mine:  # a success ends inside the horizon; a failure's cause is a named one
-            assert 0.0 <= float(r["time_s"]) <= 30.0 + 1e-6
+            assert 0.0 <= float(r["time_s"]) <= HORIZON_S + 1e-6
             assert (r["cause"] == "none") == bool(int(r["success"]))
     paper = [r for r in rows if r["condition"] == "paper"]
     assert all(float(r["current_mps"]) == 0.0 and float(r["oscillation_m"]) == 0.0 and int(r["blocked"]) == 0

@@ -9,13 +9,9 @@ first contact (the first PUSH step: its time, the DMP's phase, the normal force,
 frame) and at its end (the arm's joint angles and which are at a limit of ``vjax.sim.mjcf.JOINT_LIMITS``, the largest
 raw F/T force, the mode the mission ended in).
 
-The same trials are also run with the contact detector gated by the estimated distance
-(``MissionConfig.contact_gate_m`` = ``near_m``, 0.25 m: force counts as contact only near the valve), with the RFDM
-and with the plain DMP: the lost trials it turns, and what it costs elsewhere.
-
-Writes ``summary.json`` (per-trial facts and group medians), ``trials.csv`` (the four runs' outcomes) and
+Writes ``summary.json`` (per-trial facts and group medians), ``trials.csv`` (both runs' outcomes) and
 ``fig_strong_oscillation.png`` (force and arm joints of the first lost trial, RFDM against plain DMP; only where
-the RFDM lost one) under ``--out``; resumable (the runs' outcomes and the recorded facts are stored parts).
+the RFDM lost one) under ``--out``; resumable (the two runs' outcomes and the recorded facts are stored parts).
 
     python -m experiments.strong_oscillation [--trials 128] [--record 8] [--seed 0] [--quick] [--out DIR]
 """
@@ -152,22 +148,18 @@ def main(argv=None):
     conditions = vm.strong_oscillation(base, args.seed)
     model, _, _ = layer1.recorded_skill()
     rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
-    runs = {"rfdm": True, "plain": False}  # recorded
-    gated = {"rfdm_gate": True, "plain_gate": False}  # contact gated by the estimated distance (outcomes only)
-    gate_m = config.near_m
+    runs = {"rfdm": True, "plain": False}
 
-    def outcomes(use_rfdm: bool, contact_gate_m: float = 0.0) -> dict:
-        cfg = dataclasses.replace(config, use_rfdm=use_rfdm, contact_gate_m=contact_gate_m)
-        run, compile_s = vm.compile_missions(keys, cfg, model, rfdm2, rfdm3, conditions)
+    def outcomes(use_rfdm: bool) -> dict:
+        run, compile_s = vm.compile_missions(keys, dataclasses.replace(config, use_rfdm=use_rfdm), model, rfdm2,
+                                             rfdm3, conditions)
         out = run()
         return {f: np.asarray(getattr(out, f)).tolist() for f in M.OUTCOME_FIELDS} | {"compile_s": compile_s}
 
     results = {}
-    for who, use in (runs | gated).items():
-        gate = gate_m if who in gated else 0.0
+    for who, use in runs.items():
         progress(f"{who}: {trials} missions")
-        results[who] = parts.get(f"outcomes_{who}", lambda use=use, gate=gate: outcomes(use, gate), trials=trials,
-                                 contact_gate_m=gate)
+        results[who] = parts.get(f"outcomes_{who}", lambda use=use: outcomes(use), trials=trials)
         progress(f"{who}: {sum(results[who]['success'])}/{trials} turned")
     rs, ps = np.asarray(results["rfdm"]["success"]), np.asarray(results["plain"]["success"])
     lost = np.nonzero(~rs & ps)[0][:record]
@@ -195,27 +187,21 @@ def main(argv=None):
     for who in runs:
         for label, pick in (("lost_by_rfdm", slice(0, len(lost))), ("turned_by_both", slice(len(lost), None))):
             groups[f"{who}/{label}"] = group_medians(facts.get(who, [])[pick])
-    gs = np.asarray(results["rfdm_gate"]["success"])
-    summary = {"trials": trials, "seed": args.seed, "oscillation": vm.STRONG_OSCILLATION, "contact_gate_m": gate_m,
-               "turned": {who: int(np.sum(results[who]["success"])) for who in results},
+    summary = {"trials": trials, "seed": args.seed, "oscillation": vm.STRONG_OSCILLATION,
+               "turned": {who: int(np.sum(results[who]["success"])) for who in runs},
                "causes": {who: {c: int(np.sum(np.asarray(results[who]["cause"]) == i)) for i, c in enumerate(M.CAUSES)
-                                if np.any(np.asarray(results[who]["cause"]) == i)} for who in results},
+                                if np.any(np.asarray(results[who]["cause"]) == i)} for who in runs},
                "lost_by_rfdm": np.nonzero(~rs & ps)[0].tolist(), "lost_by_plain": np.nonzero(rs & ~ps)[0].tolist(),
-               "lost_by_rfdm_turned_with_gate": np.nonzero(~rs & ps & gs)[0].tolist(),
-               "turned_by_rfdm_lost_with_gate": np.nonzero(rs & ~gs)[0].tolist(),
                "recorded_trials": rows.tolist(), "groups": groups,
                "per_trial": {who: dict(zip(map(str, rows.tolist()), facts.get(who, []))) for who in runs}}
     write_json(args.out / "summary.json", summary)
-    write_csv(args.out / "trials.csv", ["trial"] + [f"{who}_{f}" for who in results for f in ("success", "cause", "time_s")],
-              [[i] + [v for who in results for v in (int(results[who]["success"][i]),
-                                                     M.CAUSES[results[who]["cause"][i]], round(results[who]["time_s"][i], 2))]
-               for i in range(trials)])
+    write_csv(args.out / "trials.csv", ["trial"] + [f"{who}_{f}" for who in runs for f in ("success", "cause", "time_s")],
+              [[i] + [v for who in runs for v in (int(results[who]["success"][i]), M.CAUSES[results[who]["cause"][i]],
+                                                  round(results[who]["time_s"][i], 2))] for i in range(trials)])
     header = ["group", "missions", "contacts by force", "contact phase", "contact |F| N", "tip z at contact m",
               "elbow at end rad", "max |F| N", "ended at a joint limit"]
-    t = summary["turned"]
-    print(f"turned: RFDM {t['rfdm']}/{trials}, plain DMP {t['plain']}/{trials}; lost by the RFDM only: "
-          f"{summary['lost_by_rfdm']}; with contact gated at {gate_m:g} m: RFDM {t['rfdm_gate']}/{trials}, plain DMP "
-          f"{t['plain_gate']}/{trials}")
+    print(f"turned: RFDM {summary['turned']['rfdm']}/{trials}, plain DMP {summary['turned']['plain']}/{trials}; "
+          f"lost by the RFDM only: {summary['lost_by_rfdm']}")
     print(format_table(header, [[k] + list(v.values()) for k, v in groups.items()], "{:.3g}"))
     return summary
 

@@ -4,7 +4,6 @@ must be turned, a blocked valve that must be reported). What tests/test_closed_l
 (the 3-D reaching skill's +1/-1 and the RFDM loop's gradient) is not repeated; tests/test_force_control.py
 covers eq. 2 on a mass-spring wall, here it is checked on the panel in the MJX world."""
 
-import dataclasses
 import os
 
 import jax
@@ -82,8 +81,11 @@ def test_rfdm_driven_skill_is_differentiable(skill):
 
 
 @pytest.fixture(scope="module")
-def trials():
-    """The config, keys and conditions of :func:`runs`' 4 missions."""
+def runs(skill):
+    """4 missions of 60 s on valve 1, recorded: the program notebooks/05_complete_mission.ipynb runs (its config
+    ``valve_mission.mission_config((1,), 60.0, record=True)``, 4 trials, the same skill and RFDMs), so that JAX's
+    compilation cache of the test session (tests/conftest.py) compiles it once for both."""
+    model, _ = skill
     config = M.MissionConfig(valves=(1,), horizon_s=60.0, record=True)
     keys = jax.random.split(jax.random.PRNGKey(1), 4)
     base = jax.vmap(lambda k: M.sample_conditions(k, config))(keys)
@@ -96,16 +98,6 @@ def trials():
                          dropout=jnp.array([0.0, 0.0, 0.1, 0.0]),
                          current_ned=jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.0, 0.0]]),
                          friction_nm=jnp.broadcast_to(base.friction_nm[0], (4, 4)))
-    return config, keys, cond
-
-
-@pytest.fixture(scope="module")
-def runs(skill, trials):
-    """4 missions of 60 s on valve 1, recorded: the program notebooks/05_complete_mission.ipynb runs (its config
-    ``valve_mission.mission_config((1,), 60.0, record=True)``, 4 trials, the same skill and RFDMs), so that JAX's
-    compilation cache of the test session (tests/conftest.py) compiles it once for both."""
-    model, _ = skill
-    config, keys, cond = trials
     out = M.missions(keys, config, model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned(), cond)
     return config, jax.tree.map(np.asarray, out)
 
@@ -363,50 +355,6 @@ def test_ablation_switches_are_traced_and_share_the_compiled_program(skill, runs
         last = np.maximum.accumulate(np.where(tr["received"][i], np.arange(tr["received"].shape[1]), -1))
         k = np.nonzero(live[i] & (last >= 0))[0]
         np.testing.assert_allclose(tr["p_hat"][i][k], tr["camera"][i][last[k]], atol=1e-6)
-
-
-def _contacts(tr, i):
-    """The steps of trial ``i`` at which the mission went from APPROACH to PUSH."""
-    mode = tr["mode"][i]
-    return np.nonzero((mode[:-1] == op.APPROACH) & (mode[1:] == op.PUSH))[0]
-
-
-def test_contact_gate_declares_contact_only_near_the_valve(skill, trials, runs):
-    """With ``contact_gate_m`` the approach ends by force only where the estimated tip-to-valve distance is below
-    the gate: with a 1 mm gate every APPROACH -> PUSH step is the skill's end (its phase at the final phase or its
-    tip reference at the goal), where the default run ended approaches by force too; the gate is a traced number
-    (the fixture's program), and the calm free valve is still turned."""
-    model, _ = skill
-    config, keys, cond = trials
-    _, plain = runs
-    final_phase = float(np.exp(-model.alpha * model.duration))
-
-    def at_end(tr, i, t):
-        goal = np.linalg.norm(tr["reference"][i][t, 4:7] - np.asarray(model.attractors)[-1, 4:7])
-        return tr["phase"][i][t] <= final_phase * 1.001 or goal < config.end_tolerance_m
-
-    by_force = [(i, t) for i in range(4) for t in _contacts(plain.trace, i) if not at_end(plain.trace, i, t)]
-    assert by_force, "the default run should end an approach by force (the gate's case)"
-    for i, t in by_force:  # the default detector: the normal force above the threshold at that step
-        assert plain.trace["normal_force"][i][t] > config.contact_threshold_n
-    compiled = M._missions_jit._cache_size()
-    gated = dataclasses.replace(config, contact_gate_m=1e-3)
-    out = jax.tree.map(np.asarray, M.missions(keys, gated, model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned(), cond))
-    assert M._missions_jit._cache_size() == compiled
-    steps = [(i, t) for i in range(4) for t in _contacts(out.trace, i)]
-    assert steps
-    for i, t in steps:
-        assert at_end(out.trace, i, t) or np.linalg.norm(out.trace["p_hat"][i][t]) < 1e-3, (i, t)
-    assert bool(out.success[0]), M.CAUSES[int(out.cause[0])]
-    with pytest.raises(ValueError, match="contact_gate_m"):
-        M.MissionConfig(contact_gate_m=-0.1)
-
-
-def test_contact_detector_is_gated_by_nearness():
-    detect = jax.jit(op.contact_detected)
-    assert bool(detect(5.0, 3.0, True)) and not bool(detect(2.0, 3.0, True))
-    assert not bool(detect(400.0, 3.0, False))  # a joint-limit impact far from the panel
-    assert bool(op.contact_detected(5.0, 3.0))  # no gate by default
 
 
 def test_recovery_weights_are_a_per_trial_input_of_the_compiled_program(skill, runs):

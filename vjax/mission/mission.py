@@ -99,13 +99,6 @@ class MissionConfig:
     # operational
     desired_force_n: float = 8.0
     contact_threshold_n: float = 3.0
-    # [m] contact is declared only with the estimated tip-to-valve distance below it (or already in contact); 0
-    # (default): no gate, the old detector bit for bit. Under the strongest oscillation a full RFDM retract drove the
-    # elbow to its upper limit 1.9 m from the handle, and the limit's impact (383-436 N at the F/T sensor) was taken
-    # for contact: PUSH, then the force limit (experiments/strong_oscillation.py, trial 37 of seed 0). The
-    # udg_pandora reproductor's contact test (learning_reproductor_action_v3.py: the F/T z-force jumps by >= 1 N and
-    # is below -3 N) names no distance gate
-    contact_gate_m: float = 0.0
     force_limit_n: float = 80.0
     push_s: float = 1.5
     # [rad] the turn starts only with the heading within this of the valve axis (the reference's yaw): the wrist
@@ -258,7 +251,6 @@ class MissionConfig:
         validation.check_int("max_retries", self.max_retries, 0)
         validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
         validation.check_real("ekf_velocity_std", self.ekf_velocity_std, 0.0, None)  # 0: no navigation aid
-        validation.check_real("contact_gate_m", self.contact_gate_m, 0.0, None)  # 0: no distance gate
         for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction",
                      "gamma_bending_weight"):
             validation.check_real(name, getattr(self, name), 0.0, 1.0)
@@ -484,8 +476,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                             human_policy_2(inputs2[0], inputs2[1]))
         r = jnp.where(switch(config.tutor), r_tutor, r)
         # -- operational events
-        gate = config.contact_gate_m
-        contact = op.contact_detected(normal, config.contact_threshold_n, (gate <= 0) | (dist < gate) | contact_mode)
+        contact = op.contact_detected(normal, config.contact_threshold_n)
         timer = cr["timer"] + dt
         at_end = (cr["dmp"].phase <= final_phase * 1.001) | (
             jnp.linalg.norm(cr["dmp"].position[4:7] - model.attractors[-1, 4:7]) < config.end_tolerance_m)

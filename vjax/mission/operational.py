@@ -18,12 +18,9 @@ APPROACH, PUSH, TURN, RETRACT, DONE = 0, 1, 2, 3, 4
 MODE_NAMES = ("approach", "push", "turn", "retract", "done")
 
 
-def contact_detected(normal_force_n, threshold_n, near=True):
-    """Contact: the F/T force along the approach axis (the push on the panel, [N]) above ``threshold_n``, and
-    ``near`` (``()`` bool, default True: no gate), the robot's own judgement that the panel is within reach (the
-    mission's estimated distance gate, ``MissionConfig.contact_gate_m``): a force far from the panel is not the
-    panel's (an arm joint stopping at its limit reads hundreds of N at the wrist)."""
-    return (normal_force_n > threshold_n) & near
+def contact_detected(normal_force_n, threshold_n):
+    """Contact: the F/T force along the approach axis (the push on the panel, [N]) above ``threshold_n``."""
+    return normal_force_n > threshold_n
 
 
 def ready_to_turn(contact, timer_s, push_s, yaw_error_rad, tolerance_rad):

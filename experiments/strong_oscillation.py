@@ -9,9 +9,13 @@ first contact (the first PUSH step: its time, the DMP's phase, the normal force,
 frame) and at its end (the arm's joint angles and which are at a limit of ``vjax.sim.mjcf.JOINT_LIMITS``, the largest
 raw F/T force, the mode the mission ended in).
 
-Writes ``summary.json`` (per-trial facts and group medians), ``trials.csv`` (both runs' outcomes) and
+The same trials are also run with eq. 11's joint limits ``valve_mission.JOINT_MARGIN`` (0.05 rad) inside the
+arm's stops (``MissionConfig.joint_margin_rad``), with the RFDM and with the plain DMP: the lost trials the margin
+turns, and the turned ones it loses.
+
+Writes ``summary.json`` (per-trial facts and group medians), ``trials.csv`` (the four runs' outcomes) and
 ``fig_strong_oscillation.png`` (force and arm joints of the first lost trial, RFDM against plain DMP; only where
-the RFDM lost one) under ``--out``; resumable (the two runs' outcomes and the recorded facts are stored parts).
+the RFDM lost one) under ``--out``; resumable (the runs' outcomes and the recorded facts are stored parts).
 
     python -m experiments.strong_oscillation [--trials 128] [--record 8] [--seed 0] [--quick] [--out DIR]
 """
@@ -148,18 +152,21 @@ def main(argv=None):
     conditions = vm.strong_oscillation(base, args.seed)
     model, _, _ = layer1.recorded_skill()
     rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
-    runs = {"rfdm": True, "plain": False}
+    runs = {"rfdm": True, "plain": False}  # recorded
+    margined = {"rfdm_margin": True, "plain_margin": False}  # joint limits inside the stops (outcomes only)
 
-    def outcomes(use_rfdm: bool) -> dict:
-        run, compile_s = vm.compile_missions(keys, dataclasses.replace(config, use_rfdm=use_rfdm), model, rfdm2,
-                                             rfdm3, conditions)
+    def outcomes(use_rfdm: bool, margin: float = 0.0) -> dict:
+        cfg = dataclasses.replace(config, use_rfdm=use_rfdm, joint_margin_rad=margin)
+        run, compile_s = vm.compile_missions(keys, cfg, model, rfdm2, rfdm3, conditions)
         out = run()
         return {f: np.asarray(getattr(out, f)).tolist() for f in M.OUTCOME_FIELDS} | {"compile_s": compile_s}
 
     results = {}
-    for who, use in runs.items():
+    for who, use in (runs | margined).items():
+        margin = vm.JOINT_MARGIN if who in margined else 0.0
         progress(f"{who}: {trials} missions")
-        results[who] = parts.get(f"outcomes_{who}", lambda use=use: outcomes(use), trials=trials)
+        results[who] = parts.get(f"outcomes_{who}", lambda use=use, margin=margin: outcomes(use, margin),
+                                 trials=trials, joint_margin_rad=margin)
         progress(f"{who}: {sum(results[who]['success'])}/{trials} turned")
     rs, ps = np.asarray(results["rfdm"]["success"]), np.asarray(results["plain"]["success"])
     lost = np.nonzero(~rs & ps)[0][:record]
@@ -187,21 +194,29 @@ def main(argv=None):
     for who in runs:
         for label, pick in (("lost_by_rfdm", slice(0, len(lost))), ("turned_by_both", slice(len(lost), None))):
             groups[f"{who}/{label}"] = group_medians(facts.get(who, [])[pick])
+    ms = np.asarray(results["rfdm_margin"]["success"])
     summary = {"trials": trials, "seed": args.seed, "oscillation": vm.STRONG_OSCILLATION,
-               "turned": {who: int(np.sum(results[who]["success"])) for who in runs},
+               "joint_margin_rad": vm.JOINT_MARGIN,
+               "turned": {who: int(np.sum(results[who]["success"])) for who in results},
                "causes": {who: {c: int(np.sum(np.asarray(results[who]["cause"]) == i)) for i, c in enumerate(M.CAUSES)
-                                if np.any(np.asarray(results[who]["cause"]) == i)} for who in runs},
+                                if np.any(np.asarray(results[who]["cause"]) == i)} for who in results},
                "lost_by_rfdm": np.nonzero(~rs & ps)[0].tolist(), "lost_by_plain": np.nonzero(rs & ~ps)[0].tolist(),
+               "lost_by_rfdm_turned_with_margin": np.nonzero(~rs & ps & ms)[0].tolist(),
+               "turned_by_rfdm_lost_with_margin": np.nonzero(rs & ~ms)[0].tolist(),
                "recorded_trials": rows.tolist(), "groups": groups,
                "per_trial": {who: dict(zip(map(str, rows.tolist()), facts.get(who, []))) for who in runs}}
     write_json(args.out / "summary.json", summary)
-    write_csv(args.out / "trials.csv", ["trial"] + [f"{who}_{f}" for who in runs for f in ("success", "cause", "time_s")],
-              [[i] + [v for who in runs for v in (int(results[who]["success"][i]), M.CAUSES[results[who]["cause"][i]],
-                                                  round(results[who]["time_s"][i], 2))] for i in range(trials)])
+    fields = ("success", "cause", "time_s")
+    write_csv(args.out / "trials.csv", ["trial"] + [f"{who}_{f}" for who in results for f in fields],
+              [[i] + [v for who in results for v in (int(results[who]["success"][i]),
+                                                     M.CAUSES[results[who]["cause"][i]], round(results[who]["time_s"][i], 2))]
+               for i in range(trials)])
     header = ["group", "missions", "contacts by force", "contact phase", "contact |F| N", "tip z at contact m",
               "elbow at end rad", "max |F| N", "ended at a joint limit"]
-    print(f"turned: RFDM {summary['turned']['rfdm']}/{trials}, plain DMP {summary['turned']['plain']}/{trials}; "
-          f"lost by the RFDM only: {summary['lost_by_rfdm']}")
+    t = summary["turned"]
+    print(f"turned: RFDM {t['rfdm']}/{trials}, plain DMP {t['plain']}/{trials}; lost by the RFDM only: "
+          f"{summary['lost_by_rfdm']}; with the joint limits {vm.JOINT_MARGIN:g} rad inside the stops: RFDM "
+          f"{t['rfdm_margin']}/{trials}, plain DMP {t['plain_margin']}/{trials}")
     print(format_table(header, [[k] + list(v.values()) for k, v in groups.items()], "{:.3g}"))
     return summary
 

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from vjax import arm
 from vjax.dmp.rollout import initial_state
 from vjax.fuzzy import rfdm
 from vjax.fuzzy.tsk import from_vector, to_vector
@@ -270,6 +271,32 @@ def test_rate_limit_scales_the_joint_rates_and_keeps_the_tip_direction():
     clipped = jnp.clip(exact, -gains.arm_rate_limit, gains.arm_rate_limit)
     assert float(jnp.max(jnp.abs(exact))) > 2 * gains.arm_rate_limit  # the case needs the limit
     assert cosine(jac @ clipped, xdot) < 0.99  # what the clip would have done
+
+
+def test_joint_margin_keeps_the_servo_targets_inside_the_stops():
+    """MissionConfig.joint_margin_rad: eq. 11's limits ``margin`` inside the ECA's stops. A tip command that drives
+    the shoulder (joint 2) outward from 0.02 rad below its stop lands on the stop without a margin and on the stop
+    minus the margin with one (pulled inside when already past it); every finite limit is kept; margin 0 is the
+    default call."""
+    gains = execution.Gains()
+    lower, upper = np.asarray(arm.LOWER, np.float32), np.asarray(arm.UPPER, np.float32)
+    q = jnp.asarray(plant.GRASP_ARM, jnp.float32).at[1].set(upper[1] - 0.02)
+    tip = plant.arm_tip_body(q)
+    outward = jax.jacfwd(plant.arm_tip_body)(q)[:, 1]  # the tip's motion for joint 2 increasing
+    target = tip + 0.2 * outward / jnp.linalg.norm(outward)
+    args = (gains, q, tip, target, jnp.zeros(3), 0.0, 0.05)
+    plain, _ = execution.arm_targets(*args)
+    np.testing.assert_array_equal(np.asarray(execution.arm_targets(*args, margin=0.0)[0]), np.asarray(plain))
+    np.testing.assert_allclose(float(plain[1]), upper[1], atol=1e-6)
+    for margin in (0.05, 0.1):
+        kept, _ = jax.jit(execution.arm_targets, static_argnums=(0, 6))(*args, margin=margin)
+        np.testing.assert_allclose(float(kept[1]), upper[1] - margin, atol=1e-6)
+        finite = np.isfinite(lower)
+        assert np.all(np.asarray(kept)[finite] >= lower[finite] + margin - 1e-6)
+        assert np.all(np.asarray(kept)[finite] <= upper[finite] - margin + 1e-6)
+    for bad in (-0.01, 0.6, float("nan")):
+        with pytest.raises(ValueError, match="joint_margin_rad"):
+            M.MissionConfig(joint_margin_rad=bad)
 
 
 def test_grip_force_holds_laterally_and_resists_only_a_pull_off():

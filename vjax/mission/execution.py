@@ -92,7 +92,7 @@ def hybrid_push(desired_n, measured_n, force_gain):
 
 
 def arm_targets(gains: Gains, q, tip_body, tip_target_body, ee_velocity_body, roll_rate, dt: float,
-                axis_mask=None, kp=None):
+                axis_mask=None, kp=None, margin=0.0):
     """Eq. 11 with limits: joint targets ``(4,)`` for the position servos. ``q (4,)`` joint angles, ``tip_body``
     and ``tip_target_body (3,)`` the tip and its reference in the body frame (FRD) [m], ``ee_velocity_body
     (3,)`` the skill's tip velocity relative to the vehicle [m/s], ``roll_rate`` [rad/s]; ``axis_mask (3,)``
@@ -101,13 +101,13 @@ def arm_targets(gains: Gains, q, tip_body, tip_target_body, ee_velocity_body, ro
     xdot = ee_velocity_body + (gains.arm_kp if kp is None else kp) * (tip_target_body - tip_body)
     if axis_mask is not None:
         xdot = xdot * axis_mask
-    qd = arm._solve(q, xdot, roll_rate, dt, float(arm.GRIPPER_LENGTH), jnp.asarray(arm.LOWER, q.dtype),
-                    jnp.asarray(arm.UPPER, q.dtype))
+    lower, upper = jnp.asarray(arm.LOWER, q.dtype) + margin, jnp.asarray(arm.UPPER, q.dtype) - margin
+    qd = arm._solve(q, xdot, roll_rate, dt, float(arm.GRIPPER_LENGTH), lower, upper)
     # the rate limit scales the whole vector (a per-joint clip would turn the tip's motion off the commanded
     # direction, e.g. a lateral correction into a pull-back along the push axis)
     qd = qd * jnp.minimum(1.0, gains.arm_rate_limit / (jnp.max(jnp.abs(qd)) + 1e-9))
     qd = jnp.where(jnp.isfinite(qd), qd, 0.0)
-    target = jnp.clip(q + qd * dt, jnp.asarray(arm.LOWER, q.dtype), jnp.asarray(arm.UPPER, q.dtype))
+    target = jnp.clip(q + qd * dt, lower, upper)
     return target, qd
 
 

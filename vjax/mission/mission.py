@@ -145,6 +145,13 @@ class MissionConfig:
     # 0.1 with grip_axial 1 holds the contact better but passes the oscillation's push to the wrist sensor, and the
     # untuned RFDM-3 then aborts free turns under a 4.6-4.8 cm oscillation (16 trials: 11/16 against 14/16)
     servo_lead_rad: float = 0.0
+    # [rad] eq. 11's joint limits this far inside the ECA's stops (execution.arm_targets); 0 (default): the stops.
+    # Under the strongest oscillation the turns the RFDM lost to the force limit had the shoulder (joint 2) pressed
+    # past its stop (1.456 against 1.45 rad), which then passes the panel's push to the wrist sensor (117-316 N).
+    # Measured (experiments/strong_oscillation.py, 128 trials each): seed 0 RFDM 111 -> 115 (0.05) and 114 (0.1),
+    # plain DMP 116 -> 116; held-out seed 1 RFDM 105 -> 111 (0.05; force limits 8 -> 0); the main trials (seed 0)
+    # 116 -> 116 with and without the RFDM. Not the default: every 1,000-trial number was measured at 0
+    joint_margin_rad: float = 0.0
     grip_axial: float = 0.0  # [0 / 1] the closed jaws also resist pulling the tip off the bar along the axis
     grasp_stiffness: float = 20.0
     grasp_torque_max_nm: float = 3.0
@@ -251,6 +258,7 @@ class MissionConfig:
         validation.check_int("max_retries", self.max_retries, 0)
         validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
         validation.check_real("ekf_velocity_std", self.ekf_velocity_std, 0.0, None)  # 0: no navigation aid
+        validation.check_real("joint_margin_rad", self.joint_margin_rad, 0.0, 0.5)  # the narrowest range is 1.55
         for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction",
                      "gamma_bending_weight"):
             validation.check_real(name, getattr(self, name), 0.0, 1.0)
@@ -560,7 +568,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         mask = jnp.where(in_contact & use_force, jnp.array([0.0, 1.0, 1.0]), jnp.ones(3))
         roll = jnp.where(new_mode == op.TURN, cr["roll"] + config.roll_rate * dt, jnp.where(in_contact, cr["roll"], 0.0))
         joints, _ = execution.arm_targets(gains, q_base, tip_body, tip_target_body, ee_vel_body, 0.0, dt, mask,
-                                          kp=jnp.where(in_contact, config.contact_arm_kp, gains.arm_kp))
+                                          kp=jnp.where(in_contact, config.contact_arm_kp, gains.arm_kp),
+                                          margin=config.joint_margin_rad)
         joints = joints.at[3].set(ref[7] + roll)
         # grasp torque (module docstring)
         start_turn = (new_mode == op.TURN) & (mode != op.TURN)

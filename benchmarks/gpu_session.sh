@@ -42,7 +42,10 @@ elif [ "$phase" = 1 ]; then
   step "${GRADIENT_LIMIT:-110}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 1 2 ${GRADIENT_ARGS:---checkpoint-every auto --prefetch both}
   step "${GD_LIMIT:-150}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out "$OUT/fault_recovery_gd"
 elif [ "$phase" = 3 ]; then  # the 1,000-trial mission (issue 12) and the MJX searches (issue 11)
-  step "${VM_LIMIT:-330}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-270}" --out "$OUT/valve_mission"
+  # the device returns at most 8 files from $OUT: the experiment writes elsewhere, its summary and a tarball come back
+  step "${VM_LIMIT:-330}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-270}" --frames 0 --out /tmp/vjax_valve_mission
+  cp /tmp/vjax_valve_mission/summary.json "$OUT/valve_mission_summary.json" 2>/dev/null
+  tar czf "$OUT/valve_mission.tgz" -C /tmp/vjax_valve_mission . 2>/dev/null
   step "${MJXFR_LIMIT:-110}" mjx_fault_recovery python3 -m experiments.mjx_fault_recovery --timing-only --out "$OUT/mjx_fault_recovery_timing"
   step "${REACH_LIMIT:-140}" valve_reach python3 -m experiments.mjx_valve_reach ${REACH_ARGS:---generations 6 --repeats 2} --out "$OUT/mjx_valve_reach"
 else

@@ -97,7 +97,8 @@ def arm_targets(gains: Gains, q, tip_body, tip_target_body, ee_velocity_body, ro
     and ``tip_target_body (3,)`` the tip and its reference in the body frame (FRD) [m], ``ee_velocity_body
     (3,)`` the skill's tip velocity relative to the vehicle [m/s], ``roll_rate`` [rad/s]; ``axis_mask (3,)``
     zeroes the Cartesian command on force-controlled axes; ``kp`` [1/s] overrides ``gains.arm_kp`` (1/dt: the
-    servos' target is the tip target itself, the contact hold). Returns ``(targets (4,), qdot (4,))``."""
+    servos' target is the tip target itself, the contact hold); ``margin`` [rad] (>= 0) moves the joint limits that
+    far inside the ECA's stops (``MissionConfig.joint_margin_rad``). Returns ``(targets (4,), qdot (4,))``."""
     xdot = ee_velocity_body + (gains.arm_kp if kp is None else kp) * (tip_target_body - tip_body)
     if axis_mask is not None:
         xdot = xdot * axis_mask

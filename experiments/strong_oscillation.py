@@ -37,7 +37,7 @@ from vjax.mission import mission as M
 from vjax.mission import operational as op
 from vjax.sim import mjcf
 
-QUICK_TIME = "about 6 minutes on a 2-core CPU (8 trials, 2 recorded)"
+QUICK_TIME = "111 s on a 2-core CPU with a warm compilation cache (8 trials, 4 runs; recorded only where the RFDM loses one)"
 ARM_QPOS = slice(7, 11)  # the arm's 4 joints in the mission world's qpos (after the vehicle's free joint)
 LIMIT_TOLERANCE = 0.01  # [rad] a joint this close to a limit is at it
 MODES = ("approach", "push", "turn", "retract", "done")

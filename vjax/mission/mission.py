@@ -151,8 +151,8 @@ class MissionConfig:
     # 278-316 N). Measured, 128 trials each (docs/results/strong_oscillation_probes.json; seed 0's 0.05
     # runs are experiments/strong_oscillation.py's): seed 0 RFDM 111 -> 115 (0.05) and 114 (0.1),
     # plain DMP 116 -> 116; held-out seeds 1 and 2: RFDM 105 -> 111 and 109 -> 112 (0.05; force limits 8 -> 0 and
-    # 3 -> 0); the main trials (seed 0)
-    # 116 -> 116 with and without the RFDM. Not the default: every 1,000-trial number was measured at 0
+    # 3 -> 0); the main trials (seed 0) 116 -> 116 with and without the RFDM. Not the default: every 1,000-trial
+    # number was measured at 0
     joint_margin_rad: float = 0.0
     grip_axial: float = 0.0  # [0 / 1] the closed jaws also resist pulling the tip off the bar along the axis
     grasp_stiffness: float = 20.0

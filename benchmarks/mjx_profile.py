@@ -110,8 +110,9 @@ def scan_runner(model, fn, steps: int):
     return jax.jit(lambda d: jax.lax.scan(lambda x, _: (step(x), None), d, None, length=steps)[0])
 
 
-def timed(runner, args, steps: int) -> tuple[float, int, float, float]:
-    """(seconds per step, kernels per step, MB per step, compile s) of a jitted scan runner."""
+def timed(runner, args, steps: int) -> tuple[float, int, float, float, object]:
+    """(seconds per step, kernels per step, MB per step, compile s, the compiled program) of a jitted scan
+    runner."""
     start = time.perf_counter()
     compiled = runner.lower(*args).compile()
     compile_s = time.perf_counter() - start
@@ -119,7 +120,8 @@ def timed(runner, args, steps: int) -> tuple[float, int, float, float]:
         kernels, traffic = loop_body_kernels(compiled.as_text())
     except ValueError:  # a stage with no work left after tracing (no loop in the HLO)
         kernels, traffic = 0, 0
-    return time_call(compiled, *args, repeats=2, min_seconds=0.2) / steps, kernels, traffic / 1e6, compile_s
+    seconds = time_call(compiled, *args, repeats=2, min_seconds=0.2) / steps
+    return seconds, kernels, traffic / 1e6, compile_s, compiled
 
 
 def profile(config: str, n: int, steps: int) -> dict:
@@ -132,7 +134,7 @@ def profile(config: str, n: int, steps: int) -> dict:
     ready = jax.jit(jax.vmap(lambda x: mjx.forward(model, x)))(d)
     rows = []
     for name, fn in STAGES:
-        seconds, kernels, mb, compile_s = timed(scan_runner(model, fn, steps), (ready,), steps)
+        seconds, kernels, mb, compile_s, _ = timed(scan_runner(model, fn, steps), (ready,), steps)
         rows.append([name, seconds * 1e6, 0.0, kernels, mb, compile_s])
     stages = [fn for name, fn in STAGES if name != "solve" or ready._impl.efc_J.size]
 
@@ -151,9 +153,9 @@ def profile(config: str, n: int, steps: int) -> dict:
     for label, runner, args in (("stock mjx.step (whole)", scan_runner(model, mjx.step, steps), (ready,)),
                                 ("hydro World.physics_step (whole)", hydro_runner(world, steps),
                                  (d, thrust, params, action))):
-        seconds, kernels, mb, compile_s = timed(runner, args, steps)
+        seconds, kernels, mb, compile_s, compiled = timed(runner, args, steps)
         whole.append([label, seconds * 1e6, 100.0 * seconds * 1e6 / total, kernels, mb, compile_s])
-        count, busy, wall = launches(runner.lower(*args).compile(), args, steps)
+        count, busy, wall = launches(compiled, args, steps)
         traced[label] = dict(kernels_per_step=count, device_busy_us_per_step=busy * 1e6, wall_us_per_step=wall * 1e6,
                              busy_fraction=busy / wall)
     overhead = time_call(jax.jit(lambda x: jax.tree.map(lambda a: a + 0 if a.dtype != bool else a, x)), ready,

@@ -40,7 +40,6 @@ from vjax.sim import mjcf
 QUICK_TIME = "111 s on a 2-core CPU with a warm compilation cache (8 trials, 4 runs; recorded only where the RFDM loses one)"
 ARM_QPOS = slice(7, 11)  # the arm's 4 joints in the mission world's qpos (after the vehicle's free joint)
 LIMIT_TOLERANCE = 0.01  # [rad] a joint this close to a limit is at it
-MODES = ("approach", "push", "turn", "retract", "done")
 
 
 def live_steps(trace: dict) -> int:
@@ -74,7 +73,7 @@ def mission_facts(trace: dict, contact_threshold_n: float, limits=mjcf.JOINT_LIM
     mode = np.asarray(trace["mode"])[:n]
     force = np.linalg.norm(np.asarray(trace["force"])[:n], axis=-1)
     q = np.asarray(trace["qpos"])[:n, ARM_QPOS]
-    end = {"time_s": float(np.asarray(trace["time"])[n - 1]), "mode": MODES[int(mode[-1])],
+    end = {"time_s": float(np.asarray(trace["time"])[n - 1]), "mode": op.MODE_NAMES[int(mode[-1])],
            "arm_rad": q[-1].round(4).tolist(), "at_limit": joints_at_limits(q[-1], limits),
            "max_force_n": float(force.max())}
     contact = None

@@ -297,6 +297,8 @@ def test_joint_margin_keeps_the_servo_targets_inside_the_stops():
     for bad in (-0.01, 0.6, float("nan")):
         with pytest.raises(ValueError, match="joint_margin_rad"):
             M.MissionConfig(joint_margin_rad=bad)
+        with pytest.raises(ValueError, match="margin"):
+            execution.arm_targets(*args, margin=bad)
 
 
 def test_grip_force_holds_laterally_and_resists_only_a_pull_off():

@@ -31,6 +31,7 @@ from vjax import arm
 from vjax.auv.controller import CONTROLLED_DOFS
 from vjax.force_control import _law, approach_selection
 from vjax.numerics import matmul
+from vjax.validation import check_range
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +92,9 @@ def hybrid_push(desired_n, measured_n, force_gain):
     return w[0]
 
 
+MAX_JOINT_MARGIN_RAD = 0.5  # [rad] below half the ECA's narrowest joint range (joint 2: 1.55 rad)
+
+
 def arm_targets(gains: Gains, q, tip_body, tip_target_body, ee_velocity_body, roll_rate, dt: float,
                 axis_mask=None, kp=None, margin=0.0):
     """Eq. 11 with limits: joint targets ``(4,)`` for the position servos. ``q (4,)`` joint angles, ``tip_body``
@@ -99,6 +103,7 @@ def arm_targets(gains: Gains, q, tip_body, tip_target_body, ee_velocity_body, ro
     zeroes the Cartesian command on force-controlled axes; ``kp`` [1/s] overrides ``gains.arm_kp`` (1/dt: the
     servos' target is the tip target itself, the contact hold); ``margin`` [rad] (>= 0) moves the joint limits that
     far inside the ECA's stops (``MissionConfig.joint_margin_rad``). Returns ``(targets (4,), qdot (4,))``."""
+    check_range("margin", margin, 0.0, MAX_JOINT_MARGIN_RAD)  # a concrete margin (traced values pass)
     xdot = ee_velocity_body + (gains.arm_kp if kp is None else kp) * (tip_target_body - tip_body)
     if axis_mask is not None:
         xdot = xdot * axis_mask

@@ -260,7 +260,7 @@ class MissionConfig:
         validation.check_int("max_retries", self.max_retries, 0)
         validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
         validation.check_real("ekf_velocity_std", self.ekf_velocity_std, 0.0, None)  # 0: no navigation aid
-        validation.check_real("joint_margin_rad", self.joint_margin_rad, 0.0, 0.5)  # the narrowest range is 1.55
+        validation.check_real("joint_margin_rad", self.joint_margin_rad, 0.0, execution.MAX_JOINT_MARGIN_RAD)
         for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction",
                      "gamma_bending_weight"):
             validation.check_real(name, getattr(self, name), 0.0, 1.0)

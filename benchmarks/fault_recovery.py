@@ -11,10 +11,14 @@ fleet one at several loop unroll factors, the fused one through its hand-written
 
 The fused adjoint's settings can be swept (``--checkpoint-every``: steps per adjoint segment, ``auto``
 the library's default plan; ``--prefetch``: the reverse sweep loading its next state one step ahead,
-or not, or both): one row each, so a GPU run picks the fastest.
+or not, or both; ``--reverse-segments``: the reverse sweep in S parallel segments, 1 serial, ``auto``
+the default plan): one row each, so a GPU run picks the fastest. ``--vmapped`` adds the fused rows in
+GD-BPTT's own form (a one-policy value-and-gradient vmapped over the 50 repeats: 50 kernel programs of
+one policy each instead of one program of 50 lanes).
 
     python -m benchmarks.fault_recovery [--quick] [--no-report] [--unrolls 1 2]
     python -m benchmarks.fault_recovery --tables gradient --checkpoint-every auto 2 5 25 --prefetch both
+    python -m benchmarks.fault_recovery --tables gradient --reverse-segments 1 auto 12 50 --vmapped
 """
 
 from __future__ import annotations
@@ -60,6 +64,11 @@ def main(argv=None) -> dict:
                                                "plan, every state stored while it fits 256 MiB)")
     parser.add_argument("--prefetch", choices=("on", "off", "both"), default="on",
                         help="the fused adjoint's one-step-ahead loads in the reverse sweep")
+    parser.add_argument("--reverse-segments", nargs="+", type=checkpoint_setting, default=[None],
+                        metavar="S|auto", help="the fused adjoint's parallel reverse segments to time (1: the serial "
+                                               "sweep; auto: the default plan)")
+    parser.add_argument("--vmapped", action="store_true",
+                        help="also time the fused gradient in GD-BPTT's form (vmapped over the repeats)")
     parser.add_argument("--gradient-engines", nargs="+", choices=("matrix", "fleet", "fused"),
                         default=("matrix", "fleet", "fused"), help="engines of the gradient table")
     args = parser.parse_args(argv)
@@ -131,7 +140,8 @@ def main(argv=None) -> dict:
         print(text)
     prefetch = {"on": (True,), "off": (False,), "both": (True, False)}[args.prefetch]
     gradient_rows = (gradient_table(params, task, policy, repeats, args.unrolls, args.no_report,
-                                    args.checkpoint_every, prefetch, args.gradient_engines)
+                                    args.checkpoint_every, prefetch, args.gradient_engines, args.reverse_segments,
+                                    args.vmapped)
                      if "gradient" in args.tables else [])
     return {"episodes": episode_rows, "price": price_rows, "gradient": gradient_rows}
 
@@ -150,7 +160,8 @@ def checkpoint_setting(text: str) -> int | None:
 
 
 def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool, checkpoints=(None,),
-                   prefetch=(True,), engines_=("matrix", "fleet", "fused")) -> list:
+                   prefetch=(True,), engines_=("matrix", "fleet", "fused"), segments=(None,),
+                   vmapped: bool = False) -> list:
     """The gradient of the summed eq. 8 cost of ``repeats`` policies through the 600-step episode
     (backpropagation through time, what GD-BPTT pays per iteration): the matrix engine, the fleet engine
     at several ``fori_loop`` unroll factors and, on a GPU, the fused kernel's hand-written adjoint
@@ -159,28 +170,43 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool,
     optimisers' evaluation), are what a fair gradient-vs-derivative-free comparison needs."""
     thetas = 0.3 * jax.random.normal(jax.random.key(1), (repeats, policy.num_parameters))
 
-    def cost(engine, unroll=1, every=None, ahead=True):
-        return lambda th: fleet_episodes(params, BROKEN, policy, th, CONTROLLED, task, engine=engine,
-                                         unroll=unroll, checkpoint_every=every, prefetch=ahead).cost.sum()
+    def costs(th, engine, unroll=1, every=None, ahead=True, parts=None):
+        return fleet_episodes(params, BROKEN, policy, th, CONTROLLED, task, engine=engine, unroll=unroll,
+                              checkpoint_every=every, prefetch=ahead, reverse_segments=parts).cost
 
-    variants = {"matrix": cost("matrix")} if "matrix" in engines_ else {}
+    def summed(**settings):  # (gradient, forward) of the summed cost: one kernel program of all policies
+        objective = lambda th: costs(th, **settings).sum()  # noqa: E731
+        return jax.jit(jax.value_and_grad(objective)), jax.jit(objective)
+
+    def per_repeat(**settings):  # GD-BPTT's form: a one-policy objective vmapped over the repeats
+        objective = lambda x: costs(x[None], **settings)[0]  # noqa: E731
+        return jax.jit(jax.vmap(jax.value_and_grad(objective))), jax.jit(jax.vmap(objective))
+
+    variants = {"matrix": summed(engine="matrix")} if "matrix" in engines_ else {}
     for unroll in unrolls if "fleet" in engines_ else ():
-        variants[f"fleet, unroll {unroll}"] = cost("fleet", unroll)
+        variants[f"fleet, unroll {unroll}"] = summed(engine="fleet", unroll=unroll)
     if "fused" in engines() and "fused" in engines_:
-        for every in checkpoints:
-            for ahead in prefetch:
-                name = f"fused adjoint, k={'auto' if every is None else every}{'' if ahead else ', no prefetch'}"
-                variants[name] = cost("fused", every=every, ahead=ahead)
+        for form in (summed, per_repeat) if vmapped else (summed,):
+            for every in checkpoints:
+                for ahead in prefetch:
+                    for parts in segments:
+                        if parts not in (None, 1) and every not in (None, 1):
+                            continue  # the parallel reverse sweep needs every state stored
+                        name = (f"fused adjoint, k={'auto' if every is None else every}, "
+                                f"S={'auto' if parts is None else parts}{'' if ahead else ', no prefetch'}"
+                                f"{', vmapped' if form is per_repeat else ''}")
+                        variants[name] = form(engine="fused", every=every, ahead=ahead, parts=parts)
     rows, baseline, reference, failures, fused_forward = [], None, None, {}, None
-    timed = []
-    for name, objective in variants.items():
+    timed, forwards = [], {}
+    for name, (fn, forward) in variants.items():
         fused = name.startswith("fused adjoint")
-        fn, forward = jax.jit(jax.value_and_grad(objective)), jax.jit(objective)
+        # the primal kernel is the same for every adjoint setting of one form: its forward is timed once
+        form = ("fused, vmapped" if name.endswith("vmapped") else "fused") if fused else name
         try:
             start = time.perf_counter()
             _, gradient = jax.block_until_ready(fn(thetas))
             first = time.perf_counter() - start
-            if not (fused and fused_forward is not None):
+            if form not in forwards:
                 jax.block_until_ready(forward(thetas))
         except Exception as error:  # a toolchain whose Pallas lowering rejects a kernel
             report_failure(failures, name, error)
@@ -188,11 +214,10 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool,
         reference = gradient if reference is None else reference
         difference = float(jnp.max(jnp.abs(gradient - reference)) / jnp.max(jnp.abs(reference)))
         seconds = time_call(fn, thetas, repeats=2, min_seconds=0.1)
-        if fused and fused_forward is not None:  # the same primal kernel for every adjoint setting
-            forward_seconds = fused_forward
-        else:
-            forward_seconds = time_call(forward, thetas, repeats=2, min_seconds=0.1)
-        if fused:
+        if form not in forwards:
+            forwards[form] = time_call(forward, thetas, repeats=2, min_seconds=0.1)
+        forward_seconds = forwards[form]
+        if form == "fused":
             fused_forward = forward_seconds
         baseline = baseline or seconds
         timed.append((name, first, seconds, forward_seconds, difference))
@@ -210,7 +235,11 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool,
                          "nan); fused adjoint, k=K: the forward kernel storing the lane state every K steps (auto: "
                          "every step while that buffer stays under 256 MiB, else every ~sqrt(T) steps) and the "
                          "reverse kernel recomputing each segment (vjax.auv.fused_adjoint), its next state loaded "
-                         "one step ahead unless 'no prefetch'; grad rel. diff: the largest difference from the "
+                         "one step ahead unless 'no prefetch'; S=S: the reverse sweep in S parallel segments (a "
+                         "kernel over lane block x segment x carry leaf, then one chaining the segments' Jacobian "
+                         "products; S=1 the serial sweep; auto: about sqrt(T) segments for few lanes on a GPU); "
+                         "vmapped: GD-BPTT's form, a one-policy value-and-gradient vmapped over the repeats (its "
+                         "ms/forward the vmapped forward); grad rel. diff: the largest difference from the "
                          "first engine's gradient (the matrix engine's) relative to its largest entry."
                          + "".join(f" {f}" for f in failures.values()), write=not no_report)
     print(text)

@@ -8,7 +8,10 @@
 #   phase 2: fault_recovery with every optimiser (the gradient-vs-derivative-free comparison, issue 13),
 #            fuzzy_tuning with the human tutor, 8 starts (issue 16);
 #   phase 3: valve_mission with 1,000 trials (issue 12), the MJX fault-recovery generation and the MJX
-#            valve reach (issue 11).
+#            valve reach (issue 11);
+#   phase 4: the fused adjoint's reverse sweep serial and in parallel segments, in both gradient forms
+#            (issue 13), the GD-BPTT Fig. 13 timing (issue 13), and VM_ONLY's valve_mission conditions
+#            at 1,000 trials (issue 12).
 # Run from the repository root on the device, with the wheels of ../shared/tools/device-wheels in .whl
 # (carry [".whl"]):  bash benchmarks/gpu_session.sh main   (or 1, 2, 3); MJX_ARGS adds arguments to benchmarks.mjx,
 # GRADIENT_ARGS replaces the fused adjoint's options in phase 1, a *_LIMIT of 0 skips that step
@@ -48,6 +51,13 @@ elif [ "$phase" = 3 ]; then  # the 1,000-trial mission (issue 12) and the MJX se
   tar czf "$OUT/valve_mission.tgz" -C /tmp/vjax_valve_mission . 2>/dev/null
   step "${MJXFR_LIMIT:-110}" mjx_fault_recovery python3 -m experiments.mjx_fault_recovery --timing-only --out "$OUT/mjx_fault_recovery_timing"
   step "${REACH_LIMIT:-140}" valve_reach python3 -m experiments.mjx_valve_reach ${REACH_ARGS:---generations 6 --repeats 2} --out "$OUT/mjx_valve_reach"
+elif [ "$phase" = 4 ]; then  # at most 8 files come back: logs, the appended tables, two summaries and a tarball
+  step "${GRADIENT_LIMIT:-200}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 2 ${GRADIENT_ARGS:---reverse-segments 1 auto 12 --vmapped}
+  step "${GD_LIMIT:-120}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out /tmp/vjax_fault_recovery_gd
+  cp /tmp/vjax_fault_recovery_gd/summary.json "$OUT/gd_bptt_summary.json" 2>/dev/null
+  step "${VM_LIMIT:-200}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-170}" --frames 0 ${VM_ONLY:+--only $VM_ONLY} --out /tmp/vjax_valve_mission
+  cp /tmp/vjax_valve_mission/summary.json "$OUT/valve_mission_summary.json" 2>/dev/null
+  tar czf "$OUT/results.tgz" -C /tmp vjax_valve_mission vjax_fault_recovery_gd 2>/dev/null
 else
   step "${FR_LIMIT:-170}" fault_recovery python3 -m experiments.fault_recovery --out "$OUT/fault_recovery"
   step "${TUNING_LIMIT:-300}" fuzzy_tuning_human python3 -m experiments.fuzzy_tuning --tutor human --rfdm 2 --restarts 8 --out "$OUT/fuzzy_tuning_human"

@@ -2,14 +2,15 @@
 jax.grad through the XLA fleet engine to rounding, for every policy kind, with lanes that stop inside
 the horizon and lanes that do not, with partial health (from the start and from mid-episode); central
 finite differences of the fused forward agree; the generic rollout's adjoint equals jax.grad of the
-plain loop for every segment length (ragged included); the gradient lowers to two Triton kernels."""
+plain loop for every segment length (ragged included) and for the reverse sweep in parallel segments
+(ragged included); the gradient lowers to two Triton kernels (three with the parallel reverse sweep)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vjax.auv.fused_adjoint import adjoint_rollout, default_checkpoint_every
+from vjax.auv.fused_adjoint import adjoint_rollout, default_checkpoint_every, default_reverse_segments
 from vjax.auv.params import cola2_params
 from vjax.policy.fourier import FourierPolicy
 from vjax.policy.recovery_fleet import choose_engine, fleet_episodes
@@ -38,13 +39,13 @@ def thetas_for(policy: FourierPolicy) -> jnp.ndarray:
     return noise + jnp.asarray(bias)
 
 
-def weighted_outputs(params, policy, task, engine, checkpoint_every=7):
+def weighted_outputs(params, policy, task, engine, checkpoint_every=7, reverse_segments=None):
     """sum_p a_p cost_p + b_p final_distance_p as a function of (thetas, health (P, 5), target (P, 2))."""
     a, b = jnp.arange(1.0, 1.0 + len(BIAS)), jnp.linspace(2.0, 0.5, len(BIAS))
 
     def value(thetas, health, target):
         result = fleet_episodes(params, health, policy, thetas, CONTROLLED, task, target, engine=engine,
-                                block_size=8, checkpoint_every=checkpoint_every)
+                                block_size=8, checkpoint_every=checkpoint_every, reverse_segments=reverse_segments)
         return jnp.sum(a * result.cost + b * result.final_distance), result
 
     return value
@@ -58,17 +59,21 @@ def gradients(request, params):
     health = jnp.broadcast_to(jnp.asarray(HEALTH), (len(BIAS), 5))
     target = jnp.broadcast_to(jnp.asarray(task.target_xy), (len(BIAS), 2))
     out = {}
-    for engine in ("fleet", "fused"):
-        fn = jax.jit(jax.value_and_grad(weighted_outputs(params, policy, task, engine), argnums=(0, 1, 2),
-                                        has_aux=True))
+    # the fused adjoint recomputing segments of 7 steps (serial reverse sweep), and storing every state with
+    # the reverse sweep in 7 parallel segments of 3 steps (20 steps: the last segment 2)
+    variants = {"fleet": ("fleet", 7, None), "fused": ("fused", 7, None), "fused parallel": ("fused", 1, 7)}
+    for name, (engine, every, segments) in variants.items():
+        fn = jax.jit(jax.value_and_grad(weighted_outputs(params, policy, task, engine, every, segments),
+                                        argnums=(0, 1, 2), has_aux=True))
         (value, result), grads = fn(thetas, health, target)
-        out[engine] = (value, result, grads)
+        out[name] = (value, result, grads)
     return kind, policy, task, thetas, out
 
 
-def test_adjoint_equals_the_xla_fleet_gradient(gradients):
+@pytest.mark.parametrize("variant", ["fused", "fused parallel"])
+def test_adjoint_equals_the_xla_fleet_gradient(gradients, variant):
     kind, _, _, _, out = gradients
-    (value, result, grads), (fused_value, fused_result, fused_grads) = out["fleet"], out["fused"]
+    (value, result, grads), (fused_value, fused_result, fused_grads) = out["fleet"], out[variant]
     reached = np.asarray(result.reached)
     assert reached.any() and not reached.all(), f"{kind}: lanes must stop inside the horizon and not, got {reached}"
     np.testing.assert_array_equal(np.asarray(fused_result.reached), reached)
@@ -104,13 +109,15 @@ def test_adjoint_matches_central_differences(gradients, params):
                                    err_msg=f"{kind}, lane {lane}")
 
 
-@pytest.mark.parametrize("every, passive, prefetch", [(1, (), True), (3, (2,), True), (7, (2,), False),
-                                                     (1, (2,), False)])
-def test_generic_adjoint_equals_grad_of_the_loop(every, passive, prefetch):
+@pytest.mark.parametrize("every, passive, prefetch, segments", [
+    (1, (), True, None), (3, (2,), True, None), (7, (2,), False, None), (1, (2,), False, None),
+    (1, (), True, 3), (1, (2,), True, 2), (1, (2,), True, 7), (1, (), True, 9)])
+def test_generic_adjoint_equals_grad_of_the_loop(every, passive, prefetch, segments):
     """A damped oscillator with a stop mask (the carry freezes once x < 0.2) and a running cost: the
     adjoint over 7 steps with segments of 1, 3 (ragged: 3 + 3 + 1) and 7 steps, the running cost stored
-    or not (``passive``), the next state loaded ahead or not, equals jax.grad of the plain loop in both
-    inputs (stiffness and damping, per lane)."""
+    or not (``passive``), the next state loaded ahead or not, and with every state stored the reverse
+    sweep in 3 (3 + 3 + 1), 2 (4 + 3), 7 (1 each) and 9 (capped at 7) parallel segments, equals jax.grad
+    of the plain loop in both inputs (stiffness and damping, per lane)."""
     steps = 7
 
     def init(inputs):
@@ -136,7 +143,7 @@ def test_generic_adjoint_equals_grad_of_the_loop(every, passive, prefetch):
 
     inputs = (jnp.linspace(0.1, 1.5, 5), jnp.linspace(0.0, 1.0, 5))  # lanes stop at steps -, 6, 5, 4, 3
     rollout = adjoint_rollout(init, advance, finish, steps, 3, every, block_size=8, interpret=True, passive=passive,
-                              prefetch=prefetch)
+                              prefetch=prefetch, reverse_segments=segments)
     weights = jnp.linspace(1.0, 2.0, 5)
 
     def loss(fn):
@@ -154,39 +161,52 @@ def test_generic_adjoint_equals_grad_of_the_loop(every, passive, prefetch):
 
 def test_checkpoint_settings_and_engine_choice(params):
     assert [default_checkpoint_every(n) for n in (1, 2, 600, 601)] == [1, 2, 25, 25]
+    assert [default_reverse_segments(n) for n in (1, 600)] == [1, 25]
     with pytest.raises(ValueError, match="checkpoint_every"):
         adjoint_rollout(lambda x: x, lambda k, c, x: c, lambda c, x: c, 5, 1, checkpoint_every=0)
+    for bad in (0, 2.5, True, -1):
+        with pytest.raises(ValueError, match="reverse_segments"):
+            adjoint_rollout(lambda x: x, lambda k, c, x: c, lambda c, x: c, 5, 1, reverse_segments=bad)
+    with pytest.raises(ValueError, match="every state stored"):
+        adjoint_rollout(lambda x: x, lambda k, c, x: c, lambda c, x: c, 5, 1, checkpoint_every=2, reverse_segments=2)
     policy = FourierPolicy(kind="constant", num_outputs=2)
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="checkpoint_every"):
             fleet_episodes(params, HEALTH, policy, jnp.zeros((2, 2)), CONTROLLED, RecoveryTask(), engine="fused",
                            checkpoint_every=bad)
+        with pytest.raises(ValueError, match="reverse_segments"):
+            fleet_episodes(params, HEALTH, policy, jnp.zeros((2, 2)), CONTROLLED, RecoveryTask(), engine="fleet",
+                           reverse_segments=bad)
     # gradients no longer force the fleet engine: the fused one has its adjoint
     assert choose_engine("fused", differentiable=True) == "fused"
 
 
-def test_adjoint_lowers_to_triton_for_a_gpu(params):
+@pytest.mark.parametrize("segments, kernels", [(1, 2), (None, 3)])
+def test_adjoint_lowers_to_triton_for_a_gpu(params, segments, kernels):
     """Without a GPU, lower the gradient for CUDA: the forward-with-checkpoints and the reverse kernel
-    must pass Pallas's Triton lowering (dynamic row indexing of the checkpoint and segment buffers)."""
+    (serial), or the parallel sweep and its chaining kernel (the default for 50 policies on a GPU), must
+    pass Pallas's Triton lowering (dynamic row indexing of the checkpoint and column buffers, a 3-D grid)."""
     policy = FourierPolicy(kind="state", num_outputs=2)
     cuda_params = cola2_params(jnp.float32)
     grad = jax.jit(jax.grad(lambda th: fleet_episodes(cuda_params, jnp.array(HEALTH, jnp.float32), policy, th,
-                                                      CONTROLLED, RecoveryTask(), engine="fused",
-                                                      interpret=False).cost.sum()))
+                                                      CONTROLLED, RecoveryTask(), engine="fused", interpret=False,
+                                                      reverse_segments=segments).cost.sum()))
     text = grad.trace(jnp.zeros((50, policy.num_parameters), jnp.float32)).lower(
         lowering_platforms=("cuda",)).as_text()
-    assert text.count("custom_call @__gpu$xla.gpu.triton") == 2
+    assert text.count("custom_call @__gpu$xla.gpu.triton") == kernels
 
 
-def test_vmapped_gradient_as_gd_bptt_runs_it(params):
+@pytest.mark.parametrize("segments", [None, 3])
+def test_vmapped_gradient_as_gd_bptt_runs_it(params, segments):
     """GD-BPTT's form: value_and_grad of a one-policy objective, vmapped over repeats (the batched
-    Pallas kernels), equals the fleet engine's."""
+    Pallas kernels, a grid dimension more), equals the fleet engine's; serial and parallel reverse sweep."""
     policy, task = FourierPolicy(kind="constant", num_outputs=2), RecoveryTask(horizon_s=1.0, target_xy=(0.3, 0.05))
     thetas = jnp.array([[-0.7, -0.6], [0.2, -0.4], [-0.1, 0.5]])
 
     def per_repeat(engine):
         objective = lambda x: fleet_episodes(params, HEALTH, policy, x[None], CONTROLLED, task,  # noqa: E731
-                                             engine=engine, block_size=8).cost[0]
+                                             engine=engine, block_size=8,
+                                             reverse_segments=segments if engine == "fused" else None).cost[0]
         return jax.jit(jax.vmap(jax.value_and_grad(objective)))
 
     (value, grad), (fused_value, fused_grad) = per_repeat("fleet")(thetas), per_repeat("fused")(thetas)

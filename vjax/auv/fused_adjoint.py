@@ -44,11 +44,29 @@ from vjax.auv.fused import default_interpret, elementwise_rollout, pad_lanes
 
 
 STORE_ALL_BYTES = 1 << 28  # 256 MiB: below this the forward stores every state (k = 1)
+# the parallel reverse sweep runs padded lanes x S x C' lanes of work: the default while that stays within
+# about one H100's resident threads (132 SMs x 2,048 / 2): beyond it the GPU is busy and C' times the work costs
+PARALLEL_LANES = 1 << 17
 
 
 def default_checkpoint_every(num_steps: int) -> int:
     """ceil(sqrt(T)): about sqrt(T) checkpoints and a segment buffer of about sqrt(T) states."""
     return max(1, math.isqrt(num_steps - 1) + 1) if num_steps > 1 else 1
+
+
+def default_reverse_segments(num_steps: int) -> int:
+    """ceil(sqrt(T)) parallel segments of about sqrt(T) steps: the serial work of the parallel reverse
+    sweep, L vjp steps and S small mat-vecs, is least near L = S."""
+    return default_checkpoint_every(num_steps)
+
+
+def check_reverse_segments(reverse_segments) -> int | None:
+    """``reverse_segments`` must be None (the default plan) or an int >= 1; returns it."""
+    if reverse_segments is not None and (isinstance(reverse_segments, bool) or not isinstance(reverse_segments, int)
+                                         or reverse_segments < 1):
+        raise ValueError(f"reverse_segments must be None or an integer >= 1 (parallel segments of the reverse "
+                         f"sweep), got {reverse_segments!r}")
+    return reverse_segments
 
 
 def _pow2(n: int) -> int:
@@ -76,7 +94,8 @@ def check_checkpoint_every(checkpoint_every) -> int | None:
 
 def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_steps: int, num_outputs: int,
                     checkpoint_every: int | None = None, block_size: int | None = None,
-                    interpret: bool | None = None, passive: Sequence[int] = (), prefetch: bool = True) -> Callable:
+                    interpret: bool | None = None, passive: Sequence[int] = (), prefetch: bool = True,
+                    reverse_segments: int | None = None) -> Callable:
     """A differentiable fused rollout: ``rollout(inputs) -> outputs`` for a tuple of ``(N,)`` arrays of
     one float dtype, returning ``num_outputs`` ``(N,)`` arrays of that dtype (non-float outputs of
     ``finish`` are cast to it; their cotangents are ignored: they are piecewise constant).
@@ -98,6 +117,11 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         is stored whole, for ``finish``) and are zero in the reverse sweep. Declaring a leaf passive
         that is not gives wrong gradients: the tests compare with ``jax.grad``.
       prefetch: load the state of the next reverse step one step ahead (off: load it when it is used).
+      reverse_segments: S, the reverse sweep split into S segments of L = ceil(T/S) steps run in parallel
+        (see :func:`_time_parallel_plan`); 1 is the serial sweep. It needs every state stored (k = 1).
+        Default: :func:`default_reverse_segments` when the plan stores every state and the parallel
+        sweep's S * C' lanes-per-lane stay under :data:`PARALLEL_LANES` (a GPU not saturated: few
+        lanes, as in an optimiser's 50 policies), on a GPU only (interpreted, it is C' times the work).
     """
     num_steps = int(num_steps)
     if num_steps < 1:
@@ -106,6 +130,10 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
     passive = tuple(sorted({int(i) for i in passive}))
     interpret = default_interpret() if interpret is None else interpret
+    check_reverse_segments(reverse_segments)
+    if reverse_segments is not None and reverse_segments > 1 and checkpoint_every not in (None, 1):
+        raise ValueError(f"reverse_segments={reverse_segments} needs every state stored: checkpoint_every must be "
+                         f"None or 1, got {checkpoint_every}")
 
     def plan(padded: int, stored: int, count: int, itemsize: int) -> tuple[int, int, bool]:
         """(k, segments, ragged): by default every state is stored (k = 1: no recomputation, the
@@ -183,6 +211,18 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         )(*inputs)
         return [x[:size] for x in out[:-1]], out[-1]
 
+    def reverse_plan(padded: int, floats: int, every: int) -> int:
+        """S, the reverse sweep's parallel segments (1: the serial sweep)."""
+        if reverse_segments is not None:
+            if reverse_segments > 1 and every != 1:
+                raise ValueError(f"reverse_segments={reverse_segments} needs every state stored, but the plan stores "
+                                 f"every {every}th: pass checkpoint_every=1")
+            return min(int(reverse_segments), num_steps)
+        if every != 1 or interpret:
+            return 1
+        parallel = default_reverse_segments(num_steps)
+        return parallel if padded * parallel * floats <= PARALLEL_LANES else 1
+
     def backward(inputs, checkpoints, cotangents, wanted):
         """The inputs' cotangents (``None`` where not ``wanted``) from the outputs' ``cotangents``."""
         inputs, size, block, padded, tree, leaves, stored = layout(inputs)
@@ -192,6 +232,7 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         cotangents = [jnp.pad(jnp.asarray(g, dtype), (0, padded - size)) for g in cotangents]
         floats = [i for i, leaf in enumerate(leaves) if jnp.issubdtype(leaf.dtype, jnp.floating)]
         active = [i for i in range(n_in) if wanted[i]]
+        parallel = reverse_plan(padded, len(floats), every)
 
         def split(carry_leaves):
             return [carry_leaves[i] for i in floats]
@@ -215,14 +256,8 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
                 out[c] = load(ref, base + row, like[c])
             return out
 
-        def kernel(*refs):
-            in_refs = refs[:n_in]
-            ck_ref = refs[n_in]
-            g_refs = refs[n_in + 1:n_in + 1 + num_outputs]
-            out_refs = refs[n_in + 1 + num_outputs:n_in + 1 + num_outputs + len(active)]
-            seg_ref = refs[-1] if seg_rows else None
-            values = [r[...] for r in in_refs]
-            g_out = [r[...] for r in g_refs]
+        def pull_finish(values, ck_ref, g_out):
+            """The cotangents of the final carry's float leaves and of the active inputs from ``finish``."""
             like = jax.tree.leaves(init(values))
             final = [load(ck_ref, segments * len(stored) + c, leaf) for c, leaf in enumerate(like)]
 
@@ -234,19 +269,44 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
             g_float = [g for g, o in zip(g_out, shape_outputs) if _is_float(o)]
             _, pull = jax.vjp(finish_floats, split(final), [values[i] for i in active])
             g_carry, g_inputs = pull([g.astype(dtype) for g in g_float])
+            return like, list(g_carry), list(g_inputs)
 
-            def pull_step(k, before, state):
-                """One reverse step: the cotangent before step ``k`` from the one after it."""
-                g_carry, g_inputs = state
+        def pull_step(values, k, before, state):
+            """One reverse step: the cotangent before step ``k`` from the one after it."""
+            g_carry, g_inputs = state
 
-                def step_floats(float_leaves, xs):
-                    new = masked_step(k, jax.tree.unflatten(tree, merge(float_leaves, before)),
-                                      with_active(values, xs), ragged)
-                    return split(jax.tree.leaves(new))
+            def step_floats(float_leaves, xs):
+                new = masked_step(k, jax.tree.unflatten(tree, merge(float_leaves, before)),
+                                  with_active(values, xs), ragged)
+                return split(jax.tree.leaves(new))
 
-                _, pull = jax.vjp(step_floats, split(before), [values[i] for i in active])
-                g_prev, g_step = pull(g_carry)
-                return list(g_prev), [a + b for a, b in zip(g_inputs, g_step)]
+            _, pull = jax.vjp(step_floats, split(before), [values[i] for i in active])
+            g_prev, g_step = pull(g_carry)
+            return list(g_prev), [a + b for a, b in zip(g_inputs, g_step)]
+
+        def write_gradients(out_refs, values, g_carry, g_inputs):
+            """Pull the initial carry's cotangent back through ``init``; write the inputs' cotangents."""
+            def init_floats(xs):
+                return split(jax.tree.leaves(init(with_active(values, xs))))
+
+            _, pull = jax.vjp(init_floats, [values[i] for i in active])
+            (g_init,) = pull(g_carry)
+            for r, a, b in zip(out_refs, g_inputs, g_init):
+                r[...] = (a + b).astype(r.dtype)
+
+        spec = pl.BlockSpec((block,), lambda i: (i,))
+        if parallel > 1:
+            return time_parallel_backward(inputs, checkpoints, cotangents, size, block, padded, stored, floats,
+                                          active, parallel, read_carry, pull_finish, pull_step, write_gradients)
+
+        def kernel(*refs):
+            in_refs = refs[:n_in]
+            ck_ref = refs[n_in]
+            g_refs = refs[n_in + 1:n_in + 1 + num_outputs]
+            out_refs = refs[n_in + 1 + num_outputs:n_in + 1 + num_outputs + len(active)]
+            seg_ref = refs[-1] if seg_rows else None
+            values = [r[...] for r in in_refs]
+            like, g_carry, g_inputs = pull_finish(values, ck_ref, [r[...] for r in g_refs])
 
             if every == 1:  # every state is in the checkpoint buffer: one reverse loop, no recomputation
                 def reverse_step(i, state):
@@ -256,12 +316,11 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
                         ahead = read_carry(ck_ref, jnp.maximum(k - 1, 0) * len(stored), like)
                     else:
                         before = read_carry(ck_ref, k * len(stored), like)
-                    g_carry, g_inputs = pull_step(k, before, (g_carry, g_inputs))
+                    g_carry, g_inputs = pull_step(values, k, before, (g_carry, g_inputs))
                     return g_carry, g_inputs, ahead if prefetch else before
 
                 first = read_carry(ck_ref, (num_steps - 1) * len(stored), like)
-                g_carry, g_inputs, _ = jax.lax.fori_loop(0, num_steps, reverse_step,
-                                                         (list(g_carry), list(g_inputs), first))
+                g_carry, g_inputs, _ = jax.lax.fori_loop(0, num_steps, reverse_step, (g_carry, g_inputs, first))
             else:
                 def reverse_segment(i, state):
                     s = segments - 1 - i
@@ -285,24 +344,15 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
                             before = jax.tree.map(lambda a, b: jnp.where(j == every - 1, a, b), last,
                                                   read_carry(seg_ref, jnp.minimum(j, every - 2) * len(stored),
                                                              like))
-                        g_carry, g_inputs = pull_step(s * every + j, before, (g_carry, g_inputs))
+                        g_carry, g_inputs = pull_step(values, s * every + j, before, (g_carry, g_inputs))
                         return g_carry, g_inputs, ahead if prefetch else before
 
                     g_carry, g_inputs, _ = jax.lax.fori_loop(0, every, pull_back, (*state, last))
                     return g_carry, g_inputs
 
-                g_carry, g_inputs = jax.lax.fori_loop(0, segments, reverse_segment,
-                                                      (list(g_carry), list(g_inputs)))
+                g_carry, g_inputs = jax.lax.fori_loop(0, segments, reverse_segment, (g_carry, g_inputs))
+            write_gradients(out_refs, values, g_carry, g_inputs)
 
-            def init_floats(xs):
-                return split(jax.tree.leaves(init(with_active(values, xs))))
-
-            _, pull = jax.vjp(init_floats, [values[i] for i in active])
-            (g_init,) = pull(g_carry)
-            for r, a, b in zip(out_refs, g_inputs, g_init):
-                r[...] = (a + b).astype(r.dtype)
-
-        spec = pl.BlockSpec((block,), lambda i: (i,))
         seg_shape = [jax.ShapeDtypeStruct((seg_rows, padded), dtype)] if seg_rows else []
         seg_spec = [pl.BlockSpec((seg_rows, block), lambda i: (0, i))] if seg_rows else []
         out = pl.pallas_call(
@@ -317,6 +367,82 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         )(*inputs, checkpoints, *cotangents)
         grads = iter(out[:len(active)])
         return [next(grads)[:size] if w else None for w in wanted]
+
+    def time_parallel_backward(inputs, checkpoints, cotangents, size, block, padded, stored, floats, active, parallel,
+                               read_carry, pull_finish, pull_step, write_gradients):
+        """The reverse sweep in ``parallel`` segments (every state stored): a kernel over (lane block,
+        segment s, float leaf j) pulls the unit cotangent e_j back through segment s, writing column j of
+        Phi_s (the segment's C x C transposed Jacobian product) and of M_s (its P x C map to the active
+        inputs' cotangents); a second kernel chains them from the last segment to the first."""
+        dtype, n_in, n_float, n_active = inputs[0].dtype, len(inputs), len(floats), len(active)
+        length = -(-num_steps // parallel)  # L steps a segment
+        parallel = -(-num_steps // length)  # the last segment may be shorter
+        column = _pow2(n_float + n_active)  # rows of one (s, j) column: Phi_s[:, j] then M_s[:, j]
+        rows = _pow2(parallel * n_float * column)
+        spec = pl.BlockSpec((block,), lambda i: (i,))
+        ck_spec = pl.BlockSpec((checkpoints.shape[0], block), lambda i, *_: (0, i))
+
+        def sweep_kernel(*refs):
+            in_refs, ck_ref, out_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
+            values = [r[...] for r in in_refs]
+            like = jax.tree.leaves(init(values))
+            s, j = pl.program_id(1), pl.program_id(2)
+            one = jnp.ones_like(values[0])
+            g_carry = [jnp.where(j == f, one, 0.0 * one) for f in range(n_float)]
+            g_inputs = [jnp.zeros_like(values[i]) for i in active]
+
+            def reverse_step(jj, state):
+                k = (s + 1) * length - 1 - jj
+                valid = k < num_steps  # the last segment's steps past T are skipped
+                k = jnp.minimum(k, num_steps - 1)
+                new = pull_step(values, k, read_carry(ck_ref, k * len(stored), like), state)
+                return tuple([jnp.where(valid, a, b) for a, b in zip(n, o)] for n, o in zip(new, state))
+
+            g_carry, g_inputs = jax.lax.fori_loop(0, length, reverse_step, (g_carry, g_inputs))
+            for row, value in enumerate(g_carry + g_inputs):
+                out_ref[row, :] = value.astype(out_ref.dtype)
+
+        columns = pl.pallas_call(
+            sweep_kernel,
+            out_shape=jax.ShapeDtypeStruct((rows, padded), dtype),
+            grid=(padded // block, parallel, n_float),
+            in_specs=[pl.BlockSpec((block,), lambda i, s, j: (i,))] * n_in + [ck_spec],
+            out_specs=pl.BlockSpec((column, block), lambda i, s, j: (s * n_float + j, i)),
+            interpret=interpret,
+            **_compiler_kwargs(block, interpret),
+        )(*inputs, checkpoints)
+
+        def combine_kernel(*refs):
+            in_refs, ck_ref, col_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
+            g_refs = refs[n_in + 2:n_in + 2 + num_outputs]
+            out_refs = refs[n_in + 2 + num_outputs:]
+            values = [r[...] for r in in_refs]
+            _, g_carry, g_inputs = pull_finish(values, ck_ref, [r[...] for r in g_refs])
+
+            def chain(i, state):  # lambda_a = Phi_s lambda_b; g += M_s lambda_b, last segment first
+                lam, g_in = state
+                base = (parallel - 1 - i) * n_float * column
+                entry = [[col_ref[base + j * column + r, :].astype(dtype) for r in range(n_float + n_active)]
+                         for j in range(n_float)]
+                new = [sum(entry[j][r] * lam[j] for j in range(n_float)) for r in range(n_float)]
+                g_in = [g + sum(entry[j][n_float + p] * lam[j] for j in range(n_float)) for p, g in enumerate(g_in)]
+                return new, g_in
+
+            g_carry, g_inputs = jax.lax.fori_loop(0, parallel, chain, (g_carry, g_inputs))
+            write_gradients(out_refs, values, g_carry, g_inputs)
+
+        out = pl.pallas_call(
+            combine_kernel,
+            out_shape=[jax.ShapeDtypeStruct((padded,), dtype)] * n_active,
+            grid=(padded // block,),
+            in_specs=[spec] * n_in + [ck_spec, pl.BlockSpec((rows, block), lambda i: (0, i))]
+            + [spec] * num_outputs,
+            out_specs=[spec] * n_active,
+            interpret=interpret,
+            **_compiler_kwargs(block, interpret),
+        )(*inputs, checkpoints, columns, *cotangents)
+        grads = iter(out)
+        return [next(grads)[:size] if i in active else None for i in range(n_in)]
 
     def body(values):
         carry = jax.lax.fori_loop(0, num_steps, lambda k, c: advance(k, c, values), init(values))

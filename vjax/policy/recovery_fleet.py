@@ -26,7 +26,7 @@ import jax.numpy as jnp
 
 from vjax.auv import controller as original
 from vjax.auv.fleet import make_component_step
-from vjax.auv.fused_adjoint import adjoint_rollout, check_checkpoint_every
+from vjax.auv.fused_adjoint import adjoint_rollout, check_checkpoint_every, check_reverse_segments
 from vjax.auv.params import VehicleParams, validate_params
 from vjax.policy import episode as lane
 from vjax.policy.fourier import FourierPolicy
@@ -81,7 +81,7 @@ def make_episode(params: VehicleParams, policy: FourierPolicy, controlled: tuple
 
 
 def _fused_rollout(parts: lane.EpisodeParts, d: int, num_steps: int, block_size, interpret, checkpoint_every,
-                   prefetch: bool = True):
+                   prefetch: bool = True, reverse_segments: int | None = None):
     """The lane episode as one differentiable Pallas rollout over ``(theta d, health 5, target 2)`` lanes."""
 
     def init(values):
@@ -94,7 +94,8 @@ def _fused_rollout(parts: lane.EpisodeParts, d: int, num_steps: int, block_size,
         return parts.finish(carry, values[d + 5:])
 
     return adjoint_rollout(init, advance, finish, num_steps, len(lane.OUTPUTS), checkpoint_every, block_size,
-                           interpret, passive=lane.PASSIVE_LEAVES, prefetch=prefetch)
+                           interpret, passive=lane.PASSIVE_LEAVES, prefetch=prefetch,
+                           reverse_segments=reverse_segments)
 
 
 def _check_thetas(thetas, policy: FourierPolicy):
@@ -107,22 +108,25 @@ def _check_thetas(thetas, policy: FourierPolicy):
 def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas, controlled: tuple[int, ...],
                    task: RecoveryTask, target_xy=None, engine: str = "fleet", unroll: int = 1,
                    block_size: int | None = None, interpret: bool | None = None,
-                   checkpoint_every: int | None = None, prefetch: bool = True) -> EpisodeResult:
+                   checkpoint_every: int | None = None, prefetch: bool = True,
+                   reverse_segments: int | None = None) -> EpisodeResult:
     """Episodes of P policies ``thetas (P, D)`` on one vehicle model; ``health (5,)`` or ``(P, 5)`` (the
     health from ``task.failure_time_s`` on), ``target_xy (2,)`` or ``(P, 2)`` (default: the task's).
     Returns an :class:`EpisodeResult` of ``(P,)`` arrays (no trajectories: use
     :func:`vjax.policy.fault_recovery.policy_episode` with ``record=True`` for those).
 
     ``unroll``: the fleet engine's ``fori_loop`` unroll; ``block_size``/``interpret``: the fused engine's
-    Pallas settings (:func:`vjax.auv.fused.elementwise_rollout`); ``checkpoint_every``, ``prefetch``: the
-    fused engine's adjoint segment length and one-step-ahead loads
-    (:func:`vjax.auv.fused_adjoint.adjoint_rollout`; default: every state stored while that takes at
-    most 256 MiB, else about sqrt(T) steps). ``task.integrator`` may be either integrator in every engine.
+    Pallas settings (:func:`vjax.auv.fused.elementwise_rollout`); ``checkpoint_every``, ``prefetch``,
+    ``reverse_segments``: the fused engine's adjoint segment length, one-step-ahead loads and parallel
+    reverse segments (:func:`vjax.auv.fused_adjoint.adjoint_rollout`; default: every state stored while
+    that takes at most 256 MiB, else about sqrt(T) steps; on a GPU with few lanes the reverse sweep in
+    about sqrt(T) parallel segments). ``task.integrator`` may be either integrator in every engine.
     Every engine is differentiable in ``thetas``, ``health`` and ``target_xy``: the fused one through its
     hand-written adjoint (a second kernel), the others through XLA."""
     check_task(task)
     engine = check_engine(engine, params, task)
     check_checkpoint_every(checkpoint_every)
+    check_reverse_segments(reverse_segments)
     if not isinstance(policy, FourierPolicy):
         raise TypeError(f"policy must be a FourierPolicy, got {type(policy).__name__}")
     _check_thetas(thetas, policy)
@@ -153,7 +157,8 @@ def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas,
     elif engine == "fleet":
         out = body([*thetas.T, *health.T, *target.T])
     else:
-        out = _fused_rollout(episode.parts, d, task.num_steps, block_size, interpret, checkpoint_every, prefetch)(
+        out = _fused_rollout(episode.parts, d, task.num_steps, block_size, interpret, checkpoint_every, prefetch,
+                             reverse_segments)(
             (*thetas.T, *health.T, *target.T))
     return EpisodeResult(cost=out[0], final_distance=out[1], reached=out[2].astype(bool), end_time=out[3],
                          finite=out[4].astype(bool))

@@ -24,6 +24,7 @@ one policy each instead of one program of 50 lanes).
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import jax
@@ -221,6 +222,8 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool,
             fused_forward = forward_seconds
         baseline = baseline or seconds
         timed.append((name, first, seconds, forward_seconds, difference))
+        print(f"[gradient] {name}: first call {first:.1f} s, {1e3 * seconds:.3f} ms/gradient, "
+              f"{1e3 * forward_seconds:.3f} ms/forward", file=sys.stderr, flush=True)  # survives a time limit
     for name, first, seconds, forward_seconds, difference in timed:
         versus_fused = float("nan") if fused_forward is None else seconds / fused_forward
         add_row(rows, [name, repeats, task.num_steps, first, 1e3 * seconds, 1e3 * forward_seconds,

@@ -9,9 +9,9 @@ first contact (the first PUSH step: its time, the DMP's phase, the normal force,
 frame) and at its end (the arm's joint angles and which are at a limit of ``vjax.sim.mjcf.JOINT_LIMITS``, the largest
 raw F/T force, the mode the mission ended in).
 
-The same trials are also run with eq. 11's joint limits ``valve_mission.JOINT_MARGIN`` (0.05 rad) inside the
-arm's stops (``MissionConfig.joint_margin_rad``), with the RFDM and with the plain DMP: the lost trials the margin
-turns, and the turned ones it loses.
+These runs put eq. 11's joint limits at the arm's stops (``MissionConfig.joint_margin_rad`` 0, as when the losses
+were found); the same trials are also run at the default margin ``valve_mission.JOINT_MARGIN`` (0.05 rad inside the
+stops), with the RFDM and with the plain DMP: the lost trials the margin turns, and the turned ones it loses.
 
 Writes ``summary.json`` (per-trial facts and group medians), ``trials.csv`` (the four runs' outcomes) and
 ``fig_strong_oscillation.png`` (force and arm joints of the first lost trial, RFDM against plain DMP; only where
@@ -146,7 +146,9 @@ def main(argv=None):
     parts = Parts(args, __file__, progress)
     trials = args.trials or (8 if args.quick else 128)
     record = args.record or (2 if args.quick else 8)
-    config = vm.mission_config((1,), None)
+    # the runs "rfdm" and "plain" (and the recorded ones) at the limits of the stops, as when the RFDM's losses were
+    # found; the "_margin" runs at MissionConfig's default margin (vm.JOINT_MARGIN)
+    config = dataclasses.replace(vm.mission_config((1,), None), joint_margin_rad=0.0)
     keys, base = vm.trial_inputs(args.seed, trials, config)
     conditions = vm.strong_oscillation(base, args.seed)
     model, _, _ = layer1.recorded_skill()

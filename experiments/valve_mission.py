@@ -37,9 +37,9 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
   at the top of its nominal range (:data:`STRONG_OSCILLATION`: 4-5 cm at 0.20-0.25 Hz, the push on the vehicle
   largest; :func:`strong_oscillation`), with the RFDM and with the plain DMP: where the RFDM's decisions cost or
   save the most;
-* ``joint_margin`` and ``strong_oscillation_joint_margin``: the main and the strong-oscillation trials with eq. 11's
-  joint limits :data:`JOINT_MARGIN` inside the arm's stops (``MissionConfig.joint_margin_rad``, 0 by default;
-  ``experiments/strong_oscillation.py``);
+* ``no_joint_margin`` and ``strong_oscillation_no_joint_margin``: the main and the strong-oscillation trials with
+  eq. 11's joint limits at the arm's stops (``MissionConfig.joint_margin_rad`` 0 instead of its default
+  :data:`JOINT_MARGIN`; ``experiments/strong_oscillation.py``: why the margin);
 * ``beyond``: the main program with the current and oscillation ranges doubled (the same draws scaled),
   for the degradation curve beyond the nominal ranges;
 * ``episode``: a few trials re-run with ``record=True`` for the episode figures, with :data:`HANDMADE` rows
@@ -112,8 +112,9 @@ NAV_AID = 0.1
 # the strong_oscillation conditions' ranges: amplitude [m] and frequency [Hz], the top of the nominal 0-0.05 m and
 # 0.05-0.25 Hz (MissionConfig.oscillation_max_m / oscillation_hz), as the sets of MissionConfig.force_gain's comment
 STRONG_OSCILLATION = ((0.04, 0.05), (0.20, 0.25))
-# [rad] the joint_margin conditions' MissionConfig.joint_margin_rad (its comment: the probes of 0.05 and 0.1)
-JOINT_MARGIN = 0.05
+# [rad] MissionConfig.joint_margin_rad's default (its comment: the measurements), removed by the no_joint_margin
+# conditions
+JOINT_MARGIN = M.MissionConfig.joint_margin_rad
 # Carrera et al. 2014 / Kormushev et al. §3: the tank (no current, a fixed panel, the valves free); sensor noise,
 # camera drop-outs and the pose uncertainty stay as nominal. Numbers only: the main program runs it.
 PAPER_OVERRIDES = {"current_max_mps": 0.0, "oscillation_max_m": 0.0, "blocked_probability": 0.0}
@@ -143,18 +144,17 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
     "strong_oscillation": ({}, False, "nothing: the panel oscillation at the top of its range (4-5 cm, 0.20-0.25 Hz)"),
     "strong_oscillation_no_rfdm": ({"use_rfdm": False}, False,
                                    "RFDM-2/3 (plain DMP), under the strongest oscillation"),
-    "joint_margin": ({"joint_margin_rad": JOINT_MARGIN}, False,
-                     f"nothing: eq. 11's joint limits {JOINT_MARGIN:g} rad inside the stops (added)"),
-    "strong_oscillation_joint_margin": ({"joint_margin_rad": JOINT_MARGIN}, False,
-                                        f"nothing: the joint limits {JOINT_MARGIN:g} rad inside the stops (added), "
-                                        "under the strongest oscillation"),
+    "no_joint_margin": ({"joint_margin_rad": 0.0}, False,
+                        f"eq. 11's joint-limit margin ({JOINT_MARGIN:g} rad inside the stops; the limits at the stops)"),
+    "strong_oscillation_no_joint_margin": ({"joint_margin_rad": 0.0}, False,
+                                           "the joint-limit margin, under the strongest oscillation"),
     "beyond": ({}, False, f"nothing: current and oscillation ranges x{BEYOND:g} (degradation curve)"),
 }
 ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
              "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point", "heavy_dropout",
              "heavy_dropout_no_ekf", "nav_aid", "heavy_dropout_nav_aid", "strong_oscillation",
-             "strong_oscillation_no_rfdm", "joint_margin", "strong_oscillation_joint_margin")
+             "strong_oscillation_no_rfdm", "no_joint_margin", "strong_oscillation_no_joint_margin")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
 # movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
 # 0.94 - 1.9 m for a movement m in [0, 1] with a fresh camera (Table I: Small -> Forward, Medium -> Stop, Big ->
@@ -496,7 +496,7 @@ def main(argv=None):
     heavy = trial_inputs(args.seed, trials, dataclasses.replace(config, dropout_max=HEAVY_DROPOUT))[1]
     for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_nav_aid"):
         conditions[name] = heavy  # the same draws, drop-outs x4
-    for name in ("strong_oscillation", "strong_oscillation_no_rfdm", "strong_oscillation_joint_margin"):
+    for name in ("strong_oscillation", "strong_oscillation_no_rfdm", "strong_oscillation_no_joint_margin"):
         conditions[name] = strong_oscillation(base, args.seed)
     hand_keys, hand_conditions = handmade_conditions(base, args.seed)
     hand_labels = [f"handmade-{h}" for h in range(len(HANDMADE))]

@@ -181,11 +181,12 @@ def test_checkpoint_settings_and_engine_choice(params):
     assert choose_engine("fused", differentiable=True) == "fused"
 
 
-@pytest.mark.parametrize("segments, kernels", [(1, 2), (None, 3)])
-def test_adjoint_lowers_to_triton_for_a_gpu(params, segments, kernels):
+@pytest.mark.parametrize("segments", [1, None])
+def test_adjoint_lowers_to_triton_for_a_gpu(params, segments):
     """Without a GPU, lower the gradient for CUDA: the forward-with-checkpoints and the reverse kernel
-    (serial), or the parallel sweep and its chaining kernel (the default for 50 policies on a GPU), must
-    pass Pallas's Triton lowering (dynamic row indexing of the checkpoint and column buffers, a 3-D grid)."""
+    (serial), or the parallel sweep (the default for 50 policies on a GPU: its columns, 25 segments x 25
+    float carry leaves, are chained in XLA), must pass Pallas's Triton lowering (dynamic row indexing of
+    the checkpoint and segment buffers, a 3-D grid)."""
     policy = FourierPolicy(kind="state", num_outputs=2)
     cuda_params = cola2_params(jnp.float32)
     grad = jax.jit(jax.grad(lambda th: fleet_episodes(cuda_params, jnp.array(HEALTH, jnp.float32), policy, th,
@@ -193,7 +194,8 @@ def test_adjoint_lowers_to_triton_for_a_gpu(params, segments, kernels):
                                                       reverse_segments=segments).cost.sum()))
     text = grad.trace(jnp.zeros((50, policy.num_parameters), jnp.float32)).lower(
         lowering_platforms=("cuda",)).as_text()
-    assert text.count("custom_call @__gpu$xla.gpu.triton") == kernels
+    assert text.count("custom_call @__gpu$xla.gpu.triton") == 2
+    assert ("tensor<25x25x64x64xf32>" in text) == (segments is None)
 
 
 @pytest.mark.parametrize("segments", [None, 3])

@@ -21,6 +21,16 @@ elementwise across lanes: one lane, one vehicle or episode). :func:`adjoint_roll
   checkpoint buffer. Either way the state of the next reverse step is loaded one step ahead (its load
   is in flight while the current step's vjp computes). The cost: one forward, one recomputation
   (``k > 1``) and one vjp sweep.
+* with every state stored the reverse sweep can also run *in parallel in time*: it is linear in the
+  cotangent (lambda_t = J_t^T lambda_{t+1}; the inputs' cotangent gains (d x_{t+1}/d inputs)^T lambda_{t+1}),
+  so the steps split into S segments of L steps and one program per (lane block, segment s, float carry
+  leaf j) pulls the unit cotangent e_j back through segment s: column j of Phi_s, the segment's C' x C'
+  transposed Jacobian product, and of M_s, its map to the inputs' cotangents. XLA then chains them, last
+  segment first (lambda_a = Phi_s lambda_b, g += M_s lambda_b), the parallel-in-time scheme of linear
+  recurrences (Blelloch, "Prefix sums and their applications", CMU-CS-90-190, 1990) with the segments' products
+  formed by sweeps. Per lane that is L vjp steps and S mat-vecs of C' x (C' + inputs) in sequence
+  instead of T vjp steps, for C' times the arithmetic: worth it while the GPU has idle lanes (50 policies
+  are one block of 64 lanes on one of an H100's 132 SMs), the default there (``reverse_segments``);
 * only the inputs that carry a tangent are differentiated (``custom_vjp`` with symbolic zeros): GD on
   the policy alone does not pay for the health's and the target's cotangents.
 
@@ -47,6 +57,10 @@ STORE_ALL_BYTES = 1 << 28  # 256 MiB: below this the forward stores every state 
 # the parallel reverse sweep runs padded lanes x S x C' lanes of work: the default while that stays within
 # about one H100's resident threads (132 SMs x 2,048 / 2): beyond it the GPU is busy and C' times the work costs
 PARALLEL_LANES = 1 << 17
+# fewer lanes than this get the serial sweep by default: a call of one or a few lanes is most often vmapped (an
+# optimiser's one-policy objective over its repeats, GD-BPTT's form), each repeat then its own kernel programs,
+# and the parallel sweep's S x C' programs a repeat would fill the GPU with C' times the work
+MIN_PARALLEL_LANES = 8
 
 
 def default_checkpoint_every(num_steps: int) -> int:
@@ -118,10 +132,11 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         that is not gives wrong gradients: the tests compare with ``jax.grad``.
       prefetch: load the state of the next reverse step one step ahead (off: load it when it is used).
       reverse_segments: S, the reverse sweep split into S segments of L = ceil(T/S) steps run in parallel
-        (see :func:`_time_parallel_plan`); 1 is the serial sweep. It needs every state stored (k = 1).
-        Default: :func:`default_reverse_segments` when the plan stores every state and the parallel
-        sweep's S * C' lanes-per-lane stay under :data:`PARALLEL_LANES` (a GPU not saturated: few
-        lanes, as in an optimiser's 50 policies), on a GPU only (interpreted, it is C' times the work).
+        (the module docstring); 1 is the serial sweep. It needs every state stored (k = 1).
+        Default: :func:`default_reverse_segments` when the plan stores every state, the call has at least
+        :data:`MIN_PARALLEL_LANES` lanes and padded lanes x S x C' (C' the carry's float leaves) stay
+        within :data:`PARALLEL_LANES` (a GPU far from saturated, as with 50 policies in one call), on a
+        GPU only (interpreted, it is C' times the work); else 1.
     """
     num_steps = int(num_steps)
     if num_steps < 1:
@@ -211,14 +226,14 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         )(*inputs)
         return [x[:size] for x in out[:-1]], out[-1]
 
-    def reverse_plan(padded: int, floats: int, every: int) -> int:
+    def reverse_plan(size: int, padded: int, floats: int, every: int) -> int:
         """S, the reverse sweep's parallel segments (1: the serial sweep)."""
         if reverse_segments is not None:
             if reverse_segments > 1 and every != 1:
                 raise ValueError(f"reverse_segments={reverse_segments} needs every state stored, but the plan stores "
                                  f"every {every}th: pass checkpoint_every=1")
             return min(int(reverse_segments), num_steps)
-        if every != 1 or interpret:
+        if every != 1 or interpret or size < MIN_PARALLEL_LANES:
             return 1
         parallel = default_reverse_segments(num_steps)
         return parallel if padded * parallel * floats <= PARALLEL_LANES else 1
@@ -232,7 +247,7 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         cotangents = [jnp.pad(jnp.asarray(g, dtype), (0, padded - size)) for g in cotangents]
         floats = [i for i, leaf in enumerate(leaves) if jnp.issubdtype(leaf.dtype, jnp.floating)]
         active = [i for i in range(n_in) if wanted[i]]
-        parallel = reverse_plan(padded, len(floats), every)
+        parallel = reverse_plan(size, padded, len(floats), every)
 
         def split(carry_leaves):
             return [carry_leaves[i] for i in floats]
@@ -284,20 +299,19 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
             g_prev, g_step = pull(g_carry)
             return list(g_prev), [a + b for a, b in zip(g_inputs, g_step)]
 
-        def write_gradients(out_refs, values, g_carry, g_inputs):
-            """Pull the initial carry's cotangent back through ``init``; write the inputs' cotangents."""
+        def pull_init(values, g_carry, g_inputs):
+            """The active inputs' cotangents: ``g_inputs`` plus the initial carry's pulled back through ``init``."""
             def init_floats(xs):
                 return split(jax.tree.leaves(init(with_active(values, xs))))
 
             _, pull = jax.vjp(init_floats, [values[i] for i in active])
             (g_init,) = pull(g_carry)
-            for r, a, b in zip(out_refs, g_inputs, g_init):
-                r[...] = (a + b).astype(r.dtype)
+            return [a + b for a, b in zip(g_inputs, g_init)]
 
         spec = pl.BlockSpec((block,), lambda i: (i,))
         if parallel > 1:
             return time_parallel_backward(inputs, checkpoints, cotangents, size, block, padded, stored, floats,
-                                          active, parallel, read_carry, pull_finish, pull_step, write_gradients)
+                                          active, parallel, read_carry, pull_finish, pull_step, pull_init)
 
         def kernel(*refs):
             in_refs = refs[:n_in]
@@ -351,7 +365,8 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
                     return g_carry, g_inputs
 
                 g_carry, g_inputs = jax.lax.fori_loop(0, segments, reverse_segment, (g_carry, g_inputs))
-            write_gradients(out_refs, values, g_carry, g_inputs)
+            for r, value in zip(out_refs, pull_init(values, g_carry, g_inputs)):
+                r[...] = value.astype(r.dtype)
 
         seg_shape = [jax.ShapeDtypeStruct((seg_rows, padded), dtype)] if seg_rows else []
         seg_spec = [pl.BlockSpec((seg_rows, block), lambda i: (0, i))] if seg_rows else []
@@ -369,18 +384,18 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         return [next(grads)[:size] if w else None for w in wanted]
 
     def time_parallel_backward(inputs, checkpoints, cotangents, size, block, padded, stored, floats, active, parallel,
-                               read_carry, pull_finish, pull_step, write_gradients):
+                               read_carry, pull_finish, pull_step, pull_init):
         """The reverse sweep in ``parallel`` segments (every state stored): a kernel over (lane block,
         segment s, float leaf j) pulls the unit cotangent e_j back through segment s, writing column j of
         Phi_s (the segment's C x C transposed Jacobian product) and of M_s (its P x C map to the active
-        inputs' cotangents); a second kernel chains them from the last segment to the first."""
+        inputs' cotangents); XLA then pulls the outputs' cotangents back through ``finish``, chains the
+        segments (lambda_a = Phi_s lambda_b, g += M_s lambda_b, the last segment first: S small mat-vecs
+        over the lanes) and pulls through ``init``."""
         dtype, n_in, n_float, n_active = inputs[0].dtype, len(inputs), len(floats), len(active)
         length = -(-num_steps // parallel)  # L steps a segment
         parallel = -(-num_steps // length)  # the last segment may be shorter
         column = _pow2(n_float + n_active)  # rows of one (s, j) column: Phi_s[:, j] then M_s[:, j]
         rows = _pow2(parallel * n_float * column)
-        spec = pl.BlockSpec((block,), lambda i: (i,))
-        ck_spec = pl.BlockSpec((checkpoints.shape[0], block), lambda i, *_: (0, i))
 
         def sweep_kernel(*refs):
             in_refs, ck_ref, out_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
@@ -406,43 +421,23 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
             sweep_kernel,
             out_shape=jax.ShapeDtypeStruct((rows, padded), dtype),
             grid=(padded // block, parallel, n_float),
-            in_specs=[pl.BlockSpec((block,), lambda i, s, j: (i,))] * n_in + [ck_spec],
+            in_specs=[pl.BlockSpec((block,), lambda i, s, j: (i,))] * n_in
+            + [pl.BlockSpec((checkpoints.shape[0], block), lambda i, s, j: (0, i))],
             out_specs=pl.BlockSpec((column, block), lambda i, s, j: (s * n_float + j, i)),
             interpret=interpret,
             **_compiler_kwargs(block, interpret),
         )(*inputs, checkpoints)
+        columns = columns[:parallel * n_float * column].reshape(parallel, n_float, column, padded)
+        _, g_carry, g_inputs = pull_finish(inputs, checkpoints, cotangents)
 
-        def combine_kernel(*refs):
-            in_refs, ck_ref, col_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
-            g_refs = refs[n_in + 2:n_in + 2 + num_outputs]
-            out_refs = refs[n_in + 2 + num_outputs:]
-            values = [r[...] for r in in_refs]
-            _, g_carry, g_inputs = pull_finish(values, ck_ref, [r[...] for r in g_refs])
+        def chain(state, segment):  # segment (j, r, lanes): Phi_s[r, j] for r < C, then M_s[r - C, j]
+            lam, g = state
+            pulled = jnp.sum(segment * lam[:, None, :], axis=0)
+            return (pulled[:n_float], g + pulled[n_float:n_float + n_active]), None
 
-            def chain(i, state):  # lambda_a = Phi_s lambda_b; g += M_s lambda_b, last segment first
-                lam, g_in = state
-                base = (parallel - 1 - i) * n_float * column
-                entry = [[col_ref[base + j * column + r, :].astype(dtype) for r in range(n_float + n_active)]
-                         for j in range(n_float)]
-                new = [sum(entry[j][r] * lam[j] for j in range(n_float)) for r in range(n_float)]
-                g_in = [g + sum(entry[j][n_float + p] * lam[j] for j in range(n_float)) for p, g in enumerate(g_in)]
-                return new, g_in
-
-            g_carry, g_inputs = jax.lax.fori_loop(0, parallel, chain, (g_carry, g_inputs))
-            write_gradients(out_refs, values, g_carry, g_inputs)
-
-        out = pl.pallas_call(
-            combine_kernel,
-            out_shape=[jax.ShapeDtypeStruct((padded,), dtype)] * n_active,
-            grid=(padded // block,),
-            in_specs=[spec] * n_in + [ck_spec, pl.BlockSpec((rows, block), lambda i: (0, i))]
-            + [spec] * num_outputs,
-            out_specs=[spec] * n_active,
-            interpret=interpret,
-            **_compiler_kwargs(block, interpret),
-        )(*inputs, checkpoints, columns, *cotangents)
-        grads = iter(out)
-        return [next(grads)[:size] if i in active else None for i in range(n_in)]
+        (lam, g), _ = jax.lax.scan(chain, (jnp.stack(g_carry), jnp.stack(g_inputs)), columns, reverse=True)
+        grads = iter(pull_init(inputs, list(lam), list(g)))
+        return [next(grads)[:size].astype(dtype) if i in active else None for i in range(n_in)]
 
     def body(values):
         carry = jax.lax.fori_loop(0, num_steps, lambda k, c: advance(k, c, values), init(values))

@@ -145,15 +145,15 @@ class MissionConfig:
     # 0.1 with grip_axial 1 holds the contact better but passes the oscillation's push to the wrist sensor, and the
     # untuned RFDM-3 then aborts free turns under a 4.6-4.8 cm oscillation (16 trials: 11/16 against 14/16)
     servo_lead_rad: float = 0.0
-    # [rad] eq. 11's joint limits this far inside the ECA's stops (execution.arm_targets); 0 (default): the stops.
+    # [rad] eq. 11's joint limits this far inside the ECA's stops (execution.arm_targets; 0: the stops themselves).
     # Under the strongest oscillation the turns the RFDM lost to the force limit had the shoulder (joint 2) pressed
     # past its stop (1.455-1.457 against 1.45 rad), which then passes the panel's push to the wrist sensor (raw |F|
-    # 278-316 N). Measured, 128 trials each (docs/results/strong_oscillation_probes.json; seed 0's 0.05
-    # runs are experiments/strong_oscillation.py's): seed 0 RFDM 111 -> 115 (0.05) and 114 (0.1),
-    # plain DMP 116 -> 116; held-out seeds 1 and 2: RFDM 105 -> 111 and 109 -> 112 (0.05; force limits 8 -> 0 and
-    # 3 -> 0); the main trials (seed 0) 116 -> 116 with and without the RFDM. Not the default: every 1,000-trial
-    # number was measured at 0
-    joint_margin_rad: float = 0.0
+    # 278-316 N). Measured at 0 and 0.05 (experiments/valve_mission.py, 1,000 trials, seed 0, H100, 2026-12-22;
+    # docs/results/valve_mission_1000_seed0_h100_joint_margin_summary.json): the main trials 890 -> 894 (force
+    # limits 8 -> 3), the strongest oscillation 843 -> 879 (force limits 45 -> 3; the plain DMP there: 888);
+    # 128-trial probes (docs/results/strong_oscillation_probes.json): 0.1 turns no more than 0.05. The default since
+    # the twentieth session: the 1,000-trial numbers of earlier sessions were measured at 0
+    joint_margin_rad: float = 0.05
     grip_axial: float = 0.0  # [0 / 1] the closed jaws also resist pulling the tip off the bar along the axis
     grasp_stiffness: float = 20.0
     grasp_torque_max_nm: float = 3.0

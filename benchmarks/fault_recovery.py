@@ -239,7 +239,7 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool,
                          "every step while that buffer stays under 256 MiB, else every ~sqrt(T) steps) and the "
                          "reverse kernel recomputing each segment (vjax.auv.fused_adjoint), its next state loaded "
                          "one step ahead unless 'no prefetch'; S=S: the reverse sweep in S parallel segments (a "
-                         "kernel over lane block x segment x carry leaf, then one chaining the segments' Jacobian "
+                         "kernel over lane block x segment x carry leaf, then XLA chaining the segments' Jacobian "
                          "products; S=1 the serial sweep; auto: about sqrt(T) segments for few lanes on a GPU); "
                          "vmapped: GD-BPTT's form, a one-policy value-and-gradient vmapped over the repeats (its "
                          "ms/forward the vmapped forward); grad rel. diff: the largest difference from the "

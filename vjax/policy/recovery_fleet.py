@@ -12,7 +12,8 @@ Persistent Autonomy" §4): P policies at once, all running the one lane episode 
   (:func:`vjax.auv.fused.elementwise_rollout`): one launch per evaluation instead of one or more per
   step, which is what a sequential optimiser (Modified Price's: one trial per iteration) needs on a GPU.
   Differentiable through a hand-written adjoint (:mod:`vjax.auv.fused_adjoint`: a second kernel runs
-  the discrete adjoint in reverse from checkpoints), so gradient descent runs at kernel speed too.
+  the discrete adjoint in reverse from checkpoints, for 8 lanes or more on a GPU in parallel segments of
+  the horizon chained by XLA), so gradient descent runs at kernel speed too.
 
 The three agree to rounding, and so do their gradients (tests/test_fused.py, tests/test_fused_adjoint.py),
 with either integrator of the task (semi-implicit Euler or RK4: tests/test_fused_rk4.py). The component

@@ -74,15 +74,6 @@ def default_reverse_segments(num_steps: int) -> int:
     return default_checkpoint_every(num_steps)
 
 
-def check_reverse_segments(reverse_segments) -> int | None:
-    """``reverse_segments`` must be None (the default plan) or an int >= 1; returns it."""
-    if reverse_segments is not None and (isinstance(reverse_segments, bool) or not isinstance(reverse_segments, int)
-                                         or reverse_segments < 1):
-        raise ValueError(f"reverse_segments must be None or an integer >= 1 (parallel segments of the reverse "
-                         f"sweep), got {reverse_segments!r}")
-    return reverse_segments
-
-
 def _pow2(n: int) -> int:
     return 1 << max(0, (n - 1).bit_length())
 
@@ -97,13 +88,21 @@ def _compiler_kwargs(block: int, interpret: bool) -> dict:
     return {"compiler_params": pallas_triton.CompilerParams(num_warps=max(1, min(4, block // 32)), num_stages=1)}
 
 
+def _check_optional_count(name: str, value, meaning: str) -> int | None:
+    """``value`` must be None (the default plan) or an int >= 1; returns it."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ValueError(f"{name} must be None or an integer >= 1 ({meaning}), got {value!r}")
+    return value
+
+
 def check_checkpoint_every(checkpoint_every) -> int | None:
     """``checkpoint_every`` must be None (the default plan) or an int >= 1; returns it."""
-    if checkpoint_every is not None and (isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int)
-                                         or checkpoint_every < 1):
-        raise ValueError(f"checkpoint_every must be None or an integer >= 1 (steps per adjoint segment), "
-                         f"got {checkpoint_every!r}")
-    return checkpoint_every
+    return _check_optional_count("checkpoint_every", checkpoint_every, "steps per adjoint segment")
+
+
+def check_reverse_segments(reverse_segments) -> int | None:
+    """``reverse_segments`` must be None (the default plan) or an int >= 1; returns it."""
+    return _check_optional_count("reverse_segments", reverse_segments, "parallel segments of the reverse sweep")
 
 
 def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_steps: int, num_outputs: int,
@@ -136,7 +135,9 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         Default: :func:`default_reverse_segments` when the plan stores every state, the call has at least
         :data:`MIN_PARALLEL_LANES` lanes and padded lanes x S x C' (C' the carry's float leaves) stay
         within :data:`PARALLEL_LANES` (a GPU far from saturated, as with 50 policies in one call), on a
-        GPU only (interpreted, it is C' times the work); else 1.
+        GPU only (interpreted, it is C' times the work); else 1. On an H100 (50 policies, 600 steps,
+        state policy, float32; docs/benchmarks.md, twentieth session) S = 25 gave 2.54 ms per gradient
+        (1.44 x the forward), S = 1 5.27 ms (3.0 x).
     """
     num_steps = int(num_steps)
     if num_steps < 1:

@@ -36,13 +36,13 @@ step() {  # step SECONDS NAME command...
 }
 if [ "$phase" = main ]; then  # the goal rows of issues 11, 12, 13 in one call, when only one is likely
   step "${MJX_LIMIT:-190}" mjx python3 -m benchmarks.mjx ${MJX_ARGS:-} --budget-s "${MJX_BUDGET:-130}" --out "$OUT/mjx"
-  step "${GRADIENT_LIMIT:-100}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 1 2 --checkpoint-every auto --prefetch both
+  step "${GRADIENT_LIMIT:-100}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 1 2 --checkpoint-every auto --reverse-segments 1 auto
   step "${GD_LIMIT:-140}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out "$OUT/fault_recovery_gd"
   step "${MISSION_LIMIT:-130}" mission python3 -m benchmarks.mission --budget-s 90 --out "$OUT/mission"
 elif [ "$phase" = 1 ]; then
   step "${MJX_LIMIT:-200}" mjx python3 -m benchmarks.mjx ${MJX_ARGS:-} --budget-s "${MJX_BUDGET:-140}" --out "$OUT/mjx"
   step "${MJXFR_LIMIT:-110}" mjx_fault_recovery python3 -m experiments.mjx_fault_recovery --timing-only --out "$OUT/mjx_fault_recovery_timing"
-  step "${GRADIENT_LIMIT:-110}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 1 2 ${GRADIENT_ARGS:---checkpoint-every auto --prefetch both}
+  step "${GRADIENT_LIMIT:-110}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 1 2 ${GRADIENT_ARGS:---checkpoint-every auto --reverse-segments 1 auto}
   step "${GD_LIMIT:-150}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out "$OUT/fault_recovery_gd"
 elif [ "$phase" = 3 ]; then  # the 1,000-trial mission (issue 12) and the MJX searches (issue 11)
   # the device returns at most 8 files from $OUT: the experiment writes elsewhere, its summary and a tarball come back
@@ -52,7 +52,7 @@ elif [ "$phase" = 3 ]; then  # the 1,000-trial mission (issue 12) and the MJX se
   step "${MJXFR_LIMIT:-110}" mjx_fault_recovery python3 -m experiments.mjx_fault_recovery --timing-only --out "$OUT/mjx_fault_recovery_timing"
   step "${REACH_LIMIT:-140}" valve_reach python3 -m experiments.mjx_valve_reach ${REACH_ARGS:---generations 6 --repeats 2} --out "$OUT/mjx_valve_reach"
 elif [ "$phase" = 4 ]; then  # at most 8 files come back: logs, the appended tables, two summaries and a tarball
-  step "${GRADIENT_LIMIT:-200}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 2 ${GRADIENT_ARGS:---reverse-segments 1 auto 12 --vmapped}
+  step "${GRADIENT_LIMIT:-200}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 2 ${GRADIENT_ARGS:---reverse-segments 1 auto}
   step "${GD_LIMIT:-120}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out /tmp/vjax_fault_recovery_gd
   cp /tmp/vjax_fault_recovery_gd/summary.json "$OUT/gd_bptt_summary.json" 2>/dev/null
   step "${VM_LIMIT:-200}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-170}" --frames 0 ${VM_ONLY:+--only $VM_ONLY} --out /tmp/vjax_valve_mission

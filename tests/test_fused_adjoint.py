@@ -5,6 +5,8 @@ finite differences of the fused forward agree; the generic rollout's adjoint equ
 plain loop for every segment length (ragged included) and for the reverse sweep in parallel segments
 (ragged included); the gradient lowers to two Triton kernels (three with the parallel reverse sweep)."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -181,21 +183,21 @@ def test_checkpoint_settings_and_engine_choice(params):
     assert choose_engine("fused", differentiable=True) == "fused"
 
 
-@pytest.mark.parametrize("segments", [1, None])
-def test_adjoint_lowers_to_triton_for_a_gpu(params, segments):
+@pytest.mark.parametrize("segments, policies, parallel", [(1, 50, False), (None, 50, True), (None, 4, False)])
+def test_adjoint_lowers_to_triton_for_a_gpu(params, segments, policies, parallel):
     """Without a GPU, lower the gradient for CUDA: the forward-with-checkpoints and the reverse kernel
     (serial), or the parallel sweep (the default for 50 policies on a GPU: its columns, 25 segments x 25
-    float carry leaves, are chained in XLA), must pass Pallas's Triton lowering (dynamic row indexing of
-    the checkpoint and segment buffers, a 3-D grid)."""
+    float carry leaves, are chained in XLA; fewer than 8 lanes keep the serial sweep), must pass Pallas's
+    Triton lowering (dynamic row indexing of the checkpoint and segment buffers, a 3-D grid)."""
     policy = FourierPolicy(kind="state", num_outputs=2)
     cuda_params = cola2_params(jnp.float32)
     grad = jax.jit(jax.grad(lambda th: fleet_episodes(cuda_params, jnp.array(HEALTH, jnp.float32), policy, th,
                                                       CONTROLLED, RecoveryTask(), engine="fused", interpret=False,
                                                       reverse_segments=segments).cost.sum()))
-    text = grad.trace(jnp.zeros((50, policy.num_parameters), jnp.float32)).lower(
+    text = grad.trace(jnp.zeros((policies, policy.num_parameters), jnp.float32)).lower(
         lowering_platforms=("cuda",)).as_text()
     assert text.count("custom_call @__gpu$xla.gpu.triton") == 2
-    assert ("tensor<25x25x64x64xf32>" in text) == (segments is None)
+    assert bool(re.search(r"tensor<25x25x64x\d+xf32>", text)) == parallel
 
 
 @pytest.mark.parametrize("segments", [None, 3])

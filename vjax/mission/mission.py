@@ -149,8 +149,9 @@ class MissionConfig:
     # Under the strongest oscillation the turns the RFDM lost to the force limit had the shoulder (joint 2) pressed
     # past its stop (1.455-1.457 against 1.45 rad), which then passes the panel's push to the wrist sensor (raw |F|
     # 278-316 N). Measured at 0 and 0.05 (experiments/valve_mission.py, 1,000 trials, seed 0, H100, 2026-12-22;
-    # docs/results/valve_mission_1000_seed0_h100_joint_margin_summary.json): the main trials 890 -> 894 (force
-    # limits 8 -> 3), the strongest oscillation 843 -> 879 (force limits 45 -> 3; the plain DMP there: 888);
+    # docs/results/valve_mission_1000_seed0_h100_joint_margin_summary.json, and every condition at 0.05 in
+    # ..._margin_default_summary.json): the main trials 890 -> 894 (force limits 8 -> 3), the strongest
+    # oscillation 843 -> 879 (force limits 45 -> 3; the plain DMP there 888 -> 893), no force control 822 -> 868;
     # 128-trial probes (docs/results/strong_oscillation_probes.json): 0.1 turns no more than 0.05. The default since
     # the twentieth session: the 1,000-trial numbers of earlier sessions were measured at 0
     joint_margin_rad: float = 0.05

@@ -13,7 +13,8 @@
 #            (issue 13), the GD-BPTT Fig. 13 timing (issue 13), and VM_ONLY's valve_mission conditions
 #            at 1,000 trials (issue 12).
 # Run from the repository root on the device, with the wheels of ../shared/tools/device-wheels in .whl
-# (carry [".whl"]):  bash benchmarks/gpu_session.sh main   (or 1, 2, 3); MJX_ARGS adds arguments to benchmarks.mjx,
+# (carry [".whl"]); every experiment writes under /tmp/vjax_runs, which comes back as $OUT/results.tgz with as
+# many summary.json files as the device's 8-file limit leaves room for:  bash benchmarks/gpu_session.sh main   (or 1, 2, 3, 4); MJX_ARGS adds arguments to benchmarks.mjx,
 # GRADIENT_ARGS replaces the fused adjoint's options in phase 1, a *_LIMIT of 0 skips that step
 set -u
 phase=${1:-1}
@@ -21,7 +22,8 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
   && export PYTHONPATH=/tmp/site:$PWD || exit 1
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/vjax_gpu_out}
-mkdir -p "$OUT"
+RUNS=/tmp/vjax_runs  # the experiments' output folders: the device returns at most 8 files from $OUT
+mkdir -p "$OUT" "$RUNS"
 first=$(($(wc -l < docs/benchmarks.md) + 1))
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader > "$OUT/device.txt" 2>&1
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())" >> "$OUT/device.txt" 2>&1
@@ -34,31 +36,34 @@ step() {  # step SECONDS NAME command...
   tail -n 12 "$OUT/$name.log"
   tail -n +"$first" docs/benchmarks.md > "$OUT/benchmarks_appended.md"
 }
+finish() {  # the runs as one tarball, then their summaries while $OUT holds fewer than 8 files
+  tar czf "$OUT/results.tgz" -C "$RUNS" . 2>/dev/null
+  for summary in "$RUNS"/*/summary.json; do
+    [ -f "$summary" ] || continue
+    [ "$(ls "$OUT" | wc -l)" -lt 8 ] || break
+    cp "$summary" "$OUT/$(basename "$(dirname "$summary")")_summary.json"
+  done
+}
 if [ "$phase" = main ]; then  # the goal rows of issues 11, 12, 13 in one call, when only one is likely
-  step "${MJX_LIMIT:-190}" mjx python3 -m benchmarks.mjx ${MJX_ARGS:-} --budget-s "${MJX_BUDGET:-130}" --out "$OUT/mjx"
+  step "${MJX_LIMIT:-190}" mjx python3 -m benchmarks.mjx ${MJX_ARGS:-} --budget-s "${MJX_BUDGET:-130}" --out "$RUNS/mjx"
   step "${GRADIENT_LIMIT:-100}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 1 2 --checkpoint-every auto --reverse-segments 1 auto
-  step "${GD_LIMIT:-140}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out "$OUT/fault_recovery_gd"
-  step "${MISSION_LIMIT:-130}" mission python3 -m benchmarks.mission --budget-s 90 --out "$OUT/mission"
+  step "${GD_LIMIT:-140}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out "$RUNS/fault_recovery_gd"
+  step "${MISSION_LIMIT:-130}" mission python3 -m benchmarks.mission --budget-s 90 --out "$RUNS/mission"
 elif [ "$phase" = 1 ]; then
-  step "${MJX_LIMIT:-200}" mjx python3 -m benchmarks.mjx ${MJX_ARGS:-} --budget-s "${MJX_BUDGET:-140}" --out "$OUT/mjx"
-  step "${MJXFR_LIMIT:-110}" mjx_fault_recovery python3 -m experiments.mjx_fault_recovery --timing-only --out "$OUT/mjx_fault_recovery_timing"
+  step "${MJX_LIMIT:-200}" mjx python3 -m benchmarks.mjx ${MJX_ARGS:-} --budget-s "${MJX_BUDGET:-140}" --out "$RUNS/mjx"
+  step "${MJXFR_LIMIT:-110}" mjx_fault_recovery python3 -m experiments.mjx_fault_recovery --timing-only --out "$RUNS/mjx_fault_recovery_timing"
   step "${GRADIENT_LIMIT:-110}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 1 2 ${GRADIENT_ARGS:---checkpoint-every auto --reverse-segments 1 auto}
-  step "${GD_LIMIT:-150}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out "$OUT/fault_recovery_gd"
+  step "${GD_LIMIT:-150}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out "$RUNS/fault_recovery_gd"
 elif [ "$phase" = 3 ]; then  # the 1,000-trial mission (issue 12) and the MJX searches (issue 11)
-  # the device returns at most 8 files from $OUT: the experiment writes elsewhere, its summary and a tarball come back
-  step "${VM_LIMIT:-330}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-270}" --frames 0 --out /tmp/vjax_valve_mission
-  cp /tmp/vjax_valve_mission/summary.json "$OUT/valve_mission_summary.json" 2>/dev/null
-  tar czf "$OUT/valve_mission.tgz" -C /tmp/vjax_valve_mission . 2>/dev/null
-  step "${MJXFR_LIMIT:-110}" mjx_fault_recovery python3 -m experiments.mjx_fault_recovery --timing-only --out "$OUT/mjx_fault_recovery_timing"
-  step "${REACH_LIMIT:-140}" valve_reach python3 -m experiments.mjx_valve_reach ${REACH_ARGS:---generations 6 --repeats 2} --out "$OUT/mjx_valve_reach"
-elif [ "$phase" = 4 ]; then  # at most 8 files come back: logs, the appended tables, two summaries and a tarball
+  step "${VM_LIMIT:-330}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-270}" --frames 0 --out "$RUNS/valve_mission"
+  step "${MJXFR_LIMIT:-110}" mjx_fault_recovery python3 -m experiments.mjx_fault_recovery --timing-only --out "$RUNS/mjx_fault_recovery_timing"
+  step "${REACH_LIMIT:-140}" valve_reach python3 -m experiments.mjx_valve_reach ${REACH_ARGS:---generations 6 --repeats 2} --out "$RUNS/mjx_valve_reach"
+elif [ "$phase" = 4 ]; then  # a valve_mission folder copied to $RUNS/valve_mission beforehand is resumed
   step "${GRADIENT_LIMIT:-200}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 2 ${GRADIENT_ARGS:---reverse-segments 1 auto}
-  step "${GD_LIMIT:-120}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out /tmp/vjax_fault_recovery_gd
-  cp /tmp/vjax_fault_recovery_gd/summary.json "$OUT/gd_bptt_summary.json" 2>/dev/null
-  step "${VM_LIMIT:-200}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-170}" --frames 0 ${VM_ONLY:+--only $VM_ONLY} --out /tmp/vjax_valve_mission
-  cp /tmp/vjax_valve_mission/summary.json "$OUT/valve_mission_summary.json" 2>/dev/null
-  tar czf "$OUT/results.tgz" -C /tmp vjax_valve_mission vjax_fault_recovery_gd 2>/dev/null
+  step "${GD_LIMIT:-120}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out "$RUNS/fault_recovery_gd"
+  step "${VM_LIMIT:-200}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-170}" --frames 0 ${VM_ONLY:+--only $VM_ONLY} --out "$RUNS/valve_mission"
 else
-  step "${FR_LIMIT:-170}" fault_recovery python3 -m experiments.fault_recovery --out "$OUT/fault_recovery"
-  step "${TUNING_LIMIT:-300}" fuzzy_tuning_human python3 -m experiments.fuzzy_tuning --tutor human --rfdm 2 --restarts 8 --out "$OUT/fuzzy_tuning_human"
+  step "${FR_LIMIT:-170}" fault_recovery python3 -m experiments.fault_recovery --out "$RUNS/fault_recovery"
+  step "${TUNING_LIMIT:-300}" fuzzy_tuning_human python3 -m experiments.fuzzy_tuning --tutor human --rfdm 2 --restarts 8 --out "$RUNS/fuzzy_tuning_human"
 fi
+finish

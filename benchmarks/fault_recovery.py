@@ -60,12 +60,12 @@ def main(argv=None) -> dict:
                         help="the two Modified Price run lengths whose difference gives ms/iteration")
     parser.add_argument("--tables", nargs="+", choices=TABLES, default=TABLES,
                         help="which tables to measure (a time-limited GPU call can pick the one it needs)")
-    parser.add_argument("--checkpoint-every", nargs="+", type=checkpoint_setting, default=[None],
+    parser.add_argument("--checkpoint-every", nargs="+", type=count_setting, default=[None],
                         metavar="K|auto", help="the fused adjoint's segment lengths to time (auto: the default "
                                                "plan, every state stored while it fits 256 MiB)")
     parser.add_argument("--prefetch", choices=("on", "off", "both"), default="on",
                         help="the fused adjoint's one-step-ahead loads in the reverse sweep")
-    parser.add_argument("--reverse-segments", nargs="+", type=checkpoint_setting, default=[None],
+    parser.add_argument("--reverse-segments", nargs="+", type=count_setting, default=[None],
                         metavar="S|auto", help="the fused adjoint's parallel reverse segments to time (1: the serial "
                                                "sweep; auto: the default plan)")
     parser.add_argument("--vmapped", action="store_true",
@@ -147,8 +147,9 @@ def main(argv=None) -> dict:
     return {"episodes": episode_rows, "price": price_rows, "gradient": gradient_rows}
 
 
-def checkpoint_setting(text: str) -> int | None:
-    """``--checkpoint-every`` values: ``auto`` (None, the default plan) or an integer >= 1."""
+def count_setting(text: str) -> int | None:
+    """``--checkpoint-every`` and ``--reverse-segments`` values: ``auto`` (None, the default plan) or an
+    integer >= 1."""
     if text == "auto":
         return None
     try:
@@ -183,9 +184,11 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool,
         objective = lambda x: costs(x[None], **settings)[0]  # noqa: E731
         return jax.jit(jax.vmap(jax.value_and_grad(objective))), jax.jit(jax.vmap(objective))
 
-    variants = {"matrix": summed(engine="matrix")} if "matrix" in engines_ else {}
+    # name -> (gradient, forward, the forward's kind: the primal kernel is the same for every adjoint setting
+    # of one form, so its forward is timed once)
+    variants = {"matrix": (*summed(engine="matrix"), "matrix")} if "matrix" in engines_ else {}
     for unroll in unrolls if "fleet" in engines_ else ():
-        variants[f"fleet, unroll {unroll}"] = summed(engine="fleet", unroll=unroll)
+        variants[f"fleet, unroll {unroll}"] = (*summed(engine="fleet", unroll=unroll), f"fleet, unroll {unroll}")
     if "fused" in engines() and "fused" in engines_:
         for form in (summed, per_repeat) if vmapped else (summed,):
             for every in checkpoints:
@@ -196,13 +199,11 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool,
                         name = (f"fused adjoint, k={'auto' if every is None else every}, "
                                 f"S={'auto' if parts is None else parts}{'' if ahead else ', no prefetch'}"
                                 f"{', vmapped' if form is per_repeat else ''}")
-                        variants[name] = form(engine="fused", every=every, ahead=ahead, parts=parts)
+                        forward_kind = "fused, vmapped" if form is per_repeat else "fused"
+                        variants[name] = (*form(engine="fused", every=every, ahead=ahead, parts=parts), forward_kind)
     rows, baseline, reference, failures, fused_forward = [], None, None, {}, None
     timed, forwards = [], {}
-    for name, (fn, forward) in variants.items():
-        fused = name.startswith("fused adjoint")
-        # the primal kernel is the same for every adjoint setting of one form: its forward is timed once
-        form = ("fused, vmapped" if name.endswith("vmapped") else "fused") if fused else name
+    for name, (fn, forward, form) in variants.items():
         try:
             start = time.perf_counter()
             _, gradient = jax.block_until_ready(fn(thetas))
@@ -232,8 +233,8 @@ def gradient_table(params, task, policy, repeats: int, unrolls, no_report: bool,
                          + ("" if "matrix" in variants else " [reference: the first engine timed]"),
                          ["engine", "policies", "steps", "first call s", "ms/gradient", "ms/forward", "grad/forward",
                           "grad/fused forward", "vs matrix", "grad rel. diff"],
-                         rows, "ms/gradient: one value_and_grad of the summed cost of all policies (GD-BPTT's "
-                         "iteration, its repeats vmapped); ms/forward: the costs alone on the same engine; "
+                         rows, "ms/gradient: one value_and_grad of the summed cost of all policies (vmapped rows: "
+                         "GD-BPTT's own form, below); ms/forward: the costs alone on the same engine; "
                          "grad/fused forward: the gradient's time over the fused kernel's forward (GPU only, else "
                          "nan); fused adjoint, k=K: the forward kernel storing the lane state every K steps (auto: "
                          "every step while that buffer stays under 256 MiB, else every ~sqrt(T) steps) and the "

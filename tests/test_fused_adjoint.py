@@ -3,7 +3,8 @@ jax.grad through the XLA fleet engine to rounding, for every policy kind, with l
 the horizon and lanes that do not, with partial health (from the start and from mid-episode); central
 finite differences of the fused forward agree; the generic rollout's adjoint equals jax.grad of the
 plain loop for every segment length (ragged included) and for the reverse sweep in parallel segments
-(ragged included); the gradient lowers to two Triton kernels (three with the parallel reverse sweep)."""
+(ragged included, several lane blocks); the gradient lowers to two Triton kernels (the forward with its
+checkpoints and the serial or the parallel reverse sweep)."""
 
 import re
 
@@ -111,15 +112,16 @@ def test_adjoint_matches_central_differences(gradients, params):
                                    err_msg=f"{kind}, lane {lane}")
 
 
-@pytest.mark.parametrize("every, passive, prefetch, segments", [
-    (1, (), True, None), (3, (2,), True, None), (7, (2,), False, None), (1, (2,), False, None),
-    (1, (), True, 3), (1, (2,), True, 2), (1, (2,), True, 7), (1, (), True, 9)])
-def test_generic_adjoint_equals_grad_of_the_loop(every, passive, prefetch, segments):
+@pytest.mark.parametrize("every, passive, prefetch, segments, lanes", [
+    (1, (), True, None, 5), (3, (2,), True, None, 5), (7, (2,), False, None, 5), (1, (2,), False, None, 5),
+    (1, (), True, 3, 5), (1, (2,), True, 2, 5), (1, (2,), True, 7, 5), (1, (), True, 9, 5), (1, (2,), True, 3, 20)])
+def test_generic_adjoint_equals_grad_of_the_loop(every, passive, prefetch, segments, lanes):
     """A damped oscillator with a stop mask (the carry freezes once x < 0.2) and a running cost: the
     adjoint over 7 steps with segments of 1, 3 (ragged: 3 + 3 + 1) and 7 steps, the running cost stored
     or not (``passive``), the next state loaded ahead or not, and with every state stored the reverse
-    sweep in 3 (3 + 3 + 1), 2 (4 + 3), 7 (1 each) and 9 (capped at 7) parallel segments, equals jax.grad
-    of the plain loop in both inputs (stiffness and damping, per lane)."""
+    sweep in 3 (3 + 3 + 1), 2 (4 + 3), 7 (1 each) and 9 (capped at 7) parallel segments, over 5 lanes (one
+    block of 8) and 20 (three blocks), equals jax.grad of the plain loop in both inputs (stiffness and
+    damping, per lane)."""
     steps = 7
 
     def init(inputs):
@@ -143,10 +145,10 @@ def test_generic_adjoint_equals_grad_of_the_loop(every, passive, prefetch, segme
         carry = jax.lax.fori_loop(0, steps, lambda k, c: advance(k, c, inputs), init(inputs))
         return finish(carry, inputs)
 
-    inputs = (jnp.linspace(0.1, 1.5, 5), jnp.linspace(0.0, 1.0, 5))  # lanes stop at steps -, 6, 5, 4, 3
+    inputs = (jnp.linspace(0.1, 1.5, lanes), jnp.linspace(0.0, 1.0, lanes))  # 5 lanes stop at steps -, 6, 5, 4, 3
     rollout = adjoint_rollout(init, advance, finish, steps, 3, every, block_size=8, interpret=True, passive=passive,
                               prefetch=prefetch, reverse_segments=segments)
-    weights = jnp.linspace(1.0, 2.0, 5)
+    weights = jnp.linspace(1.0, 2.0, lanes)
 
     def loss(fn):
         return lambda xs: jnp.sum(weights * fn(xs)[0]) + jnp.sum(fn(xs)[1])

@@ -130,8 +130,10 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         is stored whole, for ``finish``) and are zero in the reverse sweep. Declaring a leaf passive
         that is not gives wrong gradients: the tests compare with ``jax.grad``.
       prefetch: load the state of the next reverse step one step ahead (off: load it when it is used).
-      reverse_segments: S, the reverse sweep split into S segments of L = ceil(T/S) steps run in parallel
-        (the module docstring); 1 is the serial sweep. It needs every state stored (k = 1).
+      reverse_segments: S, the reverse sweep split into segments of L = ceil(T/S) steps (ceil(T/L) of them,
+        at most S) run in parallel (the module docstring); 1 is the serial sweep (``prefetch`` applies to
+        it only). It needs every state stored (k = 1): an explicit ``checkpoint_every`` > 1 is refused
+        here, a default plan that stores every k-th state (more than 256 MiB) when the gradient is traced.
         Default: :func:`default_reverse_segments` when the plan stores every state, the call has at least
         :data:`MIN_PARALLEL_LANES` lanes and padded lanes x S x C' (C' the carry's float leaves) stay
         within :data:`PARALLEL_LANES` (a GPU far from saturated, as with 50 policies in one call), on a
@@ -233,8 +235,8 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
             if reverse_segments > 1 and every != 1:
                 raise ValueError(f"reverse_segments={reverse_segments} needs every state stored, but the plan stores "
                                  f"every {every}th: pass checkpoint_every=1")
-            return min(int(reverse_segments), num_steps)
-        if every != 1 or interpret or size < MIN_PARALLEL_LANES:
+            return min(int(reverse_segments), num_steps) if floats else 1  # no float leaf: nothing to chain
+        if every != 1 or interpret or size < MIN_PARALLEL_LANES or not floats:
             return 1
         parallel = default_reverse_segments(num_steps)
         return parallel if padded * parallel * floats <= PARALLEL_LANES else 1
@@ -309,10 +311,10 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
             (g_init,) = pull(g_carry)
             return [a + b for a, b in zip(g_inputs, g_init)]
 
-        spec = pl.BlockSpec((block,), lambda i: (i,))
         if parallel > 1:
             return time_parallel_backward(inputs, checkpoints, cotangents, size, block, padded, stored, floats,
                                           active, parallel, read_carry, pull_finish, pull_step, pull_init)
+        spec = pl.BlockSpec((block,), lambda i: (i,))
 
         def kernel(*refs):
             in_refs = refs[:n_in]
@@ -386,25 +388,24 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
 
     def time_parallel_backward(inputs, checkpoints, cotangents, size, block, padded, stored, floats, active, parallel,
                                read_carry, pull_finish, pull_step, pull_init):
-        """The reverse sweep in ``parallel`` segments (every state stored): a kernel over (lane block,
-        segment s, float leaf j) pulls the unit cotangent e_j back through segment s, writing column j of
-        Phi_s (the segment's C x C transposed Jacobian product) and of M_s (its P x C map to the active
-        inputs' cotangents); XLA then pulls the outputs' cotangents back through ``finish``, chains the
-        segments (lambda_a = Phi_s lambda_b, g += M_s lambda_b, the last segment first: S small mat-vecs
-        over the lanes) and pulls through ``init``."""
+        """The reverse sweep in segments of ceil(T / ``parallel``) steps (every state stored): a kernel over
+        (lane block, segment s, float leaf j) pulls the unit cotangent e_j back through segment s, writing
+        column j of Phi_s (the segment's C' x C' transposed Jacobian product, C' float carry leaves) and of
+        M_s (its A x C' map to the A active inputs' cotangents); XLA then pulls the outputs' cotangents back
+        through ``finish``, chains the segments (lambda_a = Phi_s lambda_b, g += M_s lambda_b, the last
+        segment first: one small mat-vec a segment over the lanes) and pulls through ``init``."""
         dtype, n_in, n_float, n_active = inputs[0].dtype, len(inputs), len(floats), len(active)
         length = -(-num_steps // parallel)  # L steps a segment
-        parallel = -(-num_steps // length)  # the last segment may be shorter
-        column = _pow2(n_float + n_active)  # rows of one (s, j) column: Phi_s[:, j] then M_s[:, j]
-        rows = _pow2(parallel * n_float * column)
+        count = -(-num_steps // length)  # segments: the last one may be shorter
+        column = _pow2(n_float + n_active)  # rows of one (s, j) column: Phi_s[:, j], M_s[:, j], unwritten rest
+        rows = _pow2(count * n_float * column)  # Triton's block shapes (the whole buffer, for slicing) in powers of 2
 
         def sweep_kernel(*refs):
             in_refs, ck_ref, out_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
             values = [r[...] for r in in_refs]
             like = jax.tree.leaves(init(values))
             s, j = pl.program_id(1), pl.program_id(2)
-            one = jnp.ones_like(values[0])
-            g_carry = [jnp.where(j == f, one, 0.0 * one) for f in range(n_float)]
+            g_carry = [jnp.where(j == f, jnp.ones_like(like[c]), jnp.zeros_like(like[c])) for f, c in enumerate(floats)]
             g_inputs = [jnp.zeros_like(values[i]) for i in active]
 
             def reverse_step(jj, state):
@@ -421,23 +422,25 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         columns = pl.pallas_call(
             sweep_kernel,
             out_shape=jax.ShapeDtypeStruct((rows, padded), dtype),
-            grid=(padded // block, parallel, n_float),
+            grid=(padded // block, count, n_float),
             in_specs=[pl.BlockSpec((block,), lambda i, s, j: (i,))] * n_in
             + [pl.BlockSpec((checkpoints.shape[0], block), lambda i, s, j: (0, i))],
             out_specs=pl.BlockSpec((column, block), lambda i, s, j: (s * n_float + j, i)),
             interpret=interpret,
             **_compiler_kwargs(block, interpret),
         )(*inputs, checkpoints)
-        columns = columns[:parallel * n_float * column].reshape(parallel, n_float, column, padded)
-        _, g_carry, g_inputs = pull_finish(inputs, checkpoints, cotangents)
+        columns = columns[:count * n_float * column].reshape(count, n_float, column, padded)[:, :, :n_float + n_active]
+        like, g_carry, g_inputs = pull_finish(inputs, checkpoints, cotangents)
 
         def chain(state, segment):  # segment (j, r, lanes): Phi_s[r, j] for r < C, then M_s[r - C, j]
             lam, g = state
             pulled = jnp.sum(segment * lam[:, None, :], axis=0)
             return (pulled[:n_float], g + pulled[n_float:n_float + n_active]), None
 
-        (lam, g), _ = jax.lax.scan(chain, (jnp.stack(g_carry), jnp.stack(g_inputs)), columns, reverse=True)
-        grads = iter(pull_init(inputs, list(lam), list(g)))
+        start = (jnp.stack([x.astype(dtype) for x in g_carry]), jnp.stack([x.astype(dtype) for x in g_inputs]))
+        (lam, g), _ = jax.lax.scan(chain, start, columns, reverse=True)
+        lam = [x.astype(like[c].dtype) for x, c in zip(lam, floats)]  # the float leaves' own dtypes for init's vjp
+        grads = iter(pull_init(inputs, lam, list(g)))
         return [next(grads)[:size].astype(dtype) if i in active else None for i in range(n_in)]
 
     def body(values):

@@ -181,6 +181,9 @@ def test_checkpoint_settings_and_engine_choice(params):
         with pytest.raises(ValueError, match="reverse_segments"):
             fleet_episodes(params, HEALTH, policy, jnp.zeros((2, 2)), CONTROLLED, RecoveryTask(), engine="fleet",
                            reverse_segments=bad)
+    with pytest.raises(ValueError, match="every state stored"):
+        fleet_episodes(params, HEALTH, policy, jnp.zeros((2, 2)), CONTROLLED, RecoveryTask(), engine="fused",
+                       checkpoint_every=5, reverse_segments=3)
     # gradients no longer force the fleet engine: the fused one has its adjoint
     assert choose_engine("fused", differentiable=True) == "fused"
 

@@ -144,8 +144,7 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
     num_steps = int(num_steps)
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
-    if checkpoint_every is not None and int(checkpoint_every) < 1:
-        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    check_checkpoint_every(checkpoint_every)
     passive = tuple(sorted({int(i) for i in passive}))
     interpret = default_interpret() if interpret is None else interpret
     check_reverse_segments(reverse_segments)
@@ -311,9 +310,66 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
             (g_init,) = pull(g_carry)
             return [a + b for a, b in zip(g_inputs, g_init)]
 
+        def time_parallel_backward():
+            """The reverse sweep in segments of ceil(T / ``parallel``) steps (every state stored): a kernel over
+            (lane block, segment s, float leaf j) pulls the unit cotangent e_j back through segment s, writing
+            column j of Phi_s (the segment's C' x C' transposed Jacobian product, C' float carry leaves) and of
+            M_s (its A x C' map to the A active inputs' cotangents); XLA then pulls the outputs' cotangents back
+            through ``finish``, chains the segments (lambda_a = Phi_s lambda_b, g += M_s lambda_b, the last
+            segment first: one small mat-vec a segment over the lanes) and pulls through ``init``."""
+            n_float, n_active = len(floats), len(active)
+            length = -(-num_steps // parallel)  # L steps a segment
+            n_segments = -(-num_steps // length)  # segments: the last one may be shorter
+            column = _pow2(n_float + n_active)  # rows of one (s, j) column: Phi_s[:, j], M_s[:, j], unwritten rest
+            rows = _pow2(n_segments * n_float * column)  # Triton's block shapes (the whole buffer) in powers of 2
+
+            def sweep_kernel(*refs):
+                in_refs, ck_ref, out_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
+                values = [r[...] for r in in_refs]
+                like = jax.tree.leaves(init(values))
+                s, j = pl.program_id(1), pl.program_id(2)
+                g_carry = [jnp.where(j == f, jnp.ones_like(like[c]), jnp.zeros_like(like[c]))
+                           for f, c in enumerate(floats)]
+                g_inputs = [jnp.zeros_like(values[i]) for i in active]
+
+                def reverse_step(jj, state):
+                    k = (s + 1) * length - 1 - jj
+                    valid = k < num_steps  # the last segment's steps past T are skipped
+                    k = jnp.minimum(k, num_steps - 1)
+                    new = pull_step(values, k, read_carry(ck_ref, k * len(stored), like), state)
+                    return tuple([jnp.where(valid, a, b) for a, b in zip(n, o)] for n, o in zip(new, state))
+
+                g_carry, g_inputs = jax.lax.fori_loop(0, length, reverse_step, (g_carry, g_inputs))
+                for row, value in enumerate(g_carry + g_inputs):
+                    out_ref[row, :] = value.astype(out_ref.dtype)
+
+            columns = pl.pallas_call(
+                sweep_kernel,
+                out_shape=jax.ShapeDtypeStruct((rows, padded), dtype),
+                grid=(padded // block, n_segments, n_float),
+                in_specs=[pl.BlockSpec((block,), lambda i, s, j: (i,))] * n_in
+                + [pl.BlockSpec((checkpoints.shape[0], block), lambda i, s, j: (0, i))],
+                out_specs=pl.BlockSpec((column, block), lambda i, s, j: (s * n_float + j, i)),
+                interpret=interpret,
+                **_compiler_kwargs(block, interpret),
+            )(*inputs, checkpoints)
+            columns = columns[:n_segments * n_float * column].reshape(n_segments, n_float, column, padded)
+            columns = columns[:, :, :n_float + n_active]  # the written rows
+            like, g_carry, g_inputs = pull_finish(inputs, checkpoints, cotangents)
+
+            def chain(state, segment):  # segment (j, r, lanes): Phi_s[r, j] for r < C, then M_s[r - C, j]
+                lam, g = state
+                pulled = jnp.sum(segment * lam[:, None, :], axis=0)
+                return (pulled[:n_float], g + pulled[n_float:n_float + n_active]), None
+
+            start = (jnp.stack([x.astype(dtype) for x in g_carry]), jnp.stack([x.astype(dtype) for x in g_inputs]))
+            (lam, g), _ = jax.lax.scan(chain, start, columns, reverse=True)
+            lam = [x.astype(like[c].dtype) for x, c in zip(lam, floats)]  # the float leaves' own dtypes for init's vjp
+            grads = iter(pull_init(inputs, lam, list(g)))
+            return [next(grads)[:size].astype(dtype) if i in active else None for i in range(n_in)]
+
         if parallel > 1:
-            return time_parallel_backward(inputs, checkpoints, cotangents, size, block, padded, stored, floats,
-                                          active, parallel, read_carry, pull_finish, pull_step, pull_init)
+            return time_parallel_backward()
         spec = pl.BlockSpec((block,), lambda i: (i,))
 
         def kernel(*refs):
@@ -385,63 +441,6 @@ def adjoint_rollout(init: Callable, advance: Callable, finish: Callable, num_ste
         )(*inputs, checkpoints, *cotangents)
         grads = iter(out[:len(active)])
         return [next(grads)[:size] if w else None for w in wanted]
-
-    def time_parallel_backward(inputs, checkpoints, cotangents, size, block, padded, stored, floats, active, parallel,
-                               read_carry, pull_finish, pull_step, pull_init):
-        """The reverse sweep in segments of ceil(T / ``parallel``) steps (every state stored): a kernel over
-        (lane block, segment s, float leaf j) pulls the unit cotangent e_j back through segment s, writing
-        column j of Phi_s (the segment's C' x C' transposed Jacobian product, C' float carry leaves) and of
-        M_s (its A x C' map to the A active inputs' cotangents); XLA then pulls the outputs' cotangents back
-        through ``finish``, chains the segments (lambda_a = Phi_s lambda_b, g += M_s lambda_b, the last
-        segment first: one small mat-vec a segment over the lanes) and pulls through ``init``."""
-        dtype, n_in, n_float, n_active = inputs[0].dtype, len(inputs), len(floats), len(active)
-        length = -(-num_steps // parallel)  # L steps a segment
-        count = -(-num_steps // length)  # segments: the last one may be shorter
-        column = _pow2(n_float + n_active)  # rows of one (s, j) column: Phi_s[:, j], M_s[:, j], unwritten rest
-        rows = _pow2(count * n_float * column)  # Triton's block shapes (the whole buffer, for slicing) in powers of 2
-
-        def sweep_kernel(*refs):
-            in_refs, ck_ref, out_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
-            values = [r[...] for r in in_refs]
-            like = jax.tree.leaves(init(values))
-            s, j = pl.program_id(1), pl.program_id(2)
-            g_carry = [jnp.where(j == f, jnp.ones_like(like[c]), jnp.zeros_like(like[c])) for f, c in enumerate(floats)]
-            g_inputs = [jnp.zeros_like(values[i]) for i in active]
-
-            def reverse_step(jj, state):
-                k = (s + 1) * length - 1 - jj
-                valid = k < num_steps  # the last segment's steps past T are skipped
-                k = jnp.minimum(k, num_steps - 1)
-                new = pull_step(values, k, read_carry(ck_ref, k * len(stored), like), state)
-                return tuple([jnp.where(valid, a, b) for a, b in zip(n, o)] for n, o in zip(new, state))
-
-            g_carry, g_inputs = jax.lax.fori_loop(0, length, reverse_step, (g_carry, g_inputs))
-            for row, value in enumerate(g_carry + g_inputs):
-                out_ref[row, :] = value.astype(out_ref.dtype)
-
-        columns = pl.pallas_call(
-            sweep_kernel,
-            out_shape=jax.ShapeDtypeStruct((rows, padded), dtype),
-            grid=(padded // block, count, n_float),
-            in_specs=[pl.BlockSpec((block,), lambda i, s, j: (i,))] * n_in
-            + [pl.BlockSpec((checkpoints.shape[0], block), lambda i, s, j: (0, i))],
-            out_specs=pl.BlockSpec((column, block), lambda i, s, j: (s * n_float + j, i)),
-            interpret=interpret,
-            **_compiler_kwargs(block, interpret),
-        )(*inputs, checkpoints)
-        columns = columns[:count * n_float * column].reshape(count, n_float, column, padded)[:, :, :n_float + n_active]
-        like, g_carry, g_inputs = pull_finish(inputs, checkpoints, cotangents)
-
-        def chain(state, segment):  # segment (j, r, lanes): Phi_s[r, j] for r < C, then M_s[r - C, j]
-            lam, g = state
-            pulled = jnp.sum(segment * lam[:, None, :], axis=0)
-            return (pulled[:n_float], g + pulled[n_float:n_float + n_active]), None
-
-        start = (jnp.stack([x.astype(dtype) for x in g_carry]), jnp.stack([x.astype(dtype) for x in g_inputs]))
-        (lam, g), _ = jax.lax.scan(chain, start, columns, reverse=True)
-        lam = [x.astype(like[c].dtype) for x, c in zip(lam, floats)]  # the float leaves' own dtypes for init's vjp
-        grads = iter(pull_init(inputs, lam, list(g)))
-        return [next(grads)[:size].astype(dtype) if i in active else None for i in range(n_in)]
 
     def body(values):
         carry = jax.lax.fori_loop(0, num_steps, lambda k, c: advance(k, c, values), init(values))

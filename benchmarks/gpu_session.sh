@@ -11,7 +11,9 @@
 #            valve reach (issue 11);
 #   phase 4: the fused adjoint's reverse sweep serial and in parallel segments, in both gradient forms
 #            (issue 13), the GD-BPTT Fig. 13 timing (issue 13), and VM_ONLY's valve_mission conditions
-#            at 1,000 trials (issue 12).
+#            at 1,000 trials (issue 12);
+#   phase 5: fault_recovery with every optimiser (the gradient-vs-derivative-free comparison on the fused
+#            engine, issue 13), then benchmarks.mjx with the ablations named in MJX_ARGS (issue 11).
 # Run from the repository root on the device, with the wheels of ../shared/tools/device-wheels in .whl
 # (carry [".whl"]); every experiment writes under /tmp/vjax_runs, which comes back as $OUT/results.tgz with as
 # many summary.json files as the device's 8-file limit leaves room for:  bash benchmarks/gpu_session.sh main   (or 1, 2, 3, 4); MJX_ARGS adds arguments to benchmarks.mjx,
@@ -62,6 +64,9 @@ elif [ "$phase" = 4 ]; then  # a valve_mission folder copied to $RUNS/valve_miss
   step "${GRADIENT_LIMIT:-200}" gradient python3 -m benchmarks.fault_recovery --tables gradient --unrolls 2 ${GRADIENT_ARGS:---reverse-segments 1 auto}
   step "${GD_LIMIT:-120}" gd_bptt python3 -m experiments.fault_recovery --optimisers GD-BPTT --engine fused --out "$RUNS/fault_recovery_gd"
   step "${VM_LIMIT:-200}" valve_mission python3 -m experiments.valve_mission --trials 1000 --budget-s "${VM_BUDGET:-170}" --frames 0 ${VM_ONLY:+--only $VM_ONLY} --out "$RUNS/valve_mission"
+elif [ "$phase" = 5 ]; then
+  step "${FR_LIMIT:-260}" fault_recovery python3 -m experiments.fault_recovery --out "$RUNS/fault_recovery"
+  step "${MJX_LIMIT:-200}" mjx python3 -m benchmarks.mjx ${MJX_ARGS:-} --budget-s "${MJX_BUDGET:-140}" --out "$RUNS/mjx"
 else
   step "${FR_LIMIT:-170}" fault_recovery python3 -m experiments.fault_recovery --out "$RUNS/fault_recovery"
   step "${TUNING_LIMIT:-300}" fuzzy_tuning_human python3 -m experiments.fuzzy_tuning --tutor human --rfdm 2 --restarts 8 --out "$RUNS/fuzzy_tuning_human"

@@ -82,11 +82,12 @@ class Bench:
         return self.budget_s - (time.perf_counter() - self.start)
 
 
-def make_world(name: str, timestep: float, substeps: int = 1, solver=None) -> World:
-    """The benchmark world ``name`` (CONFIGS); ``solver = (iterations, ls_iterations)`` caps MuJoCo's
-    constraint solver (default: MuJoCo's 100 and 50)."""
-    caps = {} if solver is None else dict(solver_iterations=solver[0], ls_iterations=solver[1])
-    return World(config=mjcf.WorldConfig(timestep=timestep, **CONFIGS[name], **caps), substeps=substeps)
+def make_world(name: str, timestep: float, substeps: int = 1, caps=None, **config) -> World:
+    """The benchmark world ``name`` (CONFIGS); ``caps = (iterations, ls_iterations)`` caps MuJoCo's
+    constraint solver (default: the world's, :class:`vjax.sim.mjcf.WorldConfig`); ``config`` sets other
+    WorldConfig fields (``solver="CG"``)."""
+    limits = {} if caps is None else dict(solver_iterations=caps[0], ls_iterations=caps[1])
+    return World(config=mjcf.WorldConfig(timestep=timestep, **CONFIGS[name], **limits, **config), substeps=substeps)
 
 
 def contact_offset(world: World) -> np.ndarray:
@@ -195,7 +196,8 @@ def measure_c(bench: Bench, name: str, world: World, nstep: int) -> None:
 
 def measure_mjx(bench: Bench, name: str, world: World, mode: str, n: int) -> None:
     """One row: ``mode`` "hydro" (the world's step), "stock" (``mjx.step``), "capped" / "mujoco-line-search"
-    (the hydro step of a world built with a capped solver / with MuJoCo's 50-step line search) or
+    / "cg-solver" (the hydro step of a world built with a capped solver / with MuJoCo's 50-step line search
+    / with MuJoCo's CG solver instead of Newton) or
     "no-sensors" (the hydro step without the force-torque sensor's acceleration stage)."""
     if mode == "stock":
         runner = stock_runner(world, bench.steps)
@@ -220,6 +222,7 @@ def measure_mjx(bench: Bench, name: str, world: World, mode: str, n: int) -> Non
     label = {"hydro": "hydro (World.physics_step)", "stock": "stock mjx.step",
              "capped": f"hydro, solver <= {caps[0]} / line search <= {caps[1]} iterations",
              "mujoco-line-search": f"hydro, MuJoCo's line search <= {caps[1]} iterations (solver <= {caps[0]})",
+             "cg-solver": f"hydro, CG solver (<= {caps[0]} / line search <= {caps[1]} iterations)",
              "no-sensors": "hydro, no force-torque sensor stage"}[mode]
     add_row(bench.rows, [name, label, n, bench.steps, seconds, rate, rate / one, rate / every, compile_s, kernels])
 
@@ -342,9 +345,10 @@ def main(argv=None) -> Bench:
     parser.add_argument("--capped-solver", type=int, nargs=2, default=(4, 8), metavar=("ITERATIONS", "LS"),
                         help="also time the hydro step of the worlds with an arm with MuJoCo's solver capped at "
                              "these iterations (mujoco_playground-like; default 4 8; 0 0: skip)")
-    parser.add_argument("--ablations", nargs="*", default=(), choices=("mujoco-line-search", "no-sensors"),
+    parser.add_argument("--ablations", nargs="*", default=(), choices=("mujoco-line-search", "cg-solver", "no-sensors"),
                         help="profile rows at the largest N (worlds with an arm): 'mujoco-line-search' (the world with "
-                             "MuJoCo's default 50 line-search steps instead of its 8; vjax.sim.mjcf.WorldConfig), "
+                             "MuJoCo's default 50 line-search steps instead of its 8; vjax.sim.mjcf.WorldConfig), 'cg-solver' (the "
+                             "world with MuJoCo's CG constraint solver instead of Newton), "
                              "'no-sensors' (the step without the force-torque sensor's acceleration stage)")
     parser.add_argument("--budget-s", type=float, default=None,
                         help="stop starting MJX measurements after this many seconds (default 180; quick: none)")
@@ -358,10 +362,12 @@ def main(argv=None) -> Bench:
     bench = Bench(steps=args.steps or (3 if args.quick else 50), budget_s=budget)
     worlds = {name: make_world(name, args.timestep) for name in args.configs}
     capped = min(args.capped_solver) > 0
-    capped_worlds = {name: make_world(name, args.timestep, solver=args.capped_solver) for name in args.configs
+    capped_worlds = {name: make_world(name, args.timestep, caps=args.capped_solver) for name in args.configs
                      if capped and CONFIGS[name]["arm"] != "none"}
-    mujoco_ls_worlds = {name: make_world(name, args.timestep, solver=(100, 50)) for name in args.configs
+    mujoco_ls_worlds = {name: make_world(name, args.timestep, caps=(100, 50)) for name in args.configs
                         if "mujoco-line-search" in args.ablations and CONFIGS[name]["arm"] != "none"}
+    cg_worlds = {name: make_world(name, args.timestep, solver="CG") for name in args.configs
+                 if "cg-solver" in args.ablations and CONFIGS[name]["arm"] != "none"}
     for name, world in worlds.items():
         try:
             measure_c(bench, name, world, nstep=200 if args.quick else 2000)
@@ -378,7 +384,8 @@ def main(argv=None) -> Bench:
             if name == "generation":
                 measure_generation(bench, args.generation_config, args.timestep, episodes, duration)
             else:
-                chosen = {"capped": capped_worlds, "mujoco-line-search": mujoco_ls_worlds}.get(mode, worlds)
+                chosen = {"capped": capped_worlds, "mujoco-line-search": mujoco_ls_worlds,
+                          "cg-solver": cg_worlds}.get(mode, worlds)
                 measure_mjx(bench, name, chosen[name], mode, n)
         except Exception as error:  # noqa: BLE001 (one failed row, e.g. out of memory, must not end the run)
             report_failure(bench.failures, label, error)

@@ -81,6 +81,35 @@ def test_solver_caps_reach_mujoco_and_mjx_models():
     assert (capped.model.opt.iterations, capped.model.opt.ls_iterations) == (4, 3)
 
 
+def test_cg_solver_reaches_both_models_and_solves_the_same_contact_problem():
+    """WorldConfig.solver="CG" builds a model whose MuJoCo C and MJX options say CG, and at a pressed contact
+    (the end-effector 1 mm into handle 1, the arm at its folded stops) MuJoCo C's CG and Newton solvers give
+    the same accelerations and constraint forces (one convex problem, both converged)."""
+    cg = World(config=mjcf.WorldConfig(arm="actuated", panel=True, solver="CG"))
+    assert cg.mj_model.opt.solver == mujoco.mjtSolver.mjSOL_CG
+    assert int(cg.model.opt.solver) == int(mujoco.mjtSolver.mjSOL_CG)
+    newton = mujoco.MjModel.from_xml_string(mjcf.build_mjcf(config=mjcf.WorldConfig(arm="actuated", panel=True)))
+    assert newton.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    results = []
+    for model in (cg.mj_model, newton):
+        model.opt.ls_iterations, model.opt.tolerance = 50, 1e-12
+        data = mujoco.MjData(model)
+        for name, angle in zip(mjcf.JOINT_NAMES, cg.config.folded_arm):
+            data.qpos[model.jnt_qposadr[model.joint(name).id]] = angle
+        mujoco.mj_kinematics(model, data)
+        tip, handle = data.site("ee_tip").xpos.copy(), data.geom("handle1").xpos.copy()
+        gap = mjcf.EE_RADIUS + mjcf.HANDLE_RADIUS - 1e-3
+        data.qpos[:3] += np.array([handle[0] - gap - tip[0], handle[1] - tip[1], handle[2] - tip[2]])
+        data.qfrc_applied[0] = 30.0  # thrust pushing the vehicle into the handle
+        mujoco.mj_forward(model, data)
+        assert data.ncon == 1 and data.nefc > 1
+        results.append((data.qacc.copy(), data.efc_force.copy()))
+    (qacc_cg, force_cg), (qacc_newton, force_newton) = results
+    np.testing.assert_allclose(qacc_cg, qacc_newton, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(force_cg, force_newton, rtol=1e-5, atol=1e-6)
+    assert np.abs(force_newton).max() > 1.0  # a real push
+
+
 def test_frames_round_trip_and_velocity_jacobian():
     rng = np.random.default_rng(1)
     for _ in range(5):
@@ -305,6 +334,8 @@ def test_bad_inputs_raise_value_errors(alone):
         mjcf.WorldConfig(solver_iterations=0)
     with pytest.raises(ValueError, match="ls_iterations"):
         mjcf.WorldConfig(ls_iterations=2.5)
+    with pytest.raises(ValueError, match="solver"):
+        mjcf.WorldConfig(solver="PGS")
     state = start(alone, alone.default_params())
     with pytest.raises(ValueError, match="action"):
         alone.step(state, jnp.zeros(4))

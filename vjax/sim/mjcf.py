@@ -62,6 +62,7 @@ from vjax.sim.frames import FLIP, mat_to_quat
 
 ARM_MODES = ("none", "locked", "actuated")
 JACOBIANS = ("dense", "sparse")
+SOLVERS = ("Newton", "CG")  # MuJoCo's (and MJX's) constraint solvers; PGS is MuJoCo C only
 
 # ECA 5E Micro, standard DH (udg_cirs iauv_simulation scenario; Stonefish UnderwaterTestManager.cpp) [GEOM].
 DH_A = (0.1065, 0.23332, 0.103, 0.0)
@@ -114,6 +115,11 @@ class WorldConfig:
         worlds bit-identical; 8 + 8 randomised missions of :mod:`vjax.mission` gave the same outcomes,
         mission times and retries, the EKF's recorded errors equal to 1e-6 relative); ``ls_iterations=50`` gives
         MuJoCo's.
+      solver: MuJoCo's constraint solver, ``"Newton"`` (MuJoCo's default: a Cholesky factorisation of the
+        nv x nv Hessian every iteration) or ``"CG"`` (nonlinear conjugate gradient: no factorisation, more
+        iterations; MuJoCo documentation, "Computation: solver"). Both minimise the same convex problem, so
+        at convergence they give the same constraint forces; they differ in cost and at a capped iteration
+        count.
     """
 
     arm: str = "actuated"
@@ -129,10 +135,13 @@ class WorldConfig:
     arm_drag_coefficient: float = 1.0
     solver_iterations: int = 100
     ls_iterations: int = 8
+    solver: str = "Newton"
 
     def __post_init__(self):
         if self.arm not in ARM_MODES:
             raise ValueError(f"arm: expected one of {ARM_MODES}, got {self.arm!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver: expected one of {SOLVERS}, got {self.solver!r}")
         if self.jacobian not in JACOBIANS:
             raise ValueError(f"jacobian: expected one of {JACOBIANS}, got {self.jacobian!r}")
         if not (np.isfinite(self.timestep) and self.timestep > 0):
@@ -227,7 +236,7 @@ def _build(params: VehicleParams, config: WorldConfig, hull: tuple | None) -> st
     root = ET.Element("mujoco", model="girona500_eca5e_micro_valve_panel")
     ET.SubElement(root, "compiler", angle="radian", inertiafromgeom="false", autolimits="true")
     ET.SubElement(root, "option", timestep=f"{config.timestep:.12g}", gravity=f"0 0 {-GRAVITY:.12g}", density="0",
-                  viscosity="0", integrator="Euler", jacobian=config.jacobian,
+                  viscosity="0", integrator="Euler", jacobian=config.jacobian, solver=config.solver,
                   iterations=str(int(config.solver_iterations)), ls_iterations=str(int(config.ls_iterations)))
     ET.SubElement(ET.SubElement(root, "visual"), "global", offwidth="640", offheight="480")
     default = ET.SubElement(root, "default")

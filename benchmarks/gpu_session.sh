@@ -13,7 +13,10 @@
 #            (issue 13), the GD-BPTT Fig. 13 timing (issue 13), and VM_ONLY's valve_mission conditions
 #            at 1,000 trials (issue 12);
 #   phase 5: fault_recovery with every optimiser (the gradient-vs-derivative-free comparison on the fused
-#            engine, issue 13), then benchmarks.mjx with the ablations named in MJX_ARGS (issue 11).
+#            engine, issue 13), then benchmarks.mjx with the ablations named in MJX_ARGS (issue 11);
+#   phase 6: the fused kernels' vehicle-steps/s at N = 1e5 and 1e6 (benchmarks.fossen, issue 13's RK4 goal),
+#            then mission_recovery's in-world search with REC_ARGS (issue 12; a folder copied to
+#            $RUNS/mission_recovery beforehand is resumed).
 # Run from the repository root on the device, with the wheels of ../shared/tools/device-wheels in .whl
 # (carry [".whl"]); every experiment writes under /tmp/vjax_runs, which comes back as $OUT/results.tgz with as
 # many summary.json files as the device's 8-file limit leaves room for:  bash benchmarks/gpu_session.sh main   (or 1, 2, 3, 4); MJX_ARGS adds arguments to benchmarks.mjx,
@@ -67,6 +70,9 @@ elif [ "$phase" = 4 ]; then  # a valve_mission folder copied to $RUNS/valve_miss
 elif [ "$phase" = 5 ]; then
   step "${FR_LIMIT:-260}" fault_recovery python3 -m experiments.fault_recovery --out "$RUNS/fault_recovery"
   step "${MJX_LIMIT:-200}" mjx python3 -m benchmarks.mjx ${MJX_ARGS:-} --budget-s "${MJX_BUDGET:-140}" --out "$RUNS/mjx"
+elif [ "$phase" = 6 ]; then
+  step "${FOSSEN_LIMIT:-90}" fossen python3 -m benchmarks.fossen --sizes 100000 1000000 --dtypes float32 --variants fused
+  step "${REC_LIMIT:-420}" mission_recovery python3 -m experiments.mission_recovery ${REC_ARGS:-} --out "$RUNS/mission_recovery"
 else
   step "${FR_LIMIT:-170}" fault_recovery python3 -m experiments.fault_recovery --out "$RUNS/fault_recovery"
   step "${TUNING_LIMIT:-300}" fuzzy_tuning_human python3 -m experiments.fuzzy_tuning --tutor human --rfdm 2 --restarts 8 --out "$RUNS/fuzzy_tuning_human"

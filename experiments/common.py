@@ -228,17 +228,19 @@ class Parts:
     ``get(name, compute, **settings)`` returns the stored result of part ``name`` if it was computed
     with the same configuration (the run's options, see :func:`run_configuration`, plus ``settings``,
     the part's own settings, e.g. its budgets), the same vjax version and the same code (vjax's
-    source and the experiment script, ``script``); otherwise, or with ``--fresh``, it computes it,
+    source and data files and the experiment script, ``script``; ``exclude_files``: package files the parts do not
+    depend on, e.g. the experiment's own installed output); otherwise, or with ``--fresh``, it computes it,
     stores it atomically at once and returns it. An unreadable part (a truncated file, say) is named in
     a warning and recomputed.
     """
 
-    def __init__(self, args: argparse.Namespace, script: str, progress: Progress | None = None, ignore=()):
+    def __init__(self, args: argparse.Namespace, script: str, progress: Progress | None = None, ignore=(),
+                 exclude_files=()):
         self.folder = Path(args.out) / "parts"
         self.fresh = bool(getattr(args, "fresh", False))
         self.run = run_configuration(args, ignore)
         self.script = os.path.basename(script)
-        self.code = source_fingerprint(script)
+        self.code = source_fingerprint(script, exclude=exclude_files)  # vjax files the results do not depend on
         self.progress = progress
 
     def path(self, name: str) -> Path:

@@ -99,7 +99,9 @@ def main(argv=None):
                         help=f"store the in-world policy as {R.POLICY_FILE} (MissionConfig.recovery 1's default)")
     args = parse_args(parser, argv)
     progress = Progress("mission_recovery")
-    parts = Parts(args, __file__, progress, ignore=("install",))
+    # the installed policy is this experiment's output (every policy it runs is passed explicitly): installing one
+    # must not make the stored parts stale
+    parts = Parts(args, __file__, progress, ignore=("install",), exclude_files=(R.POLICY_FILE,))
     pop = args.population or (2 if args.quick else 8)
     trials = args.trials or (2 if args.quick else 12)
     generations = args.generations or (1 if args.quick else 8)

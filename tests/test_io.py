@@ -4,6 +4,7 @@ import json
 import os
 import stat
 
+import numpy as np
 import pytest
 
 from vjax import io
@@ -107,3 +108,27 @@ def test_source_fingerprint_follows_the_files(tmp_path):
     assert io.source_fingerprint(script) == first and len(first) == 16
     script.write_text("x = 2\n")
     assert io.source_fingerprint(script) != first
+
+
+def test_source_fingerprint_follows_shipped_data_files(tmp_path):
+    """A result computed with an installed policy (.npz) must not be reused after another is installed."""
+    package = tmp_path / "pkg"
+    (package / "sub").mkdir(parents=True)
+    (package / "a.py").write_text("x = 1\n")
+    np.savez(package / "sub" / "policy.npz", weights=np.zeros(3))
+    (package / "notes.txt").write_text("not part of the fingerprint")
+    first = io.source_fingerprint(package_root=package)
+    assert io.source_fingerprint(package_root=package) == first
+    (package / "notes.txt").write_text("changed")
+    assert io.source_fingerprint(package_root=package) == first
+    np.savez(package / "sub" / "policy.npz", weights=np.ones(3))
+    second = io.source_fingerprint(package_root=package)
+    assert second != first
+    (package / "a.py").write_text("x = 2\n")
+    third = io.source_fingerprint(package_root=package)
+    assert third not in (first, second)
+    excluded = io.source_fingerprint(package_root=package, exclude=[package / "sub" / "policy.npz"])
+    np.savez(package / "sub" / "policy.npz", weights=np.full(3, 2.0))
+    assert io.source_fingerprint(package_root=package, exclude=[package / "sub" / "policy.npz"]) == excluded
+    assert io.source_fingerprint(package_root=package) != third
+    assert io.source_fingerprint() != io.source_fingerprint(package_root=package)  # the installed vjax by default

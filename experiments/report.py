@@ -405,7 +405,8 @@ def carrera2012(s: dict, out: Path) -> Section:
                         verdict, (MISSION_NOT_RUN if mission is None else why) if free is None
                         else why + " (panel oscillation, current, drop-outs; MJX world)"))
     sec.rows.append(Row("ablations of the complete mission (same trials)", "-",
-                        mission_rates(mission, ("main", "no_rfdm", "no_ekf", "no_force_control", "nav_aid")),
+                        mission_rates(mission, ("main", "no_rfdm", "no_ekf", "no_force_control", "no_gap_aid",
+                                                "nav_aid")),
                         "vjax only" if mission else NOT_RUN, "each part removed in turn; the ones not run are 'not run'"))
     sec.figures.append(figure(out, "EKF vs camera and truth, gaps filled", "valve_mission/fig_ekf.png"))
     sec.figures.append(figure(out, "Fig. 5-6 a rendered mission (MuJoCo frames)", "valve_mission/fig_rendered_episode.png"))

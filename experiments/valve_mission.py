@@ -6,9 +6,9 @@ N trials of :func:`vjax.mission.mission.missions` (every trial's conditions draw
 amplitude / frequency / phase, ocean current, camera drop-outs, valve friction, blocked valves), each
 condition in ONE vmapped, jitted call on the same trial keys and conditions:
 
-* ``main``: the full stack (RFDM-2/3 untuned, the 2012 EKF, hybrid force/motion push, healthy thrusters) under
-  the randomised disturbance (current up to ``current_max_mps``, panel oscillation up to ``oscillation_max_m``,
-  valves blocked with ``blocked_probability``);
+* ``main``: the full stack (RFDM-2/3 untuned, the 2012 EKF with the navigation aid through camera gaps, hybrid
+  force/motion push, healthy thrusters) under the randomised disturbance (current up to ``current_max_mps``,
+  panel oscillation up to ``oscillation_max_m``, valves blocked with ``blocked_probability``);
 * ``paper``: the 2014 paper's tank conditions (Carrera et al. 2014: a controlled water tank, no current, a
   fixed panel; a perturbed environment is its future work): the same trials with no current, no oscillation
   and no blocked valve (:data:`PAPER_OVERRIDES`), sensor noise, camera drop-outs and the pose uncertainty as
@@ -29,8 +29,11 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
 * ``heavy_dropout`` and ``heavy_dropout_no_ekf``: the main trials with the camera drop-out drawn up to
   :data:`HEAVY_DROPOUT` (the same draws scaled), with and without the EKF: what its gap filling contributes
   where the nominal drop-outs (up to 20 %) leave the raw camera good enough;
+* ``no_gap_aid`` and ``heavy_dropout_no_gap_aid``: the main and the heavy drop-out trials with the 2012 EKF alone
+  (``MissionConfig.ekf_gap_aid_s`` inf): without the navigation aid that the default filter fuses through camera
+  gaps of 1 s or more (:func:`vjax.mission.sensing.aid_schedule`);
 * ``nav_aid`` and ``heavy_dropout_nav_aid``: the main and the heavy drop-out trials with the EKF's navigation
-  aid (``MissionConfig.ekf_velocity_std`` = :data:`NAV_AID`, not in the 2012 filter): the tip's own velocity
+  aid at every step (``MissionConfig.ekf_velocity_std`` = :data:`NAV_AID`, not in the 2012 filter): the tip's own velocity
   from navigation bounds the velocity error that dead-reckoning the AHRS builds up through camera gaps (and, its
   noise modelling the panel's velocity as white, shrinks the relative movement input: see NAV_AID);
 * ``strong_oscillation`` and ``strong_oscillation_no_rfdm``: the main trials with the panel oscillation redrawn
@@ -138,6 +141,10 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
                                                               "(the EKF's gap filling under test)"),
     "heavy_dropout_no_ekf": ({"dropout_max": HEAVY_DROPOUT, "use_ekf": False}, False,
                              f"the EKF, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
+    "no_gap_aid": ({"ekf_gap_aid_s": float("inf")}, False,
+                   "the navigation aid through camera gaps (the 2012 EKF alone)"),
+    "heavy_dropout_no_gap_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_gap_aid_s": float("inf")}, False,
+                                 f"the navigation aid through camera gaps, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
     "nav_aid": ({"ekf_velocity_std": NAV_AID}, False, "nothing: the EKF with the navigation aid (added)"),
     "heavy_dropout_nav_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_velocity_std": NAV_AID}, False,
                               f"nothing: the navigation aid (added), with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
@@ -153,7 +160,8 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
 ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
              "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point", "heavy_dropout",
-             "heavy_dropout_no_ekf", "nav_aid", "heavy_dropout_nav_aid", "strong_oscillation",
+             "heavy_dropout_no_ekf", "no_gap_aid", "heavy_dropout_no_gap_aid", "nav_aid", "heavy_dropout_nav_aid",
+             "strong_oscillation",
              "strong_oscillation_no_rfdm", "no_joint_margin", "strong_oscillation_no_joint_margin")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
 # movement input is the valve's low-passed speed / movement_scale (0.1 m/s); the untuned RFDM-2 answers about
@@ -494,7 +502,7 @@ def main(argv=None):
     for name in ("paper_broken_thruster", "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point"):
         conditions[name] = break_thruster(conditions["paper"])
     heavy = trial_inputs(args.seed, trials, dataclasses.replace(config, dropout_max=HEAVY_DROPOUT))[1]
-    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_nav_aid"):
+    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_no_gap_aid", "heavy_dropout_nav_aid"):
         conditions[name] = heavy  # the same draws, drop-outs x4
     for name in ("strong_oscillation", "strong_oscillation_no_rfdm", "strong_oscillation_no_joint_margin"):
         conditions[name] = strong_oscillation(base, args.seed)

@@ -383,6 +383,40 @@ def test_velocity_aid_bounds_the_drift_through_a_long_gap(long_gap, prior):
     assert np.max(np.abs(aided[:, :3] - s["p"]) / sd) < 4.5
 
 
+def _gap_schedule(camera_mask, always_std, gap_s, gap_std, dt=DT):
+    """:func:`vjax.mission.sensing.aid_schedule` stepped as the mission steps it (the camera's age carried)."""
+    from vjax.mission import sensing
+
+    def step(age, received):
+        mask, std = sensing.aid_schedule(always_std, gap_s, gap_std, age, dt, received)
+        return jnp.where(received, 0.0, age + dt), (mask, std)
+
+    _, (mask, std) = jax.lax.scan(step, jnp.zeros(()), jnp.asarray(camera_mask))
+    return np.asarray(mask), np.asarray(std)
+
+
+def test_gap_aid_runs_the_2012_filter_while_the_camera_sees_and_bounds_the_gap(long_gap, prior):
+    """``MissionConfig.ekf_gap_aid_s``: the aid's updates start ``gap_s`` after the last camera sample (here 0.5 s
+    into the 2.5 s gap), so until then the estimate is the 2012 filter's exactly; from then on the navigation velocity
+    holds the drift (seed 1: the position error at the gap's end 2.6 cm against 57 cm for the AHRS alone)."""
+    s = long_gap
+    last = int(np.nonzero(s["camera_mask"])[0].max())
+    mask, std = _gap_schedule(s["camera_mask"], 0.0, 0.5, 0.05)
+    first = int(np.argmax(mask))
+    assert not mask[:first].any() and mask[first:].all()
+    assert abs((first - last) * DT - 0.5) < DT + 1e-9  # 0.5 s after the last sample
+    np.testing.assert_allclose(std, 0.05)
+    gap, _ = _aided_run(s, prior, s["velocity"], mask)
+    alone, _ = _aided_run(s, prior, s["velocity"], np.zeros(T, bool))
+    np.testing.assert_array_equal(gap[:first], alone[:first])
+    err = lambda m: np.linalg.norm(m[:, :3] - s["p"], axis=1)  # noqa: E731
+    assert err(gap)[-1] < 0.06 and err(alone)[-1] > 0.2 and err(gap)[-1] < 0.2 * err(alone)[-1]
+    # always on (ekf_velocity_std > 0) wins over the gap schedule, with its own noise; gap_s inf: never
+    mask_always, std_always = _gap_schedule(s["camera_mask"], 0.1, 0.5, 0.05)
+    assert mask_always.all() and np.allclose(std_always, 0.1)
+    assert not _gap_schedule(s["camera_mask"], 0.0, float("inf"), 0.05)[0].any()
+
+
 def test_velocity_aid_rejects_a_partial_or_misshapen_aid(prior):
     from vjax.mission import sensing
     args = (PARAMS, prior.mean, prior.cov, jnp.zeros(3), jnp.ones((), bool), jnp.zeros(3), jnp.ones((), bool))

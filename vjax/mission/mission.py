@@ -219,6 +219,16 @@ class MissionConfig:
     # a moving panel (docs/benchmarks.md, fifteenth session), while the 2012 filter without it follows the panel's
     # velocity (tests/test_ekf.py::test_relative_velocity_sees_an_oscillating_panel_and_the_aid_shrinks_it)
     ekf_velocity_std: float = 0.0
+    # [s] the navigation aid through camera gaps only (not in the 2012 filter; vjax.mission.sensing.aid_schedule):
+    # while no camera sample has arrived for at least this long (the handle out of view, drop-outs in a row), the
+    # tip's navigation velocity is fused as above with noise ekf_gap_velocity_std [m/s], so the AHRS's dead-reckoning
+    # cannot run the estimate away (strong_oscillation's trial 37: a 2.8 m drift after a full retract); while the
+    # camera sees the valve the filter is the 2012 one and follows the panel's velocity. inf: never (the 2012
+    # filter alone). 1 s = 5 camera periods: 4 drops in a row at the nominal 20 % drop-out are 0.16 % of the gaps
+    # (a CPU probe, 32 trials of seed 0: camera drop-outs up to 80 % 25 -> 30 of 32 turned, the nominal and the
+    # strongest-oscillation trials 31 and 31 unchanged; docs/benchmarks.md, twenty-first session, at 1,000 trials)
+    ekf_gap_aid_s: float = 1.0
+    ekf_gap_velocity_std: float = 0.1
     lost_s: float = 8.0
     collision_clearance_m: float = 0.05
     # randomisation
@@ -261,6 +271,9 @@ class MissionConfig:
         validation.check_int("max_retries", self.max_retries, 0)
         validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
         validation.check_real("ekf_velocity_std", self.ekf_velocity_std, 0.0, None)  # 0: no navigation aid
+        if self.ekf_gap_aid_s != float("inf"):  # inf: never
+            validation.check_real("ekf_gap_aid_s", self.ekf_gap_aid_s, 0.0, None)
+        validation.check_real("ekf_gap_velocity_std", self.ekf_gap_velocity_std, 0.0, None, lo_open=True)
         validation.check_real("joint_margin_rad", self.joint_margin_rad, 0.0, execution.MAX_JOINT_MARGIN_RAD)
         for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction",
                      "gamma_bending_weight"):
@@ -460,9 +473,10 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                                        config.gamma_bending_weight)
         # -- estimation (the tip's velocity from navigation, ocean frame: the panel frame's velocity + the panel's)
         tip_nav_vel = vel + osc_vel + config.nav_std_mps * jax.random.normal(k_nav, (3,))
-        aid = config.ekf_velocity_std > 0  # (1.0 below only keeps the masked-out update finite)
+        aid, aid_std = sensing.aid_schedule(config.ekf_velocity_std, config.ekf_gap_aid_s, config.ekf_gap_velocity_std,
+                                            cr["age"], dt, received)
         mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool),
-                                        tip_nav_vel, jnp.where(aid, config.ekf_velocity_std, 1.0), aid)
+                                        tip_nav_vel, aid_std, aid)
         raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])
         raw_p = jnp.where(received, z_cam, cr["raw_p"])
         age = jnp.where(received, 0.0, cr["age"] + dt)

@@ -20,7 +20,9 @@ the 2012 filter; ``MissionConfig.ekf_velocity_std`` > 0) a **navigation aid**: t
 vehicle's navigation (DVL, AHRS and the arm's kinematics) as a measurement of the relative velocity, whose noise
 holds the panel's own unseen velocity; the AHRS alone (0.5 m/s^2) dead-reckons a velocity error that grows
 through long camera gaps. That noise is white about zero, so the aid also pulls the estimated panel speed toward
-zero (``MissionConfig.ekf_velocity_std``'s comment).
+zero (``MissionConfig.ekf_velocity_std``'s comment). The aid can instead run through camera gaps only
+(:func:`aid_schedule`, ``MissionConfig.ekf_gap_aid_s``): the 2012 filter while the camera sees the valve, the aid
+once no sample has come for a set time.
 """
 
 from __future__ import annotations
@@ -49,6 +51,16 @@ def camera_sample(key, p_true, visible, tick, std, dropout, outlier):
     z = jnp.where(bad, z + 0.1 * jax.random.normal(k4, (3,), p_true.dtype), z)
     received = tick & visible & (jax.random.uniform(k2, ()) >= dropout)
     return z, received
+
+
+def aid_schedule(always_std, gap_s, gap_std, age, dt, received):
+    """``(mask (), std ())`` of the navigation aid's update this step: always where ``always_std`` > 0 (with that
+    noise [m/s]), else only in a camera gap, when no sample is ``received`` now and none came for ``age + dt >=
+    gap_s`` [s] (``age``: the time since the last sample before this step), with noise ``gap_std``; ``gap_s`` inf:
+    never."""
+    always = always_std > 0
+    in_gap = ~received & (age + dt >= gap_s)
+    return always | in_gap, jnp.where(always, always_std, gap_std)
 
 
 def ekf_init(p0, position_std: float = 0.1, dtype=jnp.float32):

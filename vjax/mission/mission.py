@@ -224,7 +224,7 @@ class MissionConfig:
     # tip's navigation velocity is fused as above with noise ekf_gap_velocity_std [m/s], so the AHRS's dead-reckoning
     # cannot run the estimate away (strong_oscillation's trial 37: a 2.8 m drift after a full retract); while the
     # camera sees the valve the filter is the 2012 one and follows the panel's velocity. inf: never (the 2012
-    # filter alone). 1 s = 5 camera periods: 4 drops in a row at the nominal 20 % drop-out are 0.16 % of the gaps
+    # filter alone). 1 s = 5 camera periods: at the nominal drop-outs (up to 20 %) that needs 5 drops in a row (<= 0.03 %)
     # (a CPU probe, 32 trials of seed 0: camera drop-outs up to 80 % 25 -> 30 of 32 turned, the nominal and the
     # strongest-oscillation trials 31 and 31 unchanged; docs/benchmarks.md, twenty-first session, at 1,000 trials)
     ekf_gap_aid_s: float = 1.0

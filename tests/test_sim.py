@@ -81,6 +81,18 @@ def test_solver_caps_reach_mujoco_and_mjx_models():
     assert (capped.model.opt.iterations, capped.model.opt.ls_iterations) == (4, 3)
 
 
+def _press_offset(model, folded_arm):
+    """MuJoCo world position [m] of the vehicle (level, the arm at ``folded_arm``) at which the end-effector sphere
+    presses 1 mm into handle 1's bar."""
+    data = mujoco.MjData(model)
+    for name, angle in zip(mjcf.JOINT_NAMES, folded_arm):
+        data.qpos[model.jnt_qposadr[model.joint(name).id]] = angle
+    mujoco.mj_kinematics(model, data)
+    tip, handle = data.site("ee_tip").xpos.copy(), data.geom("handle1").xpos.copy()
+    gap = mjcf.EE_RADIUS + mjcf.HANDLE_RADIUS - 1e-3
+    return np.array([handle[0] - gap - tip[0], handle[1] - tip[1], handle[2] - tip[2]])
+
+
 def test_cg_solver_reaches_both_models_and_solves_the_same_contact_problem():
     """WorldConfig.solver="CG" builds a model whose MuJoCo C and MJX options say CG, and at a pressed contact
     (the end-effector 1 mm into handle 1, the arm at its folded stops) MuJoCo C's CG and Newton solvers give
@@ -96,10 +108,7 @@ def test_cg_solver_reaches_both_models_and_solves_the_same_contact_problem():
         data = mujoco.MjData(model)
         for name, angle in zip(mjcf.JOINT_NAMES, cg.config.folded_arm):
             data.qpos[model.jnt_qposadr[model.joint(name).id]] = angle
-        mujoco.mj_kinematics(model, data)
-        tip, handle = data.site("ee_tip").xpos.copy(), data.geom("handle1").xpos.copy()
-        gap = mjcf.EE_RADIUS + mjcf.HANDLE_RADIUS - 1e-3
-        data.qpos[:3] += np.array([handle[0] - gap - tip[0], handle[1] - tip[1], handle[2] - tip[2]])
+        data.qpos[:3] += _press_offset(model, cg.config.folded_arm)
         data.qfrc_applied[0] = 30.0  # thrust pushing the vehicle into the handle
         mujoco.mj_forward(model, data)
         assert data.ncon == 1 and data.nefc > 1
@@ -497,14 +506,8 @@ def _c_model_with_point_added_mass(world, added_mass_kg):
 def test_ft_sensor_reads_the_contact_force_as_mujoco_c_does(full):
     assert np.allclose(np.asarray(full.default_params().added_mass), np.diag([90.0, 90, 90, 0, 0, 0]))
     m = full.mj_model
-    data = mujoco.MjData(m)
-    for name, angle in zip(mjcf.JOINT_NAMES, full.config.folded_arm):
-        data.qpos[m.jnt_qposadr[m.joint(name).id]] = angle
-    mujoco.mj_kinematics(m, data)
-    tip, handle = data.site("ee_tip").xpos.copy(), data.geom("handle1").xpos.copy()
     # Place the vehicle so the end-effector sphere presses 1 mm into handle 1's bar, thrusters pushing forward.
-    gap = mjcf.EE_RADIUS + mjcf.HANDLE_RADIUS - 1e-3
-    position = np.array([handle[0] - gap - tip[0], handle[1] - tip[1], handle[2] - tip[2]])
+    position = _press_offset(m, full.config.folded_arm)
     params = full.default_params()
     state = start(full, params, eta=jnp.concatenate([frames.vec_mj_to_ned(jnp.asarray(position)), jnp.zeros(3)]))
     state = state.replace(info=dict(state.info, thrust_n=jnp.array([-15.0, -15.0, 0.0, 0.0, 0.0])))

@@ -19,7 +19,7 @@
 #            $RUNS/mission_recovery beforehand is resumed).
 # Run from the repository root on the device, with the wheels of ../shared/tools/device-wheels in .whl
 # (carry [".whl"]); every experiment writes under /tmp/vjax_runs, which comes back as $OUT/results.tgz with as
-# many summary.json files as the device's 8-file limit leaves room for:  bash benchmarks/gpu_session.sh main   (or 1, 2, 3, 4); MJX_ARGS adds arguments to benchmarks.mjx,
+# many summary.json files as the device's 8-file limit leaves room for:  bash benchmarks/gpu_session.sh main   (or 1 to 6); MJX_ARGS adds arguments to benchmarks.mjx,
 # GRADIENT_ARGS replaces the fused adjoint's options in phase 1, a *_LIMIT of 0 skips that step
 set -u
 phase=${1:-1}

@@ -383,28 +383,43 @@ def test_velocity_aid_bounds_the_drift_through_a_long_gap(long_gap, prior):
     assert np.max(np.abs(aided[:, :3] - s["p"]) / sd) < 4.5
 
 
-def _gap_schedule(camera_mask, always_std, gap_s, gap_std, dt=DT):
-    """:func:`vjax.mission.sensing.aid_schedule` stepped as the mission steps it (the camera's age carried)."""
+def _gap_schedule(camera_mask, always_std, gap_s, gap_std, dt=DT, dtype=jnp.float64):
+    """:func:`vjax.mission.sensing.aid_schedule` stepped as the mission steps it (the camera's age carried by
+    :func:`vjax.mission.sensing.camera_age`, in ``dtype``: the mission's is float32)."""
     from vjax.mission import sensing
 
     def step(age, received):
-        mask, std = sensing.aid_schedule(always_std, gap_s, gap_std, age, dt, received)
-        return jnp.where(received, 0.0, age + dt), (mask, std)
+        mask, std = sensing.aid_schedule(always_std, jnp.asarray(gap_s, dtype), gap_std, age, jnp.asarray(dt, dtype),
+                                         received)
+        return sensing.camera_age(age, jnp.asarray(dt, dtype), received).astype(dtype), (mask, std)
 
-    _, (mask, std) = jax.lax.scan(step, jnp.zeros(()), jnp.asarray(camera_mask))
+    _, (mask, std) = jax.lax.scan(step, jnp.zeros((), dtype), jnp.asarray(camera_mask))
     return np.asarray(mask), np.asarray(std)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("dt, gap_s", [(DT, 0.5), (0.05, 1.0), (0.05, 2.0), (0.025, 1.0), (0.01, 1.0)])
+def test_gap_aid_starts_exactly_gap_s_after_the_last_sample(dt, gap_s, dtype):
+    """The aid's first update comes gap_s / dt steps after the last camera sample, whatever the float32 sum of
+    the steps rounds to (20 x 0.05 rounds above 1.0 in float32, 40 x 0.05 below 2.0)."""
+    steps = int(round(gap_s / dt)) + 30
+    camera = np.zeros(steps, bool)
+    camera[:10:2] = True  # samples at steps 0, 2, ..., 8, then none
+    mask, _ = _gap_schedule(camera, 0.0, gap_s, 0.05, dt, dtype)
+    assert int(np.argmax(mask)) - 8 == int(round(gap_s / dt)) and mask[int(np.argmax(mask)):].all()
+    assert not mask[:9].any()  # never while the camera samples
 
 
 def test_gap_aid_runs_the_2012_filter_while_the_camera_sees_and_bounds_the_gap(long_gap, prior):
     """``MissionConfig.ekf_gap_aid_s``: the aid's updates start ``gap_s`` after the last camera sample (here 0.5 s
-    into the 2.5 s gap), so until then the estimate is the 2012 filter's exactly; from then on the navigation velocity
-    holds the drift (seed 1: the position error at the gap's end 2.6 cm against 57 cm for the AHRS alone)."""
+    after the sample at step 40, 0.4 s into the gap of missed samples), so until then the estimate is the 2012
+    filter's exactly; from then on the navigation velocity holds the drift (seed 1: the position error at the gap's
+    end 2.6 cm against 57 cm for the AHRS alone)."""
     s = long_gap
     last = int(np.nonzero(s["camera_mask"])[0].max())
     mask, std = _gap_schedule(s["camera_mask"], 0.0, 0.5, 0.05)
     first = int(np.argmax(mask))
-    assert not mask[:first].any() and mask[first:].all()
-    assert abs((first - last) * DT - 0.5) < DT + 1e-9  # 0.5 s after the last sample
+    assert mask[first:].all() and first - last == 50  # 0.5 s after the last sample
     np.testing.assert_allclose(std, 0.05)
     gap, _ = _aided_run(s, prior, s["velocity"], mask)
     alone, _ = _aided_run(s, prior, s["velocity"], np.zeros(T, bool))

@@ -111,24 +111,40 @@ def test_source_fingerprint_follows_the_files(tmp_path):
 
 
 def test_source_fingerprint_follows_shipped_data_files(tmp_path):
-    """A result computed with an installed policy (.npz) must not be reused after another is installed."""
+    """A result computed with an installed policy (.npz) must not be reused after another is installed; caches,
+    hidden files (an interrupted atomic write's .tmp-*.npz) and other files are not part of it."""
     package = tmp_path / "pkg"
-    (package / "sub").mkdir(parents=True)
+    (package / "sub" / "__pycache__").mkdir(parents=True)
     (package / "a.py").write_text("x = 1\n")
-    np.savez(package / "sub" / "policy.npz", weights=np.zeros(3))
-    (package / "notes.txt").write_text("not part of the fingerprint")
+    policy = package / "sub" / "policy.npz"
+
+    def rewrite(path, write):  # new content with a new mtime (equal sizes and a coarse clock must not hide it)
+        before = path.stat().st_mtime_ns if path.exists() else 0
+        write()
+        os.utime(path, ns=(before + 10 ** 9, before + 10 ** 9))
+
+    rewrite(policy, lambda: np.savez(policy, weights=np.zeros(3)))
     first = io.source_fingerprint(package_root=package)
     assert io.source_fingerprint(package_root=package) == first
-    (package / "notes.txt").write_text("changed")
+    for name in ("notes.txt", ".tmp-0a1b.npz", "._a.py", "sub/__pycache__/a.cpython-311.pyc"):
+        (package / name).write_bytes(b"not part of the fingerprint")
     assert io.source_fingerprint(package_root=package) == first
-    np.savez(package / "sub" / "policy.npz", weights=np.ones(3))
+    rewrite(policy, lambda: np.savez(policy, weights=np.ones(3)))
     second = io.source_fingerprint(package_root=package)
     assert second != first
-    (package / "a.py").write_text("x = 2\n")
+    rewrite(package / "a.py", lambda: (package / "a.py").write_text("x = 2\n"))
     third = io.source_fingerprint(package_root=package)
     assert third not in (first, second)
-    excluded = io.source_fingerprint(package_root=package, exclude=[package / "sub" / "policy.npz"])
-    np.savez(package / "sub" / "policy.npz", weights=np.full(3, 2.0))
-    assert io.source_fingerprint(package_root=package, exclude=[package / "sub" / "policy.npz"]) == excluded
+    excluded = io.source_fingerprint(package_root=package, exclude=[policy])
+    rewrite(policy, lambda: np.savez(policy, weights=np.full(3, 2.0)))
+    assert io.source_fingerprint(package_root=package, exclude=[policy]) == excluded
     assert io.source_fingerprint(package_root=package) != third
-    assert io.source_fingerprint() != io.source_fingerprint(package_root=package)  # the installed vjax by default
+
+
+def test_the_installed_recovery_policy_is_in_the_fingerprint_and_mission_recovery_leaves_it_out():
+    from pathlib import Path
+
+    from vjax.mission import recovery
+    policy = Path(recovery.POLICY_FILE).resolve()
+    assert policy.is_relative_to(Path(io.__file__).resolve().parent) and policy.is_file()
+    assert io.source_fingerprint(exclude=(recovery.POLICY_FILE,)) != io.source_fingerprint()

@@ -235,7 +235,7 @@ def test_bad_inputs_raise_before_anything_is_compiled(skill):
     for bad in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="ekf_velocity_std"):
             M.MissionConfig(ekf_velocity_std=bad)
-    for bad in (-0.5, float("nan"), float("-inf")):
+    for bad in (-0.5, 0.1, float("nan"), float("-inf")):  # 0.1 s: shorter than the camera period (0.2 s)
         with pytest.raises(ValueError, match="ekf_gap_aid_s"):
             M.MissionConfig(ekf_gap_aid_s=bad)
     assert M.MissionConfig(ekf_gap_aid_s=float("inf")).ekf_gap_aid_s == float("inf")  # never: the 2012 filter

@@ -81,12 +81,18 @@ def test_solver_caps_reach_mujoco_and_mjx_models():
     assert (capped.model.opt.iterations, capped.model.opt.ls_iterations) == (4, 3)
 
 
-def _press_offset(model, folded_arm):
-    """MuJoCo world position [m] of the vehicle (level, the arm at ``folded_arm``) at which the end-effector sphere
-    presses 1 mm into handle 1's bar."""
+def _folded_data(model, folded_arm):
+    """MuJoCo C data of ``model`` at the origin with the arm's joints at ``folded_arm``."""
     data = mujoco.MjData(model)
     for name, angle in zip(mjcf.JOINT_NAMES, folded_arm):
         data.qpos[model.jnt_qposadr[model.joint(name).id]] = angle
+    return data
+
+
+def _press_offset(model, folded_arm):
+    """MuJoCo world position [m] of the vehicle (level, the arm at ``folded_arm``) at which the end-effector sphere
+    presses 1 mm into handle 1's bar."""
+    data = _folded_data(model, folded_arm)
     mujoco.mj_kinematics(model, data)
     tip, handle = data.site("ee_tip").xpos.copy(), data.geom("handle1").xpos.copy()
     gap = mjcf.EE_RADIUS + mjcf.HANDLE_RADIUS - 1e-3
@@ -105,9 +111,7 @@ def test_cg_solver_reaches_both_models_and_solves_the_same_contact_problem():
     results = []
     for model in (cg.mj_model, newton):
         model.opt.ls_iterations, model.opt.tolerance = 50, 1e-12
-        data = mujoco.MjData(model)
-        for name, angle in zip(mjcf.JOINT_NAMES, cg.config.folded_arm):
-            data.qpos[model.jnt_qposadr[model.joint(name).id]] = angle
+        data = _folded_data(model, cg.config.folded_arm)
         data.qpos[:3] += _press_offset(model, cg.config.folded_arm)
         data.qfrc_applied[0] = 30.0  # thrust pushing the vehicle into the handle
         mujoco.mj_forward(model, data)

@@ -115,12 +115,14 @@ def source_fingerprint(*extra_files, package_root=None, exclude=()) -> str:
     """A 16-hex-digit hash of every ``.py`` file and shipped data file (``.npz``: the recorded demonstrations, the
     installed recovery policy) of the installed vjax package (or of the folder ``package_root``), and of
     ``extra_files`` (e.g. the experiment script itself): it changes whenever the code or data that compute a
-    result change. ``exclude``: package files left out (an experiment's own output installed into the package,
+    result change (hidden files, such as an interrupted atomic write's ``.tmp-*``, and caches are not part of it).
+    ``exclude``: package files left out (an experiment's own output installed into the package,
     which its results do not depend on)."""
     root = Path(package_root).resolve() if package_root is not None else Path(__file__).resolve().parent
     skip = {Path(f).resolve() for f in exclude}
     files = sorted(f for f in root.rglob("*") if f.suffix in SOURCE_SUFFIXES and f.is_file()
-                   and "__pycache__" not in f.parts and f.resolve() not in skip) + [Path(f).resolve() for f in extra_files]
+                   and not any(part.startswith(".") or part == "__pycache__" for part in f.relative_to(root).parts)
+                   and f.resolve() not in skip) + [Path(f).resolve() for f in extra_files]
     digest = hashlib.sha256()
     for f in files:
         stat = f.stat()

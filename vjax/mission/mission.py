@@ -209,7 +209,8 @@ class MissionConfig:
     jerk_psd: float = 0.1  # [m^2/s^5] the EKF's constant-acceleration process noise (tuned on a calm approach)
     ekf_imu_std: float = 1.0  # [m/s^2] the filter's AHRS noise (the 0.5 m/s^2 sensor, inflated 2x for robustness)
     camera_gate: float = 16.3  # chi^2(3) 99.9 % (outliers rejected)
-    # [m/s] the EKF's navigation aid (not in the 2012 filter; 0: off, the default): the tip's own velocity from
+    # [m/s] the EKF's navigation aid at every step (not in the 2012 filter; 0: off, the default, leaving the aid
+    # through camera gaps below, ekf_gap_aid_s): the tip's own velocity from
     # navigation (nav_std_mps) taken as a measurement of the relative velocity d(tip - valve)/dt, its noise the
     # panel's velocity the filter cannot see (bounded by the nominal oscillation: 0.05 m x 2 pi x 0.25 Hz =
     # 0.079 m/s) and the navigation's; it bounds the velocity error that dead-reckoning the AHRS accumulates through
@@ -224,8 +225,9 @@ class MissionConfig:
     # tip's navigation velocity is fused as above with noise ekf_gap_velocity_std [m/s], so the AHRS's dead-reckoning
     # cannot run the estimate away (strong_oscillation's trial 37: a 2.8 m drift after a full retract); while the
     # camera sees the valve the filter is the 2012 one and follows the panel's velocity. inf: never (the 2012
-    # filter alone). 1 s = 5 camera periods: at the nominal drop-outs (up to 20 %) that needs 5 drops in a row (<= 0.03 %)
-    # (a CPU probe, 32 trials of seed 0: camera drop-outs up to 80 % 25 -> 30 of 32 turned, the nominal and the
+    # filter alone); at least one camera period (camera_period_steps * dt), else the aid would run between the
+    # camera's ticks. 1 s = 5 camera periods: at the nominal drop-outs (up to 20 %) that needs 5 drops in a row
+    # (<= 0.032 % of the 1 s windows; over a 90 s mission's 450 ticks at 20 % about 1 mission in 9 has one) (a CPU probe, 32 trials of seed 0: camera drop-outs up to 80 % 25 -> 30 of 32 turned, the nominal and the
     # strongest-oscillation trials 31 and 31 unchanged; docs/benchmarks.md, twenty-first session, at 1,000 trials)
     ekf_gap_aid_s: float = 1.0
     ekf_gap_velocity_std: float = 0.1
@@ -272,7 +274,8 @@ class MissionConfig:
         validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
         validation.check_real("ekf_velocity_std", self.ekf_velocity_std, 0.0, None)  # 0: no navigation aid
         if self.ekf_gap_aid_s != float("inf"):  # inf: never
-            validation.check_real("ekf_gap_aid_s", self.ekf_gap_aid_s, 0.0, None)
+            validation.check_real("ekf_gap_aid_s", self.ekf_gap_aid_s, self.camera_period_steps * self.dt, None,
+                                  what="at least one camera period, camera_period_steps * dt [s]; inf: never")
         validation.check_real("ekf_gap_velocity_std", self.ekf_gap_velocity_std, 0.0, None, lo_open=True)
         validation.check_real("joint_margin_rad", self.joint_margin_rad, 0.0, execution.MAX_JOINT_MARGIN_RAD)
         for name in ("dropout_max", "outlier_probability", "blocked_probability", "home_fraction",
@@ -479,7 +482,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
                                         tip_nav_vel, aid_std, aid)
         raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])
         raw_p = jnp.where(received, z_cam, cr["raw_p"])
-        age = jnp.where(received, 0.0, cr["age"] + dt)
+        age = sensing.camera_age(cr["age"], dt, received)
         use_ekf = switch(config.use_ekf)
         p_hat, v_hat = jnp.where(use_ekf, mean[:3], raw_p), jnp.where(use_ekf, mean[3:6], raw_v)
         # -- layer 2

@@ -21,8 +21,8 @@ vehicle's navigation (DVL, AHRS and the arm's kinematics) as a measurement of th
 holds the panel's own unseen velocity; the AHRS alone (0.5 m/s^2) dead-reckons a velocity error that grows
 through long camera gaps. That noise is white about zero, so the aid also pulls the estimated panel speed toward
 zero (``MissionConfig.ekf_velocity_std``'s comment). The aid can instead run through camera gaps only
-(:func:`aid_schedule`, ``MissionConfig.ekf_gap_aid_s``): the 2012 filter while the camera sees the valve, the aid
-once no sample has come for a set time.
+(:func:`aid_schedule`, ``MissionConfig.ekf_gap_aid_s``, the mission's default since 2026-12-22): the 2012 filter
+while the camera sees the valve, the aid once no sample has come for a set time (1 s).
 """
 
 from __future__ import annotations
@@ -53,13 +53,20 @@ def camera_sample(key, p_true, visible, tick, std, dropout, outlier):
     return z, received
 
 
+def camera_age(age, dt, received):
+    """``()`` [s] the time since the last camera sample after this step: 0 where one is ``received``, else
+    ``age + dt``."""
+    return jnp.where(received, 0.0, age + dt)
+
+
 def aid_schedule(always_std, gap_s, gap_std, age, dt, received):
     """``(mask (), std ())`` of the navigation aid's update this step: always where ``always_std`` > 0 (with that
-    noise [m/s]), else only in a camera gap, when no sample is ``received`` now and none came for ``age + dt >=
-    gap_s`` [s] (``age``: the time since the last sample before this step), with noise ``gap_std``; ``gap_s`` inf:
-    never."""
+    noise [m/s]), else only in a camera gap, when no sample is ``received`` now and the last one came ``gap_s``
+    [s] or more ago (``age``: :func:`camera_age` before this step, so ``age + dt`` is the time since that sample;
+    compared with half a step of slack, so that a float32 sum of steps that rounds below ``gap_s`` does not start
+    the aid a step late), with noise ``gap_std``; ``gap_s`` inf: never."""
     always = always_std > 0
-    in_gap = ~received & (age + dt >= gap_s)
+    in_gap = ~received & (age + dt >= gap_s - 0.5 * dt)
     return always | in_gap, jnp.where(always, always_std, gap_std)
 
 

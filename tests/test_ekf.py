@@ -407,7 +407,8 @@ def test_gap_aid_starts_exactly_gap_s_after_the_last_sample(dt, gap_s, dtype):
     camera[:10:2] = True  # samples at steps 0, 2, ..., 8, then none
     mask, _ = _gap_schedule(camera, 0.0, gap_s, 0.05, dt, dtype)
     assert int(np.argmax(mask)) - 8 == int(round(gap_s / dt)) and mask[int(np.argmax(mask)):].all()
-    assert not mask[:9].any()  # never while the camera samples
+    steady = np.arange(steps) % 2 == 0  # a camera that keeps sampling: never any aid
+    assert not _gap_schedule(steady, 0.0, gap_s, 0.05, dt, dtype)[0].any()  # never while the camera samples
 
 
 def test_gap_aid_runs_the_2012_filter_while_the_camera_sees_and_bounds_the_gap(long_gap, prior):

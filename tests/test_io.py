@@ -139,6 +139,10 @@ def test_source_fingerprint_follows_shipped_data_files(tmp_path):
     rewrite(policy, lambda: np.savez(policy, weights=np.full(3, 2.0)))
     assert io.source_fingerprint(package_root=package, exclude=[policy]) == excluded
     assert io.source_fingerprint(package_root=package) != third
+    with pytest.raises(ValueError, match="package_root"):
+        io.source_fingerprint(package_root=tmp_path / "missing")
+    with pytest.raises(ValueError, match="package_root"):
+        io.source_fingerprint(package_root=package / "a.py")
 
 
 def test_the_installed_recovery_policy_is_in_the_fingerprint_and_mission_recovery_leaves_it_out():

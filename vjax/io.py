@@ -119,6 +119,8 @@ def source_fingerprint(*extra_files, package_root=None, exclude=()) -> str:
     ``exclude``: package files left out (an experiment's own output installed into the package,
     which its results do not depend on)."""
     root = Path(package_root).resolve() if package_root is not None else Path(__file__).resolve().parent
+    if not root.is_dir():
+        raise ValueError(f"package_root: expected an existing folder, got {package_root!r}")
     skip = {Path(f).resolve() for f in exclude}
     files = sorted(f for f in root.rglob("*") if f.suffix in SOURCE_SUFFIXES and f.is_file()
                    and not any(part.startswith(".") or part == "__pycache__" for part in f.relative_to(root).parts)

@@ -121,7 +121,8 @@ def fleet_episodes(params: VehicleParams, health, policy: FourierPolicy, thetas,
     ``reverse_segments``: the fused engine's adjoint segment length, one-step-ahead loads and parallel
     reverse segments (:func:`vjax.auv.fused_adjoint.adjoint_rollout`; default: every state stored while
     that takes at most 256 MiB, else about sqrt(T) steps; on a GPU, for 8 lanes or more while lanes x
-    segments x carry leaves stay within 2^17, the reverse sweep in about sqrt(T) parallel segments). ``task.integrator`` may be either integrator in every engine.
+    segments x carry leaves stay within 2^17, the reverse sweep in about sqrt(T) parallel segments).
+    ``task.integrator`` may be either integrator in every engine.
     Every engine is differentiable in ``thetas``, ``health`` and ``target_xy``: the fused one through its
     hand-written adjoint (a second kernel), the others through XLA."""
     check_task(task)

@@ -46,7 +46,8 @@ config = vm.mission_config((1,), 60.0, record=True)  # record: the traces for th
 model, demo_times, demos = layer1.recorded_skill()  # the 8-DoF DMP fitted to 3+ demonstrations made in the world
 rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()  # the untuned RFDMs (ICRA 2013 Table I, chapter §3.7)
 keys, conditions = vm.trial_inputs(0, 4, config)  # 4 trials' randomised conditions, drawn from their keys
-print(f"{config.num_steps} control steps of {config.dt:g} s; EKF navigation aid {config.ekf_velocity_std} m/s")
+print(f"{config.num_steps} control steps of {config.dt:g} s; EKF navigation aid at every step "
+      f"{config.ekf_velocity_std} m/s (0: off), through camera gaps of {config.ekf_gap_aid_s:g} s or more")
 print("trial  oscillation [m]  [Hz]  current [m/s]  camera drop-out  valve 1 blocked")
 for i in range(len(keys)):
     print(f"{i:5d}  {float(conditions.oscillation_m[i]):15.3f}  {float(conditions.oscillation_hz[i]):4.2f}"
@@ -96,7 +97,8 @@ print(f"trial {pick}: EKF RMSE {ekf['rmse_ekf_m']['norm']:.4f} m, held camera {e
 # %% [markdown]
 # ## What each part contributes, on the same trials and the same compiled program
 # The ablations of `valve_mission` (`vm.CONDITIONS`): the plain DMP instead of the RFDM, the raw camera instead of
-# the EKF, the EKF with vjax's navigation aid (not in the 2012 filter), a position push instead of hybrid
+# the EKF, the EKF with vjax's navigation aid at every step (not in the 2012 filter; by default it runs only through
+# camera gaps of 1 s or more), a position push instead of hybrid
 # force/motion, and the right surge thruster dead without recovery and with tip-point control. Four trials tell
 # little; the 1,000-trial numbers are in docs/benchmarks.md.
 

@@ -73,7 +73,7 @@ def notes(rows, skipped, failures, quick: bool, config) -> str:
              "to the horizon by the scan), randomised conditions (vjax.mission.mission.sample_conditions). run s: one "
              "call after an ahead-of-time compile (the best of 3 where a call takes < 2 s); compile s: lower + "
              "compile (JAX's persistent cache may serve it); s per 1000: run s scaled to 1,000 missions; success: "
-             "the batch's success rate (untuned RFDMs)."]
+             "the batch's success rate (layer 3's installed tuned RFDMs)."]
     goal = [r for r in rows if r[0] == GOAL_N]
     if goal:
         r = goal[0]

@@ -22,8 +22,13 @@ inputs each RFDM met in its own missions (labelled by the tutor, the DAgger view
 are compiled (supervised; RFDM-decided). Files under ``--out``: ``summary.json``, ``rfdm_tuned.json``,
 ``trials.csv``, ``fig_rfdm_surfaces.png`` (tuned vs untuned vs the tutor), ``fig_decision_traces.png``
 (decisions vs the tutor's commands and the fit's convergence). Every step is a resumable part.
+``--install`` also stores the tuned pair as the package's :data:`vjax.mission.layer3.TUNED_FILE`, the RFDMs
+the missions decide with by default (``experiments/valve_mission.py``; its ``untuned_rfdm`` ablation runs the
+untuned pair). The supervised missions and the fit always start from the untuned RFDMs, so this experiment's
+results do not depend on the installed file (its parts leave it out of their code fingerprint).
 
     python -m experiments.mission_tuning --quick
+    python -m experiments.mission_tuning --install    # 64 + 64 trials x 90 s, 3000 Adam steps (~13 min CPU)
 """
 
 from __future__ import annotations
@@ -37,12 +42,12 @@ import numpy as np
 
 from experiments.common import (Parts, Progress, base_parser, cli, format_table, parse_args, positive_float, positive_int,
                                 success_rate)
-from experiments.valve_mission import cause_counts, skill_and_rfdms
+from experiments.valve_mission import cause_counts
 from vjax.apprenticeship import comparison_grid, surface_rmse
 from vjax.fuzzy import rfdm
 from vjax.fuzzy.tsk import TSKParams, make_params, tsk_output
 from vjax.io import save_figure, write_csv, write_json
-from vjax.mission import layer3
+from vjax.mission import layer1, layer3
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 from vjax.mission import plant
@@ -231,16 +236,20 @@ def main(argv=None):
     parser.add_argument("--valve", type=int, default=1, choices=range(4), help="the mission's valve")
     parser.add_argument("--iterations", type=positive_int, default=None, help="Adam steps per RFDM (default 3000, quick 1000)")
     parser.add_argument("--learning-rate", type=positive_float, default=0.05, help="Adam's initial step (cosine decay)")
+    parser.add_argument("--install", action="store_true",
+                        help=f"store the tuned RFDMs as {layer3.TUNED_FILE} (the missions' default deciders)")
     args = parse_args(parser, argv)
     progress = Progress("mission_tuning")
-    parts = Parts(args, __file__, progress)
+    # the installed pair is this experiment's output (every RFDM it runs is passed explicitly)
+    parts = Parts(args, __file__, progress, ignore=("install",), exclude_files=(layer3.TUNED_FILE,))
     trials = args.trials or (4 if args.quick else 64)
     horizon = args.horizon_s or (60.0 if args.quick else 90.0)
     iterations = args.iterations or (1000 if args.quick else 3000)
     base = M.MissionConfig(valves=(args.valve,), horizon_s=horizon, record=True)
     supervised_cfg = dataclasses.replace(base, tutor=True)
     threshold = supervised_cfg.tutor_gamma_threshold  # the tutor's force threshold (derived in MissionConfig)
-    model, untuned2, untuned3 = skill_and_rfdms()
+    model = layer1.recorded_skill()[0]
+    untuned2, untuned3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()  # layer 3 starts from the untuned systems
     fit_keys, fit_cond = trial_inputs(args.seed, trials, base)
     eval_keys, eval_cond = trial_inputs(args.seed, trials, base, HELDOUT_STREAM)
     device = jax.devices()[0].device_kind
@@ -287,10 +296,10 @@ def main(argv=None):
              f"({info['samples2']} samples), RFDM-3 {info['untuned_rmse3']:.3f} -> {info['rmse3']:.3f} "
              f"({info['samples3']} samples)")
     out = args.out
-    layer3.save_tuned_rfdms(out / "rfdm_tuned.json", *tuned, info={
-        "source": "experiments/mission_tuning.py", "seed": args.seed, "trials": trials, "horizon_s": horizon,
-        "valve": args.valve, "iterations": iterations, "learning_rate": args.learning_rate,
-        **{k: v for k, v in info.items() if not k.startswith("history")}})
+    file_info = {"source": "experiments/mission_tuning.py", "seed": args.seed, "trials": trials, "horizon_s": horizon,
+                 "valve": args.valve, "iterations": iterations, "learning_rate": args.learning_rate,
+                 **{k: v for k, v in info.items() if not k.startswith("history")}}
+    layer3.save_tuned_rfdms(out / "rfdm_tuned.json", *tuned, info=file_info)
     reloaded = layer3.load_tuned_rfdms(out / "rfdm_tuned.json")  # the file is what valve_mission will read
     heldout = parts.get("tutor_heldout", lambda: run_missions("tutor_heldout", supervised_cfg, eval_keys, eval_cond,
                                                               untuned2, untuned3), **settings)
@@ -389,6 +398,9 @@ def main(argv=None):
     plot_surfaces(out, untuned, reloaded, samples, threshold)
     pick = int(np.argmax(np.asarray(heldout["success"], bool))) if np.any(heldout["success"]) else 0
     plot_traces(out, held_trace, pick, untuned, reloaded, {n: records[n] for n in ("untuned", "tuned")}, info, threshold)
+    if args.install:
+        layer3.save_tuned_rfdms(layer3.TUNED_FILE, *reloaded, info=file_info)
+        progress(f"installed the tuned RFDMs as {layer3.TUNED_FILE}")
     progress(f"wrote {out / 'summary.json'}, {out / 'rfdm_tuned.json'} (wall {wall:.1f} s)")
     return 0
 

@@ -347,7 +347,8 @@ def main(argv=None):
         "Valves and attempts are reconstructed from the trace (modes, valve angle, the jump of the tip-to-handle "
         "vector at a move to the next valve); mission.py's trace has no valve index or status field (a "
         "requested addition), and the reconstruction is checked against Outcome.valves_turned / valves_blocked.",
-        "The RFDMs are the untuned ones (as valve_mission); experiments/mission_tuning.py writes tuned ones.",
+        "The RFDMs are layer 3's tuned ones installed in the package (as valve_mission's main condition; "
+        "experiments/mission_tuning.py --install).",
         "retries = attempts beyond the first on each valve reached (from the trace). Outcome.retries counts fewer: "
         "mission.py never resets its retry counter at a new valve (retries_valve_reset is computed, then dropped), "
         "so max_retries bounds the whole mission; once spent, an abort with no blocked evidence (the valve moved by "

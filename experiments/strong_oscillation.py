@@ -30,9 +30,7 @@ import numpy as np
 
 from experiments import valve_mission as vm
 from experiments.common import Parts, Progress, base_parser, bounded, cli, format_table, parse_args
-from vjax.fuzzy import rfdm
 from vjax.io import save_figure, write_csv, write_json
-from vjax.mission import layer1
 from vjax.mission import mission as M
 from vjax.mission import operational as op
 from vjax.sim import mjcf
@@ -151,8 +149,7 @@ def main(argv=None):
     config = dataclasses.replace(vm.mission_config((1,), None), joint_margin_rad=0.0)
     keys, base = vm.trial_inputs(args.seed, trials, config)
     conditions = vm.strong_oscillation(base, args.seed)
-    model, _, _ = layer1.recorded_skill()
-    rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
+    model, rfdm2, rfdm3 = vm.skill_and_rfdms()  # the mission's RFDMs (layer 3's installed pair)
     runs = {"rfdm": True, "plain": False}  # recorded
     margined = {"rfdm_margin": True, "plain_margin": False}  # joint limits inside the stops (outcomes only)
 

@@ -6,7 +6,8 @@ N trials of :func:`vjax.mission.mission.missions` (every trial's conditions draw
 amplitude / frequency / phase, ocean current, camera drop-outs, valve friction, blocked valves), each
 condition in ONE vmapped, jitted call on the same trial keys and conditions:
 
-* ``main``: the full stack (RFDM-2/3 untuned, the 2012 EKF with the navigation aid through camera gaps, hybrid
+* ``main``: the full stack (RFDM-2/3 tuned by layer 3, the installed :data:`vjax.mission.layer3.TUNED_FILE`
+  of ``experiments/mission_tuning.py --install``, or ``--rfdm``'s file; the 2012 EKF with the navigation aid through camera gaps, hybrid
   force/motion push, healthy thrusters) under the randomised disturbance (current up to ``current_max_mps``,
   panel oscillation up to ``oscillation_max_m``, valves blocked with ``blocked_probability``);
 * ``paper``: the 2014 paper's tank conditions (Carrera et al. 2014: a controlled water tank, no current, a
@@ -14,7 +15,9 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
   and no blocked valve (:data:`PAPER_OVERRIDES`), sensor noise, camera drop-outs and the pose uncertainty as
   nominal. Its success rate is the one compared with the paper's 80 % and the 90 % goal (``paper_comparison``);
   numbers only, so it runs the main program;
-* ``no_rfdm`` (plain DMP, decision 1), ``no_ekf`` (raw camera), ``no_force_control`` (position push);
+* ``no_rfdm`` (plain DMP, decision 1), ``untuned_rfdm`` (the untuned RFDM-2 / RFDM-3 of
+  :mod:`vjax.fuzzy.rfdm` decide: what layer 3's tuning contributes), ``no_ekf`` (raw camera),
+  ``no_force_control`` (position push);
 * ``broken_thruster`` (the right surge thruster's health 0, allocation unaware of it),
   ``broken_thruster_recovery`` (the learned recovery policy, ``MissionConfig.recovery`` 1:
   :mod:`vjax.mission.recovery`, searched in the MJX missions by ``experiments/mission_recovery.py``) and
@@ -31,7 +34,8 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
   where the nominal drop-outs (up to 20 %) leave the raw camera good enough;
 * ``no_gap_aid`` and ``heavy_dropout_no_gap_aid``: the main and the heavy drop-out trials with the 2012 EKF alone
   (``MissionConfig.ekf_gap_aid_s`` inf): without the navigation aid that the default filter fuses through camera
-  gaps of 1 s or more (:func:`vjax.mission.sensing.aid_schedule`);
+  gaps of 1 s or more (:func:`vjax.mission.sensing.aid_schedule`); ``short_gap_aid`` and
+  ``heavy_dropout_short_gap_aid``: the same with the aid from gaps of :data:`SHORT_GAP_AID` on;
 * ``nav_aid`` and ``heavy_dropout_nav_aid``: the main and the heavy drop-out trials with the EKF's navigation
   aid at every step (``MissionConfig.ekf_velocity_std`` = :data:`NAV_AID`, not in the 2012 filter): the tip's own velocity
   from navigation bounds the velocity error that dead-reckoning the AHRS builds up through camera gaps (and, its
@@ -112,6 +116,11 @@ HEAVY_DROPOUT = 0.8  # the heavy_dropout conditions' camera drop-out maximum (no
 # fifteenth session's probe, the HANDMADE rows: movement max 0.80 -> 0.38 and 1.01 -> 0.60, true peaks ~0.47 and
 # ~0.94): the RFDM then retracts less, and neither hand-made row retracts-and-resumes (2013 Fig. 5) any more
 NAV_AID = 0.1
+# [s] the short_gap_aid conditions' MissionConfig.ekf_gap_aid_s (default 1.0 s): the navigation aid from camera gaps
+# of 2.5 camera periods (0.2 s each) on. A probe: under heavy drop-outs the default aid turned 743 of 1,000 against
+# the raw camera's 800 (twenty-first session), and shorter gaps are where the 2012 filter's AHRS dead-reckoning
+# starts to drift
+SHORT_GAP_AID = 0.5
 # the strong_oscillation conditions' ranges: amplitude [m] and frequency [Hz], the top of the nominal 0-0.05 m and
 # 0.05-0.25 Hz (MissionConfig.oscillation_max_m / oscillation_hz), as the sets of MissionConfig.force_gain's comment
 STRONG_OSCILLATION = ((0.04, 0.05), (0.20, 0.25))
@@ -125,6 +134,7 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
     "main": ({}, False, "the full stack"),
     "paper": (PAPER_OVERRIDES, False, "the disturbances: the 2014 tank (no current, fixed panel, no blocked valve)"),
     "no_rfdm": ({"use_rfdm": False}, False, "RFDM-2/3 (plain DMP, decision 1, no abort)"),
+    "untuned_rfdm": ({}, False, "layer 3's tuning (the untuned RFDM-2 / RFDM-3 decide)"),
     "no_ekf": ({"use_ekf": False}, False, "the EKF (raw camera position and finite-difference velocity)"),
     "no_force_control": ({"use_force_control": False}, False, "hybrid force/motion (position push into the handle)"),
     "broken_thruster": ({}, True, "a thruster (right surge broken, allocation unaware)"),
@@ -145,6 +155,11 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
                    "the navigation aid through camera gaps (the 2012 EKF alone)"),
     "heavy_dropout_no_gap_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_gap_aid_s": float("inf")}, False,
                                  f"the navigation aid through camera gaps, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
+    "short_gap_aid": ({"ekf_gap_aid_s": SHORT_GAP_AID}, False,
+                      f"nothing: the navigation aid from camera gaps of {SHORT_GAP_AID:g} s (default 1 s)"),
+    "heavy_dropout_short_gap_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_gap_aid_s": SHORT_GAP_AID}, False,
+                                    f"nothing: the navigation aid from camera gaps of {SHORT_GAP_AID:g} s, with camera "
+                                    f"drop-outs up to {HEAVY_DROPOUT:.0%}"),
     "nav_aid": ({"ekf_velocity_std": NAV_AID}, False, "nothing: the EKF with the navigation aid (added)"),
     "heavy_dropout_nav_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_velocity_std": NAV_AID}, False,
                               f"nothing: the navigation aid (added), with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
@@ -157,10 +172,11 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
                                            "the joint-limit margin, under the strongest oscillation"),
     "beyond": ({}, False, f"nothing: current and oscillation ranges x{BEYOND:g} (degradation curve)"),
 }
-ABLATIONS = ("no_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
+ABLATIONS = ("no_rfdm", "untuned_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
              "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point", "heavy_dropout",
-             "heavy_dropout_no_ekf", "no_gap_aid", "heavy_dropout_no_gap_aid", "nav_aid", "heavy_dropout_nav_aid",
+             "heavy_dropout_no_ekf", "no_gap_aid", "heavy_dropout_no_gap_aid", "short_gap_aid",
+             "heavy_dropout_short_gap_aid", "nav_aid", "heavy_dropout_nav_aid",
              "strong_oscillation",
              "strong_oscillation_no_rfdm", "no_joint_margin", "strong_oscillation_no_joint_margin")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
@@ -230,10 +246,22 @@ def strong_oscillation(conditions: M.Conditions, seed: int, ranges=STRONG_OSCILL
                                oscillation_hz=conditions.oscillation_hz.at[:].set(frequency))
 
 
-def skill_and_rfdms():
-    """The recorded 8-DoF skill and the untuned RFDM-2 / RFDM-3 (what the mission tests use)."""
+UNTUNED_CONDITIONS = ("untuned_rfdm",)  # the conditions decided by the untuned RFDMs (the others: the tuned pair)
+
+
+def condition_rfdms(name: str, tuned):
+    """``(rfdm2, rfdm3)`` that decide condition ``name``: the untuned systems of :mod:`vjax.fuzzy.rfdm` in
+    :data:`UNTUNED_CONDITIONS`, else ``tuned`` (the run's layer-3 pair)."""
+    return (rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()) if name in UNTUNED_CONDITIONS else tuple(tuned)
+
+
+def skill_and_rfdms(tuned: bool = True):
+    """``(model, rfdm2, rfdm3)``: the recorded 8-DoF skill and the mission's RFDM-2 / RFDM-3: layer 3's tuned pair
+    installed in the package (:func:`vjax.mission.layer3.installed_rfdms`; default) or, ``tuned=False``, the untuned
+    systems of :mod:`vjax.fuzzy.rfdm` (Table I and the chapter's RFDM-3)."""
     model, _, _ = layer1.recorded_skill()
-    return model, rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
+    pair = layer3.installed_rfdms() if tuned else (rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned())
+    return (model, *pair)
 
 
 CPU_CHUNK = 32  # trials vmapped together on the CPU (:func:`batch_size_for`)
@@ -472,8 +500,8 @@ def main(argv=None):
                         help="start no new condition when the seconds spent plus the dearest condition computed so far "
                              "(compile + run) exceed this (rerun the same command to finish the rest)")
     parser.add_argument("--rfdm", type=Path, default=None,
-                        help="the tuned RFDM-2 / RFDM-3 of layer 3 (experiments/mission_tuning.py's rfdm_tuned.json); "
-                             "default: the untuned RFDMs")
+                        help="a tuned RFDM-2 / RFDM-3 file (experiments/mission_tuning.py's rfdm_tuned.json); "
+                             "default: the installed one, vjax/mission/rfdm_tuned.json")
     parser.add_argument("--frames", type=bounded(int, 0, 64), default=8,
                         help="rendered frames of the plotted episode (0: none)")
     args = parse_args(parser, argv)
@@ -485,13 +513,13 @@ def main(argv=None):
     selected = args.only or (SHARED if args.quick else tuple(CONDITIONS) + ("episode",))
     record_main = trials <= RECORD_MAX
     model, demo_times, demos = layer1.recorded_skill()
-    if args.rfdm is None:
-        rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()
-        rfdm_label = "untuned RFDM-2 / RFDM-3 (vjax.fuzzy.rfdm)"
-    else:
-        rfdm2, rfdm3 = layer3.load_tuned_rfdms(args.rfdm)
-        rfdm_label = f"tuned RFDM-2 / RFDM-3 (layer 3, {args.rfdm})"
-    rfdm_key = repr([np.asarray(leaf).tolist() for leaf in jax.tree.leaves((rfdm2, rfdm3))])  # parts keyed by the values
+    rfdm_file = layer3.TUNED_FILE if args.rfdm is None else args.rfdm
+    rfdm2, rfdm3 = layer3.installed_rfdms(rfdm_file)
+    rfdm_label = (f"tuned RFDM-2 / RFDM-3 (layer 3, {'installed ' if args.rfdm is None else ''}{rfdm_file}); "
+                  f"untuned (vjax.fuzzy.rfdm) in {', '.join(UNTUNED_CONDITIONS)}")
+
+    def rfdm_key(name):  # parts keyed by the values of the RFDMs that decide
+        return repr([np.asarray(leaf).tolist() for leaf in jax.tree.leaves(condition_rfdms(name, (rfdm2, rfdm3)))])
     keys, base = trial_inputs(args.seed, trials, config)
     beyond_config = dataclasses.replace(config, current_max_mps=config.current_max_mps * BEYOND,
                                         oscillation_max_m=config.oscillation_max_m * BEYOND)
@@ -502,7 +530,8 @@ def main(argv=None):
     for name in ("paper_broken_thruster", "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point"):
         conditions[name] = break_thruster(conditions["paper"])
     heavy = trial_inputs(args.seed, trials, dataclasses.replace(config, dropout_max=HEAVY_DROPOUT))[1]
-    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_no_gap_aid", "heavy_dropout_nav_aid"):
+    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_no_gap_aid", "heavy_dropout_short_gap_aid",
+                 "heavy_dropout_nav_aid"):
         conditions[name] = heavy  # the same draws, drop-outs x4
     for name in ("strong_oscillation", "strong_oscillation_no_rfdm", "strong_oscillation_no_joint_margin"):
         conditions[name] = strong_oscillation(base, args.seed)
@@ -524,7 +553,7 @@ def main(argv=None):
         cfg = dataclasses.replace(config, **overrides, record=record)
         k, c = batch if batch is not None else (keys, conditions[name])
         progress(f"{name}: compiling ({len(k)} trials)")
-        run, compile_s = compile_missions(k, cfg, model, rfdm2, rfdm3, c, options)
+        run, compile_s = compile_missions(k, cfg, model, *condition_rfdms(name, (rfdm2, rfdm3)), c, options)
         progress(f"{name}: compiled in {compile_s:.1f} s, running")
         t0 = time.perf_counter()
         out = run()
@@ -559,7 +588,7 @@ def main(argv=None):
     skipped = []
     part_settings = dict(trials=trials, valves=config.valves, horizon_s=config.horizon_s, xla=options,
                          device=jax.devices()[0].device_kind, analysis=mf.ANALYSIS_VERSION,
-                         trace_fields=TRACE_FIELDS, rfdm=rfdm_key)
+                         trace_fields=TRACE_FIELDS)
     for name in order:
         if name not in selected and not parts.path(name).exists():
             continue
@@ -573,7 +602,7 @@ def main(argv=None):
         recorded = record_main and name in SHARED  # one program
         keep = None if name == "main" else ()  # the episodes of main's picks (the others: only their retractions)
         records[name] = parts.get(name, lambda: compute(name, overrides, record=recorded, rows=keep), record=recorded,
-                                  overrides=repr(overrides), broken=broken, **part_settings)
+                                  overrides=repr(overrides), broken=broken, rfdm=rfdm_key(name), **part_settings)
     # the retract-and-resume episode: candidates {condition, trial, segment, segments, success, episode}; a successful
     # mission first, then a healthy vehicle (a broken thruster's drift reads as valve movement), a random trial before
     # a hand-made row, then the largest retraction
@@ -605,7 +634,8 @@ def main(argv=None):
                 rec = parts.get("retract", lambda: compute("retract", {}, record=True, batch=batch,
                                                            rows=list(range(n_hand)), labels=hand_labels[:n_hand],
                                                            search=list(range(n_hand))),
-                                record=True, handmade=repr(HANDMADE), seed=args.seed, **part_settings)
+                                record=True, handmade=repr(HANDMADE), seed=args.seed, rfdm=rfdm_key("retract"),
+                                **part_settings)
                 collect("handmade", rec["retract"], rec["episodes"])
                 hand_outcomes = {lab: M.CAUSES[int(rec["cause"][n])] for n, lab in enumerate(hand_labels[:n_hand])}
                 handmade_run = True
@@ -618,7 +648,8 @@ def main(argv=None):
             rows = list(range(len(picks) + len(HANDMADE)))
             labels = [*picks, *hand_labels]
             ep = parts.get("episode", lambda: compute("episode", {}, record=True, batch=batch, rows=rows, labels=labels),
-                           picks=picks, handmade=repr(HANDMADE), seed=args.seed, **part_settings)
+                           picks=picks, handmade=repr(HANDMADE), seed=args.seed, rfdm=rfdm_key("episode"),
+                           **part_settings)
             traces = [e for e in ep["episodes"] if not str(e["trial"]).startswith("handmade")]
             collect("episode", ep["retract"], ep["episodes"])
             hand_outcomes = {lab: M.CAUSES[int(ep["cause"][n])] for n, lab in enumerate(labels)
@@ -641,6 +672,7 @@ def main(argv=None):
                                                                    "oscillation_hz", "current_max_mps", "dropout_max",
                                                                    "friction_range_nm", "blocked_probability")},
                "trials_with_blocked_valve": int((~free).sum()), "rfdm": rfdm_label,
+               "rfdm_tuning": layer3.installed_info(rfdm_file),
                "broken_thruster": BROKEN_THRUSTER}
     per = {name: summarise(name, rec, free_by_name[name]) for name, rec in records.items()}
     keys_out = ("success_rate", "interval", "failure_causes", "free_valves", "correct_outcome", "compile_s", "run_s",
@@ -753,7 +785,7 @@ def main(argv=None):
                                                                          "success", "handmade")}
         summary["retract_resume"]["plotted"].update(conditions=how, outcome=outcome)
         mf.plot_retract_resume(out, retract["episode"], seg,
-                               f"Retract and resume driven by the {'untuned' if args.rfdm is None else 'tuned'} RFDM (2013 Fig. 5): {how} ({outcome})\n"
+                               f"Retract and resume driven by the tuned RFDM (2013 Fig. 5): {how} ({outcome})\n"
                                f"largest retraction {seg['start_s']:.1f}-{seg['end_s']:.1f} s: r down to "
                                f"{seg['min_decision']:.2f}, {seg['retreat_s']:.1f} s of the learned motion undone (tip "
                                f"reference {seg['retreat_m'] * 100:.1f} cm back along its path); progress again at "

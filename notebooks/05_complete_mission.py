@@ -38,13 +38,14 @@ from IPython.display import Image, display
 
 from experiments import mission_figures as mf
 from experiments import valve_mission as vm
-from vjax.fuzzy import rfdm
-from vjax.mission import layer1
+from vjax.mission import layer1, layer3
 from vjax.mission import mission as M
 
 config = vm.mission_config((1,), 60.0, record=True)  # record: the traces for the figures
 model, demo_times, demos = layer1.recorded_skill()  # the 8-DoF DMP fitted to 3+ demonstrations made in the world
-rfdm2, rfdm3 = rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()  # the untuned RFDMs (ICRA 2013 Table I, chapter §3.7)
+# layer 3's RFDMs, tuned on a tutor's commands in this world (experiments/mission_tuning.py --install); the untuned
+# ones (ICRA 2013 Table I, chapter §3.7) are vjax.fuzzy.rfdm.rfdm2_untuned() / rfdm3_untuned()
+rfdm2, rfdm3 = layer3.installed_rfdms()
 keys, conditions = vm.trial_inputs(0, 4, config)  # 4 trials' randomised conditions, drawn from their keys
 print(f"{config.num_steps} control steps of {config.dt:g} s; EKF navigation aid at every step "
       f"{config.ekf_velocity_std} m/s (0: off), through camera gaps of {config.ekf_gap_aid_s:g} s or more")

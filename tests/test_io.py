@@ -111,8 +111,8 @@ def test_source_fingerprint_follows_the_files(tmp_path):
 
 
 def test_source_fingerprint_follows_shipped_data_files(tmp_path):
-    """A result computed with an installed policy (.npz) must not be reused after another is installed; caches,
-    hidden files (an interrupted atomic write's .tmp-*.npz) and other files are not part of it."""
+    """A result computed with an installed policy (.npz) or tuned RFDMs (.json) must not be reused after others are
+    installed; caches, hidden files (an interrupted atomic write's .tmp-*.npz) and other files are not part of it."""
     package = tmp_path / "pkg"
     (package / "sub" / "__pycache__").mkdir(parents=True)
     (package / "a.py").write_text("x = 1\n")
@@ -139,6 +139,11 @@ def test_source_fingerprint_follows_shipped_data_files(tmp_path):
     rewrite(policy, lambda: np.savez(policy, weights=np.full(3, 2.0)))
     assert io.source_fingerprint(package_root=package, exclude=[policy]) == excluded
     assert io.source_fingerprint(package_root=package) != third
+    tuned = package / "sub" / "rfdm_tuned.json"  # the installed layer-3 RFDMs are shipped data too
+    rewrite(tuned, lambda: tuned.write_text('{"outputs": [1.0]}'))
+    fourth = io.source_fingerprint(package_root=package)
+    rewrite(tuned, lambda: tuned.write_text('{"outputs": [2.0]}'))
+    assert io.source_fingerprint(package_root=package) != fourth
     with pytest.raises(ValueError, match="package_root"):
         io.source_fingerprint(package_root=tmp_path / "missing")
     with pytest.raises(ValueError, match="package_root"):

@@ -229,3 +229,35 @@ def test_not_json_is_refused(tmp_path):
     path.write_text("{ not json")
     with pytest.raises(ValueError, match="not valid JSON"):
         layer3.load_tuned_rfdms(path)
+
+
+# ------------------------------------------------------------------------------------- the installed pair
+
+
+def test_the_installed_rfdms_are_layer_3s_tuning_of_the_tutor():
+    """The missions' default deciders (vjax/mission/rfdm_tuned.json, written by experiments/mission_tuning.py
+    --install) load, say where they came from, and answer like the mission's tutor where the missions take them:
+    a calm and a fast panel in the approach (RFDM-2), a free turn (gamma 0.3) and a blocked valve (gamma 1) in
+    contact (RFDM-3). The untuned RFDM-3 retracts from the free turn the tutor goes on with."""
+    tuned2, tuned3 = layer3.installed_rfdms()
+    info = layer3.installed_info()
+    assert info["source"] == "experiments/mission_tuning.py" and info["trials"] >= 64
+    assert info["rmse2"] < info["untuned_rmse2"] and info["rmse3"] < info["untuned_rmse3"]
+    x2 = np.array([[0.05, 0.2], [0.9, 0.2]], np.float32)  # (relative movement, delay): calm, fast
+    x3 = np.array([[0.1, 0.05, 0.3], [0.1, 0.05, 1.0]], np.float32)  # (distance, movement, gamma): free, blocked
+    y2, _ = layer3.tutor_targets(x2, np.zeros((2, 3), np.float32))
+    _, y3 = layer3.tutor_targets(np.zeros((2, 2), np.float32), x3)
+    r2 = np.asarray(tsk_output(tuned2, rfdm.RFDM2_RULES, x2))
+    r3 = np.asarray(tsk_output(tuned3, rfdm.RFDM3_RULES, x3))
+    np.testing.assert_allclose(r2, np.asarray(y2), atol=0.1)
+    np.testing.assert_allclose(r3, np.asarray(y3), atol=0.1)
+    assert r2[0] > 0.8 and r2[1] < -0.8 and r3[0] > 0.8 and r3[1] < -0.8  # advance / retract
+    untuned_free = float(tsk_output(rfdm.rfdm3_untuned(), rfdm.RFDM3_RULES, x3[:1])[0])
+    assert untuned_free < 0.0 < float(y3[0])
+
+
+def test_a_missing_installed_file_says_how_to_make_it(tmp_path):
+    with pytest.raises(ValueError, match="mission_tuning --install"):
+        layer3.installed_rfdms(tmp_path / "none.json")
+    with pytest.raises(ValueError, match="mission_tuning --install"):
+        layer3.installed_info(tmp_path / "none.json")

@@ -68,6 +68,25 @@ def test_figures_and_episode_sections_are_written(run):
     assert any("--frames 0" in n for n in summary["notes"])
 
 
+def test_the_missions_decide_with_layer_3s_installed_rfdms(run):
+    """The default deciders are the tuned pair installed by experiments/mission_tuning.py --install (not typed in);
+    the untuned_rfdm ablation, and only it, gets the untuned systems."""
+    from vjax.fuzzy import rfdm
+    from vjax.fuzzy.tsk import to_vector
+    from vjax.mission import layer3
+
+    summary = run[2]
+    assert "tuned RFDM-2 / RFDM-3 (layer 3, installed" in summary["rfdm"]
+    assert summary["rfdm_tuning"]["source"] == "experiments/mission_tuning.py"
+    tuned = layer3.installed_rfdms()
+    for name in vm.CONDITIONS:
+        got = vm.condition_rfdms(name, tuned)
+        want = (rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()) if name == "untuned_rfdm" else tuned
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(np.asarray(to_vector(g)), np.asarray(to_vector(w)), err_msg=name)
+    assert "untuned_rfdm" in vm.ABLATIONS
+
+
 def test_second_call_reads_every_part_back(run, monkeypatch):
     argv, out, first, _ = run
 

@@ -108,12 +108,12 @@ def _file_digest(path: str, mtime_ns: int, size: int) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-SOURCE_SUFFIXES = (".py", ".npz")  # what computes a result: the code and the data files shipped with it
+SOURCE_SUFFIXES = (".py", ".npz", ".json")  # what computes a result: the code and the data files shipped with it
 
 
 def source_fingerprint(*extra_files, package_root=None, exclude=()) -> str:
     """A 16-hex-digit hash of every ``.py`` file and shipped data file (``.npz``: the recorded demonstrations, the
-    installed recovery policy) of the installed vjax package (or of the folder ``package_root``), and of
+    installed recovery policy; ``.json``: the installed layer-3 RFDMs) of the installed vjax package (or of the folder ``package_root``), and of
     ``extra_files`` (e.g. the experiment script itself): it changes whenever the code or data that compute a
     result change (hidden files, such as an interrupted atomic write's ``.tmp-*``, and caches are not part of it).
     ``exclude``: package files left out (an experiment's own output installed into the package,

@@ -30,7 +30,10 @@ What is not reproduced here: the human's reaction delay and motor noise (:class:
 this tutor reacts at once and without noise, so no reaction alignment (:mod:`vjax.apprenticeship`) is needed.
 
 The tuned systems are stored as JSON (:func:`save_tuned_rfdms`) and read back, validated, by
-:func:`load_tuned_rfdms` (for the missions of ``experiments/valve_mission.py``).
+:func:`load_tuned_rfdms`. The pair the missions decide with by default (``experiments/valve_mission.py``,
+``persistent_autonomy.py``, ``benchmarks/mission.py``, notebook 05) is :data:`TUNED_FILE`, written into the package
+by ``python -m experiments.mission_tuning --install`` and read by :func:`installed_rfdms`: the parameters come
+from the tuning the experiment ran, not typed in.
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ MISSION_THRESHOLD = MissionConfig.tutor_gamma_threshold
 """The mission tutor's force threshold (:attr:`vjax.mission.mission.MissionConfig.tutor_gamma_threshold`'s default,
 derived from the mission's physics there): the default of every ``force_threshold`` below. Pass the config's own
 value for missions run with another one."""
+TUNED_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "rfdm_tuned.json")
+"""The installed layer-3 RFDMs (``experiments/mission_tuning.py --install``; package data)."""
 SAFE_INPUT = 0.5  # replaces masked-out inputs (any finite value in [0, 1] would do: their weight is 0)
 
 
@@ -311,3 +316,19 @@ def load_tuned_rfdms(path) -> tuple[TSKParams, TSKParams]:
     return (_read_params(f"{name}: rfdm2", data.get("rfdm2"), RFDM2_RULES),
             _read_params(f"{name}: rfdm3", data.get("rfdm3"), RFDM3_RULES))
 
+
+def installed_rfdms(path=TUNED_FILE) -> tuple[TSKParams, TSKParams]:
+    """``(rfdm2, rfdm3)`` tuned by layer 3 and installed at ``path`` (default :data:`TUNED_FILE`):
+    :func:`load_tuned_rfdms`, with a ``ValueError`` that says how to make the file when it is missing."""
+    try:
+        return load_tuned_rfdms(path)
+    except FileNotFoundError:
+        raise ValueError(f"path: no tuned RFDMs at {os.fspath(path)!r}; tune and install them with "
+                         "`python -m experiments.mission_tuning --install`") from None
+
+
+def installed_info(path=TUNED_FILE) -> dict:
+    """The ``info`` record of the installed tuned RFDMs (how they were tuned: seed, trials, iterations, RMSEs)."""
+    installed_rfdms(path)  # validated (and a clear error when missing)
+    info = read_json(path).get("info", {})
+    return info if isinstance(info, dict) else {}

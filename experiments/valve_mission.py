@@ -34,8 +34,8 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
   where the nominal drop-outs (up to 20 %) leave the raw camera good enough;
 * ``no_gap_aid`` and ``heavy_dropout_no_gap_aid``: the main and the heavy drop-out trials with the 2012 EKF alone
   (``MissionConfig.ekf_gap_aid_s`` inf): without the navigation aid that the default filter fuses through camera
-  gaps of 1 s or more (:func:`vjax.mission.sensing.aid_schedule`); ``short_gap_aid`` and
-  ``heavy_dropout_short_gap_aid``: the same with the aid from gaps of :data:`SHORT_GAP_AID` on;
+  gaps of 0.5 s or more (:func:`vjax.mission.sensing.aid_schedule`); ``gap_aid_1s`` and
+  ``heavy_dropout_gap_aid_1s``: the same with the aid from gaps of :data:`LONG_GAP_AID` on (the former default);
 * ``nav_aid`` and ``heavy_dropout_nav_aid``: the main and the heavy drop-out trials with the EKF's navigation
   aid at every step (``MissionConfig.ekf_velocity_std`` = :data:`NAV_AID`, not in the 2012 filter): the tip's own velocity
   from navigation bounds the velocity error that dead-reckoning the AHRS builds up through camera gaps (and, its
@@ -116,11 +116,10 @@ HEAVY_DROPOUT = 0.8  # the heavy_dropout conditions' camera drop-out maximum (no
 # fifteenth session's probe, the HANDMADE rows: movement max 0.80 -> 0.38 and 1.01 -> 0.60, true peaks ~0.47 and
 # ~0.94): the RFDM then retracts less, and neither hand-made row retracts-and-resumes (2013 Fig. 5) any more
 NAV_AID = 0.1
-# [s] the short_gap_aid conditions' MissionConfig.ekf_gap_aid_s (default 1.0 s): the navigation aid from camera gaps
-# of 2.5 camera periods (0.2 s each) on. A probe: under heavy drop-outs the default aid turned 743 of 1,000 against
-# the raw camera's 800 (twenty-first session), and shorter gaps are where the 2012 filter's AHRS dead-reckoning
-# starts to drift
-SHORT_GAP_AID = 0.5
+# [s] the gap_aid_1s conditions' MissionConfig.ekf_gap_aid_s: the twenty-first session's default, the navigation aid
+# from camera gaps of 5 camera periods (0.2 s each) on; the default is 0.5 s since the twenty-second session (its
+# comment: the measurements)
+LONG_GAP_AID = 1.0
 # the strong_oscillation conditions' ranges: amplitude [m] and frequency [Hz], the top of the nominal 0-0.05 m and
 # 0.05-0.25 Hz (MissionConfig.oscillation_max_m / oscillation_hz), as the sets of MissionConfig.force_gain's comment
 STRONG_OSCILLATION = ((0.04, 0.05), (0.20, 0.25))
@@ -155,11 +154,11 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
                    "the navigation aid through camera gaps (the 2012 EKF alone)"),
     "heavy_dropout_no_gap_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_gap_aid_s": float("inf")}, False,
                                  f"the navigation aid through camera gaps, with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
-    "short_gap_aid": ({"ekf_gap_aid_s": SHORT_GAP_AID}, False,
-                      f"nothing: the navigation aid from camera gaps of {SHORT_GAP_AID:g} s (default 1 s)"),
-    "heavy_dropout_short_gap_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_gap_aid_s": SHORT_GAP_AID}, False,
-                                    f"nothing: the navigation aid from camera gaps of {SHORT_GAP_AID:g} s, with camera "
-                                    f"drop-outs up to {HEAVY_DROPOUT:.0%}"),
+    "gap_aid_1s": ({"ekf_gap_aid_s": LONG_GAP_AID}, False,
+                   f"the aid from shorter gaps (from gaps of {LONG_GAP_AID:g} s, the former default, not 0.5 s)"),
+    "heavy_dropout_gap_aid_1s": ({"dropout_max": HEAVY_DROPOUT, "ekf_gap_aid_s": LONG_GAP_AID}, False,
+                                 f"the aid from shorter gaps (from {LONG_GAP_AID:g} s), with camera drop-outs up to "
+                                 f"{HEAVY_DROPOUT:.0%}"),
     "nav_aid": ({"ekf_velocity_std": NAV_AID}, False, "nothing: the EKF with the navigation aid (added)"),
     "heavy_dropout_nav_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_velocity_std": NAV_AID}, False,
                               f"nothing: the navigation aid (added), with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
@@ -175,8 +174,8 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
 ABLATIONS = ("no_rfdm", "untuned_rfdm", "no_ekf", "no_force_control", "broken_thruster", "broken_thruster_recovery",
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
              "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point", "heavy_dropout",
-             "heavy_dropout_no_ekf", "no_gap_aid", "heavy_dropout_no_gap_aid", "short_gap_aid",
-             "heavy_dropout_short_gap_aid", "nav_aid", "heavy_dropout_nav_aid",
+             "heavy_dropout_no_ekf", "no_gap_aid", "heavy_dropout_no_gap_aid", "gap_aid_1s",
+             "heavy_dropout_gap_aid_1s", "nav_aid", "heavy_dropout_nav_aid",
              "strong_oscillation",
              "strong_oscillation_no_rfdm", "no_joint_margin", "strong_oscillation_no_joint_margin")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative
@@ -530,7 +529,7 @@ def main(argv=None):
     for name in ("paper_broken_thruster", "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point"):
         conditions[name] = break_thruster(conditions["paper"])
     heavy = trial_inputs(args.seed, trials, dataclasses.replace(config, dropout_max=HEAVY_DROPOUT))[1]
-    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_no_gap_aid", "heavy_dropout_short_gap_aid",
+    for name in ("heavy_dropout", "heavy_dropout_no_ekf", "heavy_dropout_no_gap_aid", "heavy_dropout_gap_aid_1s",
                  "heavy_dropout_nav_aid"):
         conditions[name] = heavy  # the same draws, drop-outs x4
     for name in ("strong_oscillation", "strong_oscillation_no_rfdm", "strong_oscillation_no_joint_margin"):

@@ -99,7 +99,7 @@ print(f"trial {pick}: EKF RMSE {ekf['rmse_ekf_m']['norm']:.4f} m, held camera {e
 # ## What each part contributes, on the same trials and the same compiled program
 # The ablations of `valve_mission` (`vm.CONDITIONS`): the plain DMP instead of the RFDM, the raw camera instead of
 # the EKF, the EKF with vjax's navigation aid at every step (not in the 2012 filter; by default it runs only through
-# camera gaps of 1 s or more), a position push instead of hybrid
+# camera gaps of 0.5 s or more), a position push instead of hybrid
 # force/motion, and the right surge thruster dead without recovery and with tip-point control. Four trials tell
 # little; the 1,000-trial numbers are in docs/benchmarks.md.
 

@@ -226,10 +226,12 @@ class MissionConfig:
     # cannot run the estimate away (strong_oscillation's trial 37: a 2.8 m drift after a full retract); while the
     # camera sees the valve the filter is the 2012 one and follows the panel's velocity. inf: never (the 2012
     # filter alone); at least one camera period (camera_period_steps * dt), else the aid would run between the
-    # camera's ticks. 1 s = 5 camera periods: at the nominal drop-outs (up to 20 %) that needs 5 drops in a row
-    # (<= 0.032 % of the 1 s windows; over a 90 s mission's 450 ticks at 20 % about 1 mission in 9 has one) (a CPU probe, 32 trials of seed 0: camera drop-outs up to 80 % 25 -> 30 of 32 turned, the nominal and the
-    # strongest-oscillation trials 31 and 31 unchanged; docs/benchmarks.md, twenty-first session, at 1,000 trials)
-    ekf_gap_aid_s: float = 1.0
+    # camera's ticks. 0.5 s = 2.5 camera periods: the aid starts after 2 drops in a row (at the nominal drop-outs,
+    # up to 20 %, at most 4 % of the ticks). Measured on the H100, 1,000 trials of seed 0 with layer 3's tuned RFDMs
+    # (docs/benchmarks.md, twenty-second session): 0.5 s against the twenty-first session's 1 s, nominal 894 against
+    # 887 turned, camera drop-outs up to 80 % 900 against 604 (the raw camera 723): the tuned RFDM-2 retracts harder
+    # on relative movement, which the 2012 filter's dead-reckoned velocity inflates in gaps shorter than 1 s
+    ekf_gap_aid_s: float = 0.5
     ekf_gap_velocity_std: float = 0.1
     lost_s: float = 8.0
     collision_clearance_m: float = 0.05

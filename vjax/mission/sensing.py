@@ -22,7 +22,8 @@ holds the panel's own unseen velocity; the AHRS alone (0.5 m/s^2) dead-reckons a
 through long camera gaps. That noise is white about zero, so the aid also pulls the estimated panel speed toward
 zero (``MissionConfig.ekf_velocity_std``'s comment). The aid can instead run through camera gaps only
 (:func:`aid_schedule`, ``MissionConfig.ekf_gap_aid_s``, the mission's default since 2026-12-22): the 2012 filter
-while the camera sees the valve, the aid once no sample has come for a set time (1 s).
+while the camera sees the valve, the aid once no sample has come for a set time (0.5 s by default; 1 s until the
+twenty-second session).
 """
 
 from __future__ import annotations

@@ -743,8 +743,10 @@ def main(argv=None):
                   "oscillation_m", "oscillation_hz", "dropout", "blocked"]
         rows = []
         for name, rec in records.items():
-            c = conditions[name]
-            speed = np.linalg.norm(np.asarray(c.current_ned), axis=1)
+            # NumPy once per condition: indexing a device array per row costs a device round trip each (on the
+            # H100 the 26,000 rows of 26 conditions took minutes)
+            c = jax.tree.map(np.asarray, conditions[name])
+            speed = np.linalg.norm(c.current_ned, axis=1)
             for i in range(trials):
                 rows.append([name, i, int(rec["success"][i]), M.CAUSES[int(rec["cause"][i])], rec["valves_turned"][i],
                              round(float(rec["time_s"][i]), 3), rec["retries"][i],

@@ -3,7 +3,7 @@
 
 Pure helpers (NumPy, no mission compiled; tested in tests/test_mission_figures.py):
 
-* :func:`episode_end`: the recorded steps of a mission, up to and including DONE.
+* :func:`episode_end`: the recorded steps of a mission, up to and including DONE or its final state.
 * :func:`camera_gaps`, :func:`held_camera`, :func:`estimate_errors`, :func:`pooled_errors`: the camera's
   gaps and the RMSE of the EKF estimate and of the raw camera (its last sample held) against the truth
   (Carrera et al. 2012, the EKF of the tip relative to the valve filling the camera's gaps).
@@ -26,7 +26,7 @@ import numpy as np
 from vjax.io import save_figure
 from vjax.mission import operational as op
 
-ANALYSIS_VERSION = 2  # bump when a helper below changes what is stored in valve_mission's resumable parts
+ANALYSIS_VERSION = 3  # bump when a helper below changes what is stored in valve_mission's resumable parts
 POSE_LABELS = ("vehicle x [m]", "vehicle y [m]", "vehicle z [m]", "vehicle yaw [rad]",
                "end-effector x [m]", "end-effector y [m]", "end-effector z [m]", "end-effector roll [rad]")
 AXES = ("x", "y", "z")
@@ -46,11 +46,22 @@ def pyplot():
 # ------------------------------------------------------------------------------------------ analyses
 
 
-def episode_end(mode) -> int:
-    """The number of recorded steps of a mission: up to and including the first DONE (all if none)."""
+def episode_end(mode, time=None) -> int:
+    """The number of recorded steps of a mission: up to and including the first DONE (all if none), and with
+    ``time (T,)`` [s] the recorded clock, before its first repeated value: a mission that ends by a failure
+    (collision, force limit, lost valve) never reaches DONE, but from then on the scan carries its final state
+    unchanged, clock included, so without ``time`` the frozen steps would count as part of the episode."""
     mode = np.asarray(mode)
     done = mode == op.DONE
-    return int(np.argmax(done)) + 1 if done.any() else int(mode.size)
+    end = int(np.argmax(done)) + 1 if done.any() else int(mode.size)
+    if time is not None:
+        time = np.asarray(time)
+        if time.shape != mode.shape:
+            raise ValueError(f"time: expected the shape of mode {mode.shape}, got {time.shape}")
+        frozen = np.nonzero(time[1:] == time[:-1])[0]
+        if frozen.size:
+            end = min(end, int(frozen[0]) + 1)
+    return end
 
 
 def camera_gaps(time, received, period_s: float, factor: float = GAP_FACTOR) -> np.ndarray:

@@ -332,11 +332,12 @@ def outcome_record(out: M.Outcome, compile_s: float, run_s: float) -> dict:
 
 
 def episode_records(trace: dict, rows, labels=None) -> list:
-    """The recorded fields (``TRACE_FIELDS``) of the batch rows ``rows``, cut at the mission's end (DONE);
+    """The recorded fields (``TRACE_FIELDS``) of the batch rows ``rows``, cut at the mission's end (DONE, or the
+    final state of a failure: :func:`experiments.mission_figures.episode_end`);
     ``labels``: each episode's ``trial`` (default the row: the trial index where the batch is all trials)."""
     episodes = []
     for n, i in enumerate(rows):
-        end = mf.episode_end(trace["mode"][i])
+        end = mf.episode_end(trace["mode"][i], trace["time"][i])
         label = int(i) if labels is None else labels[n]
         episodes.append({"trial": label, **{f: np.asarray(trace[f][i][:end]).tolist() for f in TRACE_FIELDS}})
     return episodes
@@ -349,7 +350,7 @@ def retract_search(trace: dict, rows, labels, alpha: float, success) -> dict:
     a successful mission first, with its episode record, or None."""
     found, rank = [], {}
     for i, label in zip(rows, labels):
-        end = mf.episode_end(trace["mode"][i])
+        end = mf.episode_end(trace["mode"][i], trace["time"][i])
         cut = {k: np.asarray(trace[k][i][:end]) for k in ("time", "mode", "decision", "phase", "reference")}
         segments = mf.retract_segments(cut["time"], cut["mode"], cut["decision"], cut["phase"], alpha, cut["reference"])
         seg = mf.best_retract_resume(segments)

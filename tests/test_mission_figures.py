@@ -104,6 +104,13 @@ def test_frame_indices_events_then_fill():
     assert np.all(np.diff(picks) > 0)
     assert mf.frame_indices(mode, 3).tolist() == [0, 40, 50]
     assert mf.episode_end(mode) == 100 and mf.episode_end(mode[:50]) == 50
+    # a failure never reaches DONE: the scan carries its final state (the clock too) to the horizon
+    failed = np.r_[np.full(40, op.APPROACH), np.full(60, op.PUSH)]
+    clock = np.r_[np.arange(62) * 0.05, np.full(38, 61 * 0.05)]  # the final state recorded from step 61 on
+    assert mf.episode_end(failed) == 100 and mf.episode_end(failed, clock) == 62
+    assert mf.episode_end(mode, np.arange(100) * 0.05) == 100  # a clock that runs changes nothing
+    with pytest.raises(ValueError, match="time"):
+        mf.episode_end(mode, clock[:50])
 
 
 def test_figures_are_written(tmp_path):

@@ -4,9 +4,9 @@ the installed tuned RFDMs, the untuned RFDMs, or the tutor that layer 3 copies (
 
     PYTHONPATH=. python3 docs/results/probe_broken_thruster_tutor.py   # ~3 min on 2 CPU cores
 """
-import dataclasses, time, numpy as np, jax
+import dataclasses, time, numpy as np
 from experiments import valve_mission as vm
-from vjax.mission import mission as M, layer3
+from vjax.mission import mission as M
 from vjax.fuzzy import rfdm
 N=32
 cfg = vm.mission_config((1,), **vm.PAPER_OVERRIDES)

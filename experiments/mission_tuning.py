@@ -28,7 +28,7 @@ untuned pair). The supervised missions and the fit always start from the untuned
 results do not depend on the installed file (its parts leave it out of their code fingerprint).
 
     python -m experiments.mission_tuning --quick
-    python -m experiments.mission_tuning --install    # 64 + 64 trials x 90 s, 3000 Adam steps (~13 min CPU)
+    python -m experiments.mission_tuning --install    # 64 + 64 trials x 90 s, 3000 Adam steps (~10 min, 2 CPU cores)
 """
 
 from __future__ import annotations

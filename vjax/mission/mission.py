@@ -227,10 +227,10 @@ class MissionConfig:
     # camera sees the valve the filter is the 2012 one and follows the panel's velocity. inf: never (the 2012
     # filter alone); at least one camera period (camera_period_steps * dt), else the aid would run between the
     # camera's ticks. 0.5 s = 2.5 camera periods: the aid starts after 2 drops in a row (at the nominal drop-outs,
-    # up to 20 %, at most 4 % of the ticks). Measured on the H100, 1,000 trials of seed 0 with layer 3's tuned RFDMs
-    # (docs/benchmarks.md, twenty-second session): 0.5 s against the twenty-first session's 1 s, nominal 894 against
-    # 887 turned, camera drop-outs up to 80 % 900 against 604 (the raw camera 723): the tuned RFDM-2 retracts harder
-    # on relative movement, which the 2012 filter's dead-reckoned velocity inflates in gaps shorter than 1 s
+    # up to 20 %, at most 4 % of the ticks). Measured on the H100, 1,000 trials of seed 0 with the installed layer-3
+    # RFDMs (docs/benchmarks.md, twenty-second session, call 2): 0.5 s against the twenty-first session's 1 s, nominal
+    # 896 against 890 turned, camera drop-outs up to 80 % 900 against 574 (the raw camera 714): the tuned RFDM-2
+    # retracts harder on relative movement, which the 2012 filter's dead-reckoned velocity inflates in gaps < 1 s
     ekf_gap_aid_s: float = 0.5
     ekf_gap_velocity_std: float = 0.1
     lost_s: float = 8.0

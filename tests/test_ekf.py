@@ -487,3 +487,62 @@ def test_relative_velocity_sees_an_oscillating_panel_and_the_aid_shrinks_it(seed
     assert 0.9 < slope(plain) < 1.3, slope(plain)
     assert np.sqrt(np.mean((plain[k] - panel_v[k, 0]) ** 2)) < 0.45 * peak
     assert slope(aided) < 0.8 and slope(aided) < 0.7 * slope(plain), (slope(aided), slope(plain))
+
+
+def _after_an_outlier(after: int, steps: int = 320):
+    """The mission's filter (MissionConfig's step, noise and chi^2 gate; sensing.ekf_step, then sensing.gate_reset
+    with ``after``) on a still valve seen every 4 steps: converged, then 2 samples missed (the covariance grows), then
+    one outlier (0.13 m off) that the widened gate accepts, then correct samples again. Returns whether each of the
+    samples after the outlier passed the gate, and the position errors [m] per step from the outlier on."""
+    from vjax.estimation.ekf import EKFParams
+    from vjax.mission import sensing
+    from vjax.mission.mission import MissionConfig
+    cfg = MissionConfig()
+    params = EKFParams(camera_std=cfg.camera_std_m, imu_std=cfg.ekf_imu_std, jerk_psd=cfg.jerk_psd,
+                       camera_gate=cfg.camera_gate, dt=cfg.dt)
+    mean, cov = sensing.ekf_init(jnp.zeros(3, jnp.float32), 0.1)
+    rejected, raw_v = jnp.zeros((), jnp.int32), jnp.zeros(3, jnp.float32)
+    passed, errors = [], []
+    for k in range(steps):
+        received = k % 4 == 0 and not 196 <= k < 204
+        z = jnp.array([-0.05, -0.1, -0.06], jnp.float32) if k == 204 else jnp.zeros(3, jnp.float32)
+        mean, cov, used = sensing.ekf_step(params, mean, cov, z, jnp.asarray(received), jnp.zeros(3, jnp.float32),
+                                           jnp.ones((), bool))
+        mean, cov, rejected = sensing.gate_reset(mean, cov, rejected, z, jnp.asarray(received), used, raw_v, after)
+        if k > 204 and received:
+            passed.append(bool(used))
+        if k >= 204:
+            errors.append(float(jnp.linalg.norm(mean[:3])))
+    return passed, np.array(errors)
+
+
+def test_gate_reset_ends_the_lock_out_after_an_outlier():
+    """``MissionConfig.ekf_gate_reset``: without it the gate rejects the 7 correct samples after an accepted
+    outlier (1.4 s) before its covariance has grown past the error; restarting after 3 rejections in a row
+    ends it at the third (the estimate back on the camera at once)."""
+    passed, errors = _after_an_outlier(0)
+    assert errors[0] > 0.1 and passed[:8] == [False] * 7 + [True]
+    reset_passed, reset_errors = _after_an_outlier(3)
+    assert reset_passed[:3] == [False] * 3 and reset_passed[3]
+    assert reset_errors[3 * 4] < 0.01 < errors[3 * 4]  # the third rejected sample restarts the filter
+    assert reset_errors[-1] < 0.01 and errors[-1] < 0.01  # both settle on the still valve
+
+
+def test_gate_reset_counts_rejections_in_a_row_only():
+    from vjax.mission import sensing
+    mean, cov = sensing.ekf_init(jnp.ones(3, jnp.float32))
+    z, v = jnp.full(3, 2.0, jnp.float32), jnp.array([0.1, 0.0, 0.0], jnp.float32)
+    t, f = jnp.ones((), bool), jnp.zeros((), bool)
+    count = jnp.zeros((), jnp.int32)
+    for received, used, want in ((t, f, 1), (f, f, 1), (t, f, 2), (t, t, 0), (t, f, 1)):  # a used sample: back to 0
+        m, c, count = sensing.gate_reset(mean, cov, count, z, received, used, v, 3)
+        assert int(count) == want
+        np.testing.assert_array_equal(np.asarray(m), np.asarray(mean))
+    m, c, count = sensing.gate_reset(mean, cov, jnp.asarray(2, jnp.int32), z, t, f, v, 3)  # the third: restart
+    mean0, cov0 = sensing.ekf_init(z)
+    np.testing.assert_allclose(np.asarray(m), np.asarray(mean0.at[3:6].set(v)))
+    np.testing.assert_allclose(np.asarray(c), np.asarray(cov0))
+    assert int(count) == 0
+    m, c, count = sensing.gate_reset(mean, cov, jnp.asarray(50, jnp.int32), z, t, f, v, 0)  # 0: never
+    np.testing.assert_array_equal(np.asarray(m), np.asarray(mean))
+    assert int(count) == 51

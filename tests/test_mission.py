@@ -239,6 +239,11 @@ def test_bad_inputs_raise_before_anything_is_compiled(skill):
         with pytest.raises(ValueError, match="ekf_gap_aid_s"):
             M.MissionConfig(ekf_gap_aid_s=bad)
     assert M.MissionConfig(ekf_gap_aid_s=float("inf")).ekf_gap_aid_s == float("inf")  # never: the 2012 filter
+    with pytest.raises(ValueError, match="ekf_gate_reset"):  # rejections in a row: an int >= 0 (0: never restart)
+        M.MissionConfig(ekf_gate_reset=-1)
+    for bad in (1.5, True):
+        with pytest.raises(TypeError, match="ekf_gate_reset"):
+            M.MissionConfig(ekf_gate_reset=bad)
     for bad in (0.0, -0.1, float("nan")):
         with pytest.raises(ValueError, match="ekf_gap_velocity_std"):
             M.MissionConfig(ekf_gap_velocity_std=bad)

@@ -232,6 +232,12 @@ class MissionConfig:
     # 896 against 890 turned, camera drop-outs up to 80 % 900 against 574 (the raw camera 714): the tuned RFDM-2
     # retracts harder on relative movement, which the 2012 filter's dead-reckoned velocity inflates in gaps < 1 s
     ekf_gap_aid_s: float = 0.5
+    # [-] camera samples rejected by the EKF's gate in a row after which the filter restarts at the camera
+    # (vjax.mission.sensing.gate_reset; not in the 2012 filter); 0: never, the default. Added for the one collision
+    # of valve_mission's main run (seed 0, trial 49; docs/benchmarks.md, twenty-second session): an accepted camera
+    # outlier ran the estimate away and the gate rejected every correct sample after it. Not measured at 1,000
+    # trials yet, so not the default
+    ekf_gate_reset: int = 0
     ekf_gap_velocity_std: float = 0.1
     lost_s: float = 8.0
     collision_clearance_m: float = 0.05
@@ -273,6 +279,7 @@ class MissionConfig:
         validation.check_int("substeps", self.substeps, 1)
         validation.check_int("camera_period_steps", self.camera_period_steps, 1)
         validation.check_int("max_retries", self.max_retries, 0)
+        validation.check_int("ekf_gate_reset", self.ekf_gate_reset, 0)
         validation.check_real("phase_stop_gain", self.phase_stop_gain, 0.0, None)  # finite, >= 0
         validation.check_real("ekf_velocity_std", self.ekf_velocity_std, 0.0, None)  # 0: no navigation aid
         if self.ekf_gap_aid_s != float("inf"):  # inf: never
@@ -435,7 +442,8 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
     mean0, cov0 = sensing.ekf_init(pose0[4:7] + 0.05 * jax.random.normal(key, (3,)), 0.1, f32)
     z0 = jnp.zeros((), f32)
     i0 = jnp.zeros((), jnp.int32)
-    carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, raw_p=mean0[:3], raw_v=jnp.zeros(3),
+    carry = dict(world=s, dmp=initial_state(model, pose0), mean=mean0, cov=cov0, rejected=i0, raw_p=mean0[:3],
+                 raw_v=jnp.zeros(3),
                  age=z0, move=z0, valve_vel=jnp.zeros(3, f32), wrench_f=jnp.zeros(6, f32), low=z0, grip=jnp.zeros((), bool), mode=i0, timer=z0, vidx=i0, retries=i0, retries_total=i0, evidence=i0, turned=i0, blocked=i0,
                  wrong=i0, status=i0, valve0=z0, vstart=z0, vstarted=jnp.zeros((), bool), roll=z0, roll0=z0, integral=jnp.zeros(4), cause=i0,
                  deviation=mean0[:3] - pose0[4:7], done=jnp.zeros((), bool), time=z0, prev_tip=tip0, prev_vel=jnp.zeros(3), grasp=z0, key=key,
@@ -480,9 +488,11 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         tip_nav_vel = vel + osc_vel + config.nav_std_mps * jax.random.normal(k_nav, (3,))
         aid, aid_std = sensing.aid_schedule(config.ekf_velocity_std, config.ekf_gap_aid_s, config.ekf_gap_velocity_std,
                                             cr["age"], dt, received)
-        mean, cov, _ = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu, jnp.ones((), bool),
-                                        tip_nav_vel, aid_std, aid)
+        mean, cov, used = sensing.ekf_step(ekf_params, cr["mean"], cr["cov"], z_cam, received, z_imu,
+                                           jnp.ones((), bool), tip_nav_vel, aid_std, aid)
         raw_v = jnp.where(received, (z_cam - cr["raw_p"]) / jnp.maximum(cr["age"] + dt, dt), cr["raw_v"])
+        mean, cov, rejected = sensing.gate_reset(mean, cov, cr["rejected"], z_cam, received, used, raw_v,
+                                                 config.ekf_gate_reset)
         raw_p = jnp.where(received, z_cam, cr["raw_p"])
         age = sensing.camera_age(cr["age"], dt, received)
         use_ekf = switch(config.use_ekf)
@@ -627,7 +637,7 @@ def _run(key, config: MissionConfig, model: DMPModel, rfdm2: TSKParams, rfdm3: T
         cause = jnp.where(s_new.done, DIVERGED, cause)
         failed = cause != NONE
         done_now = failed | all_done
-        new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, raw_p=raw_p, raw_v=raw_v, age=age, move=move, valve_vel=valve_vel, wrench_f=wrench_f, low=low, grip=grip,
+        new = dict(world=s_new, dmp=dmp, mean=mean, cov=cov, rejected=rejected, raw_p=raw_p, raw_v=raw_v, age=age, move=move, valve_vel=valve_vel, wrench_f=wrench_f, low=low, grip=grip,
                    mode=jnp.where(all_done, op.DONE, new_mode).astype(jnp.int32), timer=timer, vidx=vidx,
                    retries=retries, retries_total=retries_total, evidence=evidence, turned=turned_n, blocked=blocked_n, wrong=wrong, status=status,
                    valve0=valve0, vstart=vstart, vstarted=vstarted, roll=roll, roll0=roll0, integral=integral, cause=cause.astype(jnp.int32),

@@ -79,6 +79,27 @@ def ekf_init(p0, position_std: float = 0.1, dtype=jnp.float32):
     return mean, jnp.diag(var)
 
 
+def gate_reset(mean, cov, rejected, z_camera, received, used, raw_velocity, after, position_std: float = 0.1):
+    """Restart the EKF at the camera once its innovation gate has rejected ``after`` camera samples in a row (not
+    in the 2012 filter; ``MissionConfig.ekf_gate_reset``). After an accepted outlier the estimate and its velocity
+    jump, and the gate rejects the correct samples that follow until the covariance has grown past the error
+    (:mod:`vjax.estimation.ekf`'s gate note: "reset the filter then"); while the robot acts on the wrong estimate
+    that may be never.
+
+    ``mean (9,)``, ``cov (9, 9)``: the filter after this step's updates; ``rejected ()`` int32: rejections in a row
+    before this step; ``z_camera (3,)`` [m]; ``received`` / ``used`` () bool: a sample arrived / passed the gate;
+    ``raw_velocity (3,)`` [m/s]: the raw camera's finite-difference velocity (the restart's velocity); ``after``
+    () int: the count that restarts the filter (0: never). Returns ``(mean, cov, rejected)``: on a restart the
+    position is the sample, the velocity ``raw_velocity``, the acceleration 0, the covariance :func:`ekf_init`'s
+    (``position_std``) and the count 0."""
+    rejected = jnp.where(received & ~used, rejected + 1, jnp.where(used, 0, rejected)).astype(jnp.int32)
+    reset = (after > 0) & (rejected >= after)
+    mean0, cov0 = ekf_init(z_camera, position_std, mean.dtype)
+    mean0 = mean0.at[3:6].set(raw_velocity.astype(mean.dtype))
+    return (jnp.where(reset, mean0, mean), jnp.where(reset, cov0, cov),
+            jnp.where(reset, 0, rejected).astype(jnp.int32))
+
+
 def ekf_step(params: ekf.EKFParams, mean, cov, z_camera, camera_mask, z_imu, imu_mask, z_velocity=None,
              velocity_std=None, velocity_mask=None):
     """One predict + camera update + IMU update (2012 §3.1; :func:`vjax.estimation.ekf._filter`'s body), then,

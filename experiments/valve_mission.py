@@ -36,6 +36,8 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
   (``MissionConfig.ekf_gap_aid_s`` inf): without the navigation aid that the default filter fuses through camera
   gaps of 0.5 s or more (:func:`vjax.mission.sensing.aid_schedule`); ``gap_aid_1s`` and
   ``heavy_dropout_gap_aid_1s``: the same with the aid from gaps of :data:`LONG_GAP_AID` on (the former default);
+* ``gate_reset``: the main trials with the EKF restarted at the camera after :data:`GATE_RESET` gate rejections in a
+  row (``MissionConfig.ekf_gate_reset``, not in the 2012 filter; off by default until measured);
 * ``nav_aid`` and ``heavy_dropout_nav_aid``: the main and the heavy drop-out trials with the EKF's navigation
   aid at every step (``MissionConfig.ekf_velocity_std`` = :data:`NAV_AID`, not in the 2012 filter): the tip's own velocity
   from navigation bounds the velocity error that dead-reckoning the AHRS builds up through camera gaps (and, its
@@ -120,6 +122,9 @@ NAV_AID = 0.1
 # from camera gaps of 5 camera periods (0.2 s each) on; the default is 0.5 s since the twenty-second session (its
 # comment: the measurements)
 LONG_GAP_AID = 1.0
+# [-] the gate_reset condition's MissionConfig.ekf_gate_reset (default 0: never): the EKF restarted at the camera after
+# 3 gate rejections in a row (0.6 s at the camera's rate); its comment says why (trial 49 of seed 0)
+GATE_RESET = 3
 # the strong_oscillation conditions' ranges: amplitude [m] and frequency [Hz], the top of the nominal 0-0.05 m and
 # 0.05-0.25 Hz (MissionConfig.oscillation_max_m / oscillation_hz), as the sets of MissionConfig.force_gain's comment
 STRONG_OSCILLATION = ((0.04, 0.05), (0.20, 0.25))
@@ -159,6 +164,8 @@ CONDITIONS = {  # name -> (MissionConfig overrides, thruster broken, what it rem
     "heavy_dropout_gap_aid_1s": ({"dropout_max": HEAVY_DROPOUT, "ekf_gap_aid_s": LONG_GAP_AID}, False,
                                  f"the aid from shorter gaps (from {LONG_GAP_AID:g} s), with camera drop-outs up to "
                                  f"{HEAVY_DROPOUT:.0%}"),
+    "gate_reset": ({"ekf_gate_reset": GATE_RESET}, False,
+                   f"nothing: the EKF restarted at the camera after {GATE_RESET} gate rejections in a row (added)"),
     "nav_aid": ({"ekf_velocity_std": NAV_AID}, False, "nothing: the EKF with the navigation aid (added)"),
     "heavy_dropout_nav_aid": ({"dropout_max": HEAVY_DROPOUT, "ekf_velocity_std": NAV_AID}, False,
                               f"nothing: the navigation aid (added), with camera drop-outs up to {HEAVY_DROPOUT:.0%}"),
@@ -175,7 +182,7 @@ ABLATIONS = ("no_rfdm", "untuned_rfdm", "no_ekf", "no_force_control", "broken_th
              "broken_thruster_reallocation", "broken_thruster_tip_point", "paper_broken_thruster",
              "paper_broken_thruster_recovery", "paper_broken_thruster_tip_point", "heavy_dropout",
              "heavy_dropout_no_ekf", "no_gap_aid", "heavy_dropout_no_gap_aid", "gap_aid_1s",
-             "heavy_dropout_gap_aid_1s", "nav_aid", "heavy_dropout_nav_aid",
+             "heavy_dropout_gap_aid_1s", "gate_reset", "nav_aid", "heavy_dropout_nav_aid",
              "strong_oscillation",
              "strong_oscillation_no_rfdm", "no_joint_margin", "strong_oscillation_no_joint_margin")
 # Hand-made rows of the episode batch that make RFDM-2 answer r < 0 during the approach (2013 Fig. 5): the relative

@@ -113,11 +113,11 @@ SOURCE_SUFFIXES = (".py", ".npz", ".json")  # what computes a result: the code a
 
 def source_fingerprint(*extra_files, package_root=None, exclude=()) -> str:
     """A 16-hex-digit hash of every ``.py`` file and shipped data file (``.npz``: the recorded demonstrations, the
-    installed recovery policy; ``.json``: the installed layer-3 RFDMs) of the installed vjax package (or of the folder ``package_root``), and of
-    ``extra_files`` (e.g. the experiment script itself): it changes whenever the code or data that compute a
-    result change (hidden files, such as an interrupted atomic write's ``.tmp-*``, and caches are not part of it).
-    ``exclude``: package files left out (an experiment's own output installed into the package,
-    which its results do not depend on)."""
+    installed recovery policy; ``.json``: the installed layer-3 RFDMs) of the installed vjax package (or of the
+    folder ``package_root``), and of ``extra_files`` (e.g. the experiment script itself): it changes whenever the
+    code or data that compute a result change (hidden files, such as an interrupted atomic write's ``.tmp-*``, and
+    caches are not part of it). ``exclude``: package files left out (an experiment's own output installed into the
+    package, which its results do not depend on)."""
     root = Path(package_root).resolve() if package_root is not None else Path(__file__).resolve().parent
     if not root.is_dir():
         raise ValueError(f"package_root: expected an existing folder, got {package_root!r}")

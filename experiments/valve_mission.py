@@ -8,8 +8,9 @@ condition in ONE vmapped, jitted call on the same trial keys and conditions:
 
 * ``main``: the full stack (RFDM-2/3 tuned by layer 3: the installed :data:`vjax.mission.layer3.TUNED_FILE`
   of ``experiments/mission_tuning.py --install``, or ``--rfdm``'s file; the 2012 EKF with the navigation aid
-  through camera gaps, hybrid force/motion push, healthy thrusters) under the randomised disturbance (current up to ``current_max_mps``,
-  panel oscillation up to ``oscillation_max_m``, valves blocked with ``blocked_probability``);
+  through camera gaps, hybrid force/motion push, healthy thrusters) under the randomised disturbance (current up
+  to ``current_max_mps``, panel oscillation up to ``oscillation_max_m``, valves blocked with
+  ``blocked_probability``);
 * ``paper``: the 2014 paper's tank conditions (Carrera et al. 2014: a controlled water tank, no current, a
   fixed panel; a perturbed environment is its future work): the same trials with no current, no oscillation
   and no blocked valve (:data:`PAPER_OVERRIDES`), sensor noise, camera drop-outs and the pose uncertainty as

@@ -256,9 +256,16 @@ def strong_oscillation(conditions: M.Conditions, seed: int, ranges=STRONG_OSCILL
 UNTUNED_CONDITIONS = ("untuned_rfdm",)  # the conditions decided by the untuned RFDMs (the others: the tuned pair)
 
 
+RECORDED_BATCHES = ("episode", "retract")  # the recorded batches beside the conditions (main's program and RFDMs)
+
+
 def condition_rfdms(name: str, tuned):
-    """``(rfdm2, rfdm3)`` that decide condition ``name``: the untuned systems of :mod:`vjax.fuzzy.rfdm` in
-    :data:`UNTUNED_CONDITIONS`, else ``tuned`` (the run's layer-3 pair)."""
+    """``(rfdm2, rfdm3)`` that decide condition ``name`` (a key of :data:`CONDITIONS` or one of
+    :data:`RECORDED_BATCHES`): the untuned systems of :mod:`vjax.fuzzy.rfdm` in :data:`UNTUNED_CONDITIONS`, else
+    ``tuned`` (the run's layer-3 pair). ValueError for an unknown name."""
+    if name not in CONDITIONS and name not in RECORDED_BATCHES:
+        raise ValueError(f"name: expected a condition of valve_mission.CONDITIONS or one of {RECORDED_BATCHES}, "
+                         f"got {name!r}")
     return (rfdm.rfdm2_untuned(), rfdm.rfdm3_untuned()) if name in UNTUNED_CONDITIONS else tuple(tuned)
 
 

@@ -546,3 +546,17 @@ def test_gate_reset_counts_rejections_in_a_row_only():
     m, c, count = sensing.gate_reset(mean, cov, jnp.asarray(50, jnp.int32), z, t, f, v, 0)  # 0: never
     np.testing.assert_array_equal(np.asarray(m), np.asarray(mean))
     assert int(count) == 51
+
+
+def test_gate_reset_refuses_bad_inputs():
+    from vjax.mission import sensing
+    mean, cov = sensing.ekf_init(jnp.zeros(3, jnp.float32))
+    good = dict(mean=mean, cov=cov, rejected=jnp.zeros((), jnp.int32), z_camera=jnp.zeros(3), received=True,
+                used=False, raw_velocity=jnp.zeros(3), after=3)
+    for name, bad, match in (("mean", jnp.zeros(6), "mean"), ("cov", jnp.eye(3), "cov"),
+                             ("z_camera", jnp.array([0.0, jnp.nan, 0.0]), "z_camera"),
+                             ("raw_velocity", jnp.zeros(2), "raw_velocity"), ("after", -1, "after"),
+                             ("after", jnp.array([1, 2]), "after")):
+        with pytest.raises(ValueError, match=match):
+            sensing.gate_reset(**{**good, name: bad})
+    jax.jit(lambda m: sensing.gate_reset(**{**good, "mean": m}))(mean)  # traced: the shapes still checked, no error

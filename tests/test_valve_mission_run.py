@@ -85,6 +85,10 @@ def test_the_missions_decide_with_layer_3s_installed_rfdms(run):
         for g, w in zip(got, want):
             np.testing.assert_array_equal(np.asarray(to_vector(g)), np.asarray(to_vector(w)), err_msg=name)
     assert "untuned_rfdm" in vm.ABLATIONS
+    for batch in vm.RECORDED_BATCHES:  # the recorded batches run main's RFDMs
+        assert all(a is b for a, b in zip(vm.condition_rfdms(batch, tuned), tuned))
+    with pytest.raises(ValueError, match="name"):
+        vm.condition_rfdms("no_such_condition", tuned)
 
 
 def test_second_call_reads_every_part_back(run, monkeypatch):

@@ -36,17 +36,19 @@ def mcnemar(a, b) -> dict:
 def main(parts_dir, out):
     parts = {p.stem: json.loads(p.read_text()) for p in sorted(Path(parts_dir).glob("*.json"))}
     records = {name: p["result"] for name, p in parts.items() if name in vm.CONDITIONS}
-    trials = len(records["main"]["success"])
-    config = vm.mission_config((1,))
-    base = vm.trial_inputs(0, trials, config)[1]
-    paper = vm.trial_inputs(0, trials, dataclasses.replace(config, **vm.PAPER_OVERRIDES))[1]
-    beyond = vm.trial_inputs(0, trials, dataclasses.replace(config, current_max_mps=config.current_max_mps * vm.BEYOND,
-                                                            oscillation_max_m=config.oscillation_max_m * vm.BEYOND))[1]
-    heavy = vm.trial_inputs(0, trials, dataclasses.replace(config, dropout_max=vm.HEAVY_DROPOUT))[1]
+    run = parts["main"]["config"]["run"]  # the experiment's options, as the parts recorded them
+    trials, seed, valves = run["trials"], run["seed"], tuple(run["valves"])
+    assert len(records["main"]["success"]) == trials
+    config = vm.mission_config(valves, run["horizon_s"])
+    base = vm.trial_inputs(seed, trials, config)[1]
+    paper = vm.trial_inputs(seed, trials, dataclasses.replace(config, **vm.PAPER_OVERRIDES))[1]
+    beyond = vm.trial_inputs(seed, trials, dataclasses.replace(
+        config, current_max_mps=config.current_max_mps * vm.BEYOND, oscillation_max_m=config.oscillation_max_m * vm.BEYOND))[1]
+    heavy = vm.trial_inputs(seed, trials, dataclasses.replace(config, dropout_max=vm.HEAVY_DROPOUT))[1]
 
-    def free(name):
+    def free(name):  # as valve_mission.main: no mission valve blocked
         c = paper if name.startswith("paper") else beyond if name == "beyond" else heavy if "heavy" in name else base
-        return np.asarray(c.locked)[:, 1] < 0.5
+        return np.asarray(c.locked)[:, list(valves)].sum(axis=1) == 0
 
     summary = {name: vm.summarise(name, rec, free(name)) for name, rec in records.items()}
     for name in summary:
@@ -54,7 +56,7 @@ def main(parts_dir, out):
     pairs = {f"{a} vs {b}": mcnemar(records[a]["success"], records[b]["success"]) for a, b in PAIRS
              if a in records and b in records}
     meta = {name: {"code": p["code"], "device": p["config"]["part"].get("device")} for name, p in parts.items()}
-    Path(out).write_text(json.dumps({"trials": trials, "seed": 0, "conditions": summary, "paired": pairs,
+    Path(out).write_text(json.dumps({"trials": trials, "seed": seed, "valves": list(valves), "conditions": summary, "paired": pairs,
                                      "parts": meta, "what": __doc__.strip().splitlines()[0]}, indent=1))
 
 

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 
 from vjax.estimation import ekf
 from vjax.numerics import matmul
-from vjax.validation import check_array
+from vjax.validation import check_array, concrete
 
 
 def camera_visible(tip, gripper_axis, handle, fov_deg: float, max_range: float):
@@ -91,11 +91,21 @@ def gate_reset(mean, cov, rejected, z_camera, received, used, raw_velocity, afte
     ``raw_velocity (3,)`` [m/s]: the raw camera's finite-difference velocity (the restart's velocity); ``after``
     () int: the count that restarts the filter (0: never). Returns ``(mean, cov, rejected)``: on a restart the
     position is the sample, the velocity ``raw_velocity``, the acceleration 0, the covariance :func:`ekf_init`'s
-    (``position_std``) and the count 0."""
+    (``position_std``) and the count 0. ValueError naming the argument for a wrong shape, a non-finite concrete
+    ``mean`` / ``cov`` / ``z_camera`` / ``raw_velocity`` or a concrete ``after`` < 0 (shapes are checked under
+    ``jit`` too)."""
+    for name, x, shape, finite in (("mean", mean, (9,), True), ("cov", cov, (9, 9), True),
+                                   ("rejected", rejected, (), False), ("z_camera", z_camera, (3,), True),
+                                   ("received", received, (), False), ("used", used, (), False),
+                                   ("raw_velocity", raw_velocity, (3,), True), ("after", after, (), False)):
+        check_array(name, x, shape, finite=finite)
+    count = concrete(after)
+    if count is not None and int(count) < 0:
+        raise ValueError(f"after: expected an integer >= 0 (0: never restart), got {count}")
     rejected = jnp.where(received & ~used, rejected + 1, jnp.where(used, 0, rejected)).astype(jnp.int32)
     reset = (after > 0) & (rejected >= after)
-    mean0, cov0 = ekf_init(z_camera, position_std, mean.dtype)
-    mean0 = mean0.at[3:6].set(raw_velocity.astype(mean.dtype))
+    mean0, cov0 = ekf_init(jnp.asarray(z_camera, mean.dtype), position_std, mean.dtype)
+    mean0 = mean0.at[3:6].set(jnp.asarray(raw_velocity, mean.dtype))
     return (jnp.where(reset, mean0, mean), jnp.where(reset, cov0, cov),
             jnp.where(reset, 0, rejected).astype(jnp.int32))
 

@@ -446,8 +446,8 @@ def make_step(model: FusedArmModel):
     flip6 = np.asarray(frames.FLIP6)
     thrust_matrix = _numbers(flip6 @ np.asarray(model.configuration))  # P B: FLU body axes
     added = np.asarray(model.added_mass)
-    am11, am12, am21, am22 = (_numbers(added[:3, :3]), _numbers(added[:3, 3:]), _numbers(added[3:, :3]),
-                              _numbers(added[3:, 3:]))
+    # J^T M_A J on the free joint's block, lower triangle: R Am11 R^T, Am21 R^T, Am22 (Am = P M_A P)
+    am11, am21, am22 = _numbers(added[:3, :3]), _numbers(added[3:, :3]), _numbers(added[3:, 3:])
     limits = [(lim, _limit_constants(h, lim[6], lim[7])) for lim in model.limits]
     first_damped = min([i for i, c in enumerate(model.damping) if c != 0] or [NV])
 
@@ -504,14 +504,14 @@ def make_step(model: FusedArmModel):
             moment[gi] = [_neg(x) for x in _vadd(_matvec(inertia, alpha[gi]), _cross(w, _matvec(inertia, w)))]
         for i in range(NV):
             mass[i][i] = _add(mass[i][i], model.armature[i])
-        blocks = (_matmul(_matmul(r0, am11), [[r0[j][i] for j in range(3)] for i in range(3)]),
-                  None, _matmul(am21, [[r0[j][i] for j in range(3)] for i in range(3)]), am22)
+        r0t = [[r0[j][i] for j in range(3)] for i in range(3)]
+        linear, cross = _matmul(_matmul(r0, am11), r0t), _matmul(am21, r0t)
         for i in range(3):
             for j in range(3):
-                mass[i][j] = _add(mass[i][j], blocks[0][i][j]) if j <= i else mass[i][j]
-                mass[3 + i][j] = _add(mass[3 + i][j], blocks[2][i][j])
+                mass[3 + i][j] = _add(mass[3 + i][j], cross[i][j])
                 if j <= i:
-                    mass[3 + i][3 + j] = _add(mass[3 + i][3 + j], blocks[3][i][j])
+                    mass[i][j] = _add(mass[i][j], linear[i][j])
+                    mass[3 + i][3 + j] = _add(mass[3 + i][3 + j], am22[i][j])
 
         def apply(gi, x, f):
             force[gi] = _vadd(force[gi], f)

@@ -34,6 +34,9 @@ tree's kinematics and bias forces), read from the compiled ``MjModel`` so the tw
    qfrc_constraint) (``mjx.euler``), then MuJoCo's quaternion integration; the thrusters' exact
    first-order lag (:func:`vjax.auv.thrusters.lag_step`, as :meth:`vjax.sim.env.World.physics_step`).
 
+Use it where speed matters and no gradient is needed (population search, Monte Carlo); the MJX world
+stays the reference, the differentiable path and the only one with the panel's contacts.
+
 Not computed: sensors (the force-torque reading does not act on the dynamics; evaluate the MJX world's
 forward on a state to read it) and contacts (the world has no panel). tests/test_sim_fused.py ties
 the step to :meth:`vjax.sim.env.World.physics_step` in float64 over random states with active limits,
@@ -705,9 +708,12 @@ class FusedArmWorld:
                 block_size: int | None = None, interpret: bool | None = None):
         """``num_steps`` MuJoCo steps of N worlds with ``action (N, 9)`` held; returns ``(qpos, qvel, thrust)``.
 
-        ``backend``: ``"xla"`` (a ``fori_loop`` of the component step; differentiable) or ``"pallas"`` (one
-        kernel: each program loads a block of worlds, runs every step in registers, writes once;
-        ``block_size``, ``interpret`` as :func:`vjax.auv.fused.elementwise_rollout`; no VJP)."""
+        ``backend``: ``"xla"`` (a ``fori_loop`` of the component step) or ``"pallas"`` (one kernel: each
+        program loads a block of worlds, runs every step in registers, writes once; ``block_size``,
+        ``interpret`` as :func:`vjax.auv.fused.elementwise_rollout`). Gradients: take them through the
+        MJX world (:meth:`vjax.sim.env.World.rollout`); this form is a simulator, not a differentiable
+        one (Pallas has no VJP, and XLA's forward- and reverse-mode derivatives of this unrolled step
+        did not finish compiling in 2-4 minutes on a 2-core CPU, 2026-12-25)."""
         self._check(qpos, qvel, thrust, health, action, (ACTION_SIZE,))
         num_steps = validation.check_int("num_steps", num_steps, 1)
         self._check_backend(backend, block_size, interpret)

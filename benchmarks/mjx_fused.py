@@ -44,10 +44,9 @@ def measure_fused(bench, fused: FusedArmWorld, backend: str, n: int) -> dict:
     """One row: S fused steps of ``n`` worlds; returns the final state (for the agreement check)."""
     d, thrust, params, action = bench_mjx.world_inputs(fused.world, n, seed=n)
     args = (d.qpos, d.qvel, thrust, action, params.health)
-    run = jax.jit(lambda *a: fused._rollout(*a, num_steps=bench.steps, backend=backend, block_size=None,
-                                            interpret=None))
-    start = time.perf_counter()
-    compiled = run.lower(*args).compile()
+    start = time.perf_counter()  # the rollout's own jit: with a persistent cache, agreement() reuses it
+    compiled = fused._rollout_jit.lower(*args, num_steps=bench.steps, backend=backend, block_size=None,
+                                        interpret=None).compile()
     compile_s = time.perf_counter() - start
     seconds = time_call(compiled, *args, repeats=2, min_seconds=0.2)
     qpos = compiled(*args)[0]
@@ -63,8 +62,8 @@ def measure_fused(bench, fused: FusedArmWorld, backend: str, n: int) -> dict:
 def agreement(bench, fused: FusedArmWorld, backend: str, n: int) -> dict:
     """Max |qpos| and |qvel| differences after S steps between the fused step and World.physics_step."""
     world = fused.world
-    d, thrust, params, action = bench_mjx.world_inputs(world, n, seed=7)
-    ref_d, ref_thrust = bench_mjx.hydro_runner(world, bench.steps, sensors=False)(d, thrust, params, action)
+    d, thrust, params, action = bench_mjx.world_inputs(world, n, seed=n)  # measure_fused's / measure_mjx's worlds
+    ref_d, ref_thrust = bench_mjx.hydro_runner(world, bench.steps)(d, thrust, params, action)
     qpos, qvel, out_thrust = fused.rollout(d.qpos, d.qvel, thrust, action, params.health, bench.steps, backend=backend)
     return dict(backend=backend, n=n, steps=bench.steps,
                 max_qpos_error=float(jnp.max(jnp.abs(qpos - ref_d.qpos))),
@@ -145,6 +144,11 @@ def main(argv=None):
     parser.add_argument("--hydro-sizes", type=int, nargs="*", default=None,
                         help="N at which the MJX world's step is timed as the baseline (default 32768; quick 4)")
     parser.add_argument("--backends", nargs="+", default=("pallas", "xla"), choices=("pallas", "xla"))
+    parser.add_argument("--xla-sizes", type=int, nargs="*", default=None,
+                        help="the N at which the xla backend is timed (default: --sizes)")
+    parser.add_argument("--check-n", type=int, default=None,
+                        help="worlds of the agreement check (default 1024; quick 4; the same N as a timed row "
+                             "reuses its compiled programs through a persistent compilation cache)")
     parser.add_argument("--steps", type=int, default=None, help="MuJoCo steps per timed call (default 50; quick 3)")
     parser.add_argument("--generation", type=int, nargs=2, default=None, metavar=("EPISODES", "SECONDS"),
                         help="the generation (default 4096 60; quick 4 0.2; 0 0: skip)")
@@ -164,11 +168,14 @@ def main(argv=None):
         bench_mjx.measure_c(bench, WORLD, world, nstep=200 if args.quick else 2000)
     except Exception as error:  # noqa: BLE001 (a failed baseline must not end the benchmark)
         report_failure(bench.failures, f"MuJoCo C {WORLD}", error)
-    jobs = [("fused", b, n) for n in sizes if n >= bench_mjx.GOAL_N or args.quick for b in args.backends]
+    xla_sizes = set(sizes if args.xla_sizes is None else args.xla_sizes)
+    backends_at = lambda n: [b for b in args.backends if b != "xla" or n in xla_sizes]  # noqa: E731
+    check_n = args.check_n or (4 if args.quick else 1024)
+    jobs = [("fused", b, n) for n in sizes if n >= bench_mjx.GOAL_N or args.quick for b in backends_at(n)]
     jobs += [("hydro", None, n) for n in hydro_sizes]
     jobs += [("generation", b, episodes) for b in args.backends if episodes > 0]
-    jobs += [("check", b, 1024 if not args.quick else 4) for b in args.backends]
-    jobs += [("fused", b, n) for n in sizes if n < bench_mjx.GOAL_N and not args.quick for b in args.backends]
+    jobs += [("check", b, check_n) for b in backends_at(check_n)]
+    jobs += [("fused", b, n) for n in sizes if n < bench_mjx.GOAL_N and not args.quick for b in backends_at(n)]
     if args.mjx_generation and episodes > 0:
         jobs.append(("mjx-generation", None, episodes))
     generations, checks = [], []

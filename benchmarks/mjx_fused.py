@@ -152,6 +152,8 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=None, help="MuJoCo steps per timed call (default 50; quick 3)")
     parser.add_argument("--generation", type=int, nargs=2, default=None, metavar=("EPISODES", "SECONDS"),
                         help="the generation (default 4096 60; quick 4 0.2; 0 0: skip)")
+    parser.add_argument("--generation-backends", nargs="*", default=None, choices=("pallas", "xla"),
+                        help="the backends of the generation rows (default: --backends)")
     parser.add_argument("--mjx-generation", action="store_true", help="also time the MJX world's generation")
     parser.add_argument("--timestep", type=float, default=0.002)
     parser.add_argument("--budget-s", type=float, default=None, help="stop starting rows after this (default 400)")
@@ -173,7 +175,8 @@ def main(argv=None):
     check_n = args.check_n or (4 if args.quick else 1024)
     jobs = [("fused", b, n) for n in sizes if n >= bench_mjx.GOAL_N or args.quick for b in backends_at(n)]
     jobs += [("hydro", None, n) for n in hydro_sizes]
-    jobs += [("generation", b, episodes) for b in args.backends if episodes > 0]
+    generation_backends = args.backends if args.generation_backends is None else args.generation_backends
+    jobs += [("generation", b, episodes) for b in generation_backends if episodes > 0]
     jobs += [("check", b, check_n) for b in backends_at(check_n)]
     jobs += [("fused", b, n) for n in sizes if n < bench_mjx.GOAL_N and not args.quick for b in backends_at(n)]
     if args.mjx_generation and episodes > 0:

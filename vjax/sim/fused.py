@@ -672,6 +672,13 @@ class FusedArmWorld:
         if quat is not None and np.any(np.linalg.norm(np.asarray(quat)[:, 3:7], axis=1) < 1e-9):
             raise ValueError("qpos[:, 3:7]: expected a non-zero quaternion in every world")
 
+    def _checked(self, qpos, qvel, thrust, actions, health, action_shape, backend, block_size, interpret):
+        """The inputs checked (:meth:`_check`, :meth:`_check_backend`) and cast to one float dtype."""
+        self._check(qpos, qvel, thrust, health, actions, action_shape)
+        self._check_backend(backend, block_size, interpret)
+        dtype = jnp.result_type(qpos, jnp.float32)
+        return [jnp.asarray(x, dtype) for x in (qpos, qvel, thrust, actions, health)]
+
     @staticmethod
     def _check_backend(backend, block_size, interpret):
         if backend not in BACKENDS:
@@ -714,13 +721,9 @@ class FusedArmWorld:
         MJX world (:meth:`vjax.sim.env.World.rollout`); this form is a simulator, not a differentiable
         one (Pallas has no VJP, and XLA's forward- and reverse-mode derivatives of this unrolled step
         did not finish compiling in 2-4 minutes on a 2-core CPU, 2026-12-25)."""
-        self._check(qpos, qvel, thrust, health, action, (ACTION_SIZE,))
-        num_steps = validation.check_int("num_steps", num_steps, 1)
-        self._check_backend(backend, block_size, interpret)
-        dtype = jnp.result_type(qpos, jnp.float32)
-        args = [jnp.asarray(x, dtype) for x in (qpos, qvel, thrust, action, health)]
-        return self._rollout_jit(*args, num_steps=num_steps, backend=backend, block_size=block_size,
-                                 interpret=interpret)
+        args = self._checked(qpos, qvel, thrust, action, health, (ACTION_SIZE,), backend, block_size, interpret)
+        return self._rollout_jit(*args, num_steps=validation.check_int("num_steps", num_steps, 1), backend=backend,
+                                 block_size=block_size, interpret=interpret)
 
     def _episode(self, qpos, qvel, thrust, actions, health, substeps, backend, block_size, interpret):
         state = [x for a in (qpos, qvel, thrust) for x in jnp.moveaxis(a, -1, 0)]
@@ -743,10 +746,6 @@ class FusedArmWorld:
         validation.check_shape("actions", actions, (None, None, ACTION_SIZE))
         if validation.shape_of("actions", actions)[1] == 0:
             raise ValueError("actions: expected at least one control step, got T = 0")
-        self._check(qpos, qvel, thrust, health, actions, (None, ACTION_SIZE))
-        substeps = validation.check_int("substeps", substeps, 1)
-        self._check_backend(backend, block_size, interpret)
-        dtype = jnp.result_type(qpos, jnp.float32)
-        args = [jnp.asarray(x, dtype) for x in (qpos, qvel, thrust, actions, health)]
-        return self._episode_jit(*args, substeps=substeps, backend=backend, block_size=block_size,
-                                 interpret=interpret)
+        args = self._checked(qpos, qvel, thrust, actions, health, (None, ACTION_SIZE), backend, block_size, interpret)
+        return self._episode_jit(*args, substeps=validation.check_int("substeps", substeps, 1), backend=backend,
+                                 block_size=block_size, interpret=interpret)

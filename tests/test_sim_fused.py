@@ -1,4 +1,5 @@
-"""vjax.sim.fused: the model-specific vehicle + arm step against the MJX world's own step (float64).
+"""vjax.sim.fused: the model-specific vehicle + arm step (its Pallas kernel, interpreted, and its XLA form) against
+the MJX world's own step (float64).
 
 The reference is :meth:`vjax.sim.env.World.physics_step` (MJX with the hydrodynamics of vjax.sim.hydro),
 on random worlds whose arm starts at or beyond its joint limits moving outward (so MuJoCo's limit rows
@@ -81,9 +82,12 @@ def reference(world, worlds):
 
 @pytest.fixture(scope="module")
 def fused_path(fused, worlds):
+    """The Pallas kernel (interpreted on the CPU; block 4, so the 6 worlds pad to 2 programs), one MuJoCo step
+    per control step: qpos after each step, as the reference."""
     qpos, qvel, thrust, action, health = worlds
     actions = jnp.broadcast_to(action[:, None], (N, STEPS, ACTION_SIZE))
-    return fused.episode(qpos, qvel, thrust, actions, health, substeps=1)
+    return fused.episode(qpos, qvel, thrust, actions, health, substeps=1, backend="pallas", block_size=4,
+                         interpret=True)
 
 
 def test_reference_has_active_limits(reference):
@@ -104,13 +108,10 @@ def test_rollout_matches_the_mjx_world(fused_path, reference):
     assert np.abs(path[:, -1] - path[:, 0]).max() > 1e-3  # the worlds moved
 
 
-def test_pallas_kernel_matches_the_xla_rollout(fused, worlds):
-    """Pallas (interpret mode on the CPU) against XLA; 5 worlds pad to a block."""
-    args = [x[:5] for x in worlds]
-    xla = fused.rollout(*args, num_steps=3, backend="xla")
-    pallas = fused.rollout(*args, num_steps=3, backend="pallas", block_size=8, interpret=True)
-    for a, b in zip(xla, pallas):
-        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=1e-12)
+def test_xla_rollout_matches_the_mjx_world(fused, worlds, reference):
+    """The XLA form: 3 steps with the action held, against the reference's third step."""
+    qpos = fused.rollout(*worlds, num_steps=3, backend="xla")[0]
+    np.testing.assert_allclose(np.asarray(qpos), reference["path"][:, 2], rtol=0, atol=1e-10)
 
 
 def test_components_of_one_world_equal_the_batch(fused, worlds):

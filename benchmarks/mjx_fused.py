@@ -40,8 +40,8 @@ WORLD = "vehicle+arm"
 GOAL = bench_mjx.GOALS[WORLD]
 
 
-def measure_fused(bench, fused: FusedArmWorld, backend: str, n: int) -> dict:
-    """One row: S fused steps of ``n`` worlds; returns the final state (for the agreement check)."""
+def measure_fused(bench, fused: FusedArmWorld, backend: str, n: int) -> None:
+    """One row: S fused steps of ``n`` worlds."""
     d, thrust, params, action = bench_mjx.world_inputs(fused.world, n, seed=n)
     args = (d.qpos, d.qvel, thrust, action, params.health)
     start = time.perf_counter()  # the rollout's own jit: with a persistent cache, agreement() reuses it
@@ -56,7 +56,6 @@ def measure_fused(bench, fused: FusedArmWorld, backend: str, n: int) -> dict:
     one, every = bench.c_rates.get((WORLD, "1"), float("nan")), bench.c_rates.get((WORLD, "all"), float("nan"))
     add_row(bench.rows, [WORLD, f"fused {backend} (vjax.sim.fused)", n, bench.steps, seconds, rate, rate / one,
                          rate / every, compile_s, ""])
-    return {"qpos": qpos}
 
 
 def agreement(bench, fused: FusedArmWorld, backend: str, n: int) -> dict:

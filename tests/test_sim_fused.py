@@ -143,6 +143,8 @@ def test_bad_input_raises(world, fused, worlds):
         fused.rollout(qpos, qvel, thrust, action, health, 1, backend="cuda")
     with pytest.raises(ValueError, match="at least one world"):
         fused.rollout(qpos[:0], qvel[:0], thrust[:0], action[:0], health[:0], 1)
+    with pytest.raises(FloatingPointError, match="non-finite"):  # finite inputs, a state that overflows
+        fused.rollout(qpos, qvel.at[1, 0].set(1e200), thrust, action, health, 3)
     with pytest.raises(ValueError, match="control step"):
         fused.episode(qpos, qvel, thrust, action[:, None][:, :0], health, 1)
     with pytest.raises(ValueError, match="panel"):

@@ -58,6 +58,7 @@ import numpy as np
 
 from vjax import validation
 from vjax.auv import fused as auv_fused
+from vjax.auv.fleet import _coriolis_times_velocity  # Fossen's C(nu) nu component-wise: one implementation
 from vjax.auv.params import GRAVITY
 from vjax.sim import frames
 from vjax.sim.hydro import WorldParams
@@ -82,10 +83,6 @@ def _add(a, b):
     if _const(b) and b == 0:
         return a
     return a + b
-
-
-def _neg(a):
-    return -a
 
 
 def _sub(a, b):
@@ -439,8 +436,6 @@ def make_step(model: FusedArmModel):
     """``step(qpos, qvel, thrust, action, health) -> (qpos, qvel, thrust)`` over lists of lanes
     (11, 10, 5, 9 and 5 scalars, each an array of one shape, e.g. ``(N,)``): one MuJoCo step of the
     vehicle + arm world (module docstring). ``action``: 5 thruster commands [N], 4 joint targets [rad]."""
-    from vjax.auv.fleet import _coriolis_times_velocity  # Fossen's C(nu) nu, one implementation
-
     h = model.timestep
     groups = model.groups
     chain = []
@@ -503,8 +498,8 @@ def make_step(model: FusedArmModel):
                     mass[dk][di] = _add(mass[dk][di], _add(_dot(jvi, pk), _dot(jwi, hk)))
             w = omega[gi]
             acc_com = _vadd(acc[gi], _vadd(_cross(alpha[gi], lever), _cross(w, _cross(w, lever))))
-            force[gi] = [_neg(_mul(g.mass, _sub(a, gv))) for a, gv in zip(acc_com, model.gravity)]
-            moment[gi] = [_neg(x) for x in _vadd(_matvec(inertia, alpha[gi]), _cross(w, _matvec(inertia, w)))]
+            force[gi] = [-_mul(g.mass, _sub(a, gv)) for a, gv in zip(acc_com, model.gravity)]
+            moment[gi] = [-x for x in _vadd(_matvec(inertia, alpha[gi]), _cross(w, _matvec(inertia, w)))]
         for i in range(NV):
             mass[i][i] = _add(mass[i][i], model.armature[i])
         r0t = [[r0[j][i] for j in range(3)] for i in range(3)]
@@ -548,7 +543,7 @@ def make_step(model: FusedArmModel):
         nu_r = _tmatvec(r0, _vsub(qvel[0:3], model.current_mj)) + list(w_body)
         tau = _matvec(thrust_matrix, [_mul(hk, t) for hk, t in zip(health, thrust)])
         coriolis = _coriolis_times_velocity(added, nu_r)
-        kappa = [_neg(x) for x in _cross(w_body, nu_r[:3])]
+        kappa = [-x for x in _cross(w_body, nu_r[:3])]
         tau = [_sub(_sub(_sub(t, c), _mul(_add(lin, _mul(quad, jnp.abs(v))), v)), _dot(row[:3], kappa))
                for t, c, lin, quad, v, row in zip(tau, coriolis, model.linear_damping, model.quadratic_damping,
                                                   nu_r, model.added_mass)]
@@ -717,13 +712,14 @@ class FusedArmWorld:
 
         ``backend``: ``"xla"`` (a ``fori_loop`` of the component step) or ``"pallas"`` (one kernel: each
         program loads a block of worlds, runs every step in registers, writes once; ``block_size``,
-        ``interpret`` as :func:`vjax.auv.fused.elementwise_rollout`). Gradients: take them through the
+        ``interpret`` as :func:`vjax.auv.fused.elementwise_rollout`). ``FloatingPointError`` naming the
+        worlds if a state became non-finite (never a NaN world returned silently). Gradients: take them through the
         MJX world (:meth:`vjax.sim.env.World.rollout`); this form is a simulator, not a differentiable
         one (Pallas has no VJP, and XLA's forward- and reverse-mode derivatives of this unrolled step
         did not finish compiling in 2-4 minutes on a 2-core CPU, 2026-12-25)."""
         args = self._checked(qpos, qvel, thrust, action, health, (ACTION_SIZE,), backend, block_size, interpret)
-        return self._rollout_jit(*args, num_steps=validation.check_int("num_steps", num_steps, 1), backend=backend,
-                                 block_size=block_size, interpret=interpret)
+        return _finite(self._rollout_jit(*args, num_steps=validation.check_int("num_steps", num_steps, 1),
+                                         backend=backend, block_size=block_size, interpret=interpret))
 
     def _episode(self, qpos, qvel, thrust, actions, health, substeps, backend, block_size, interpret):
         state = [x for a in (qpos, qvel, thrust) for x in jnp.moveaxis(a, -1, 0)]
@@ -742,10 +738,23 @@ class FusedArmWorld:
                 block_size: int | None = None, interpret: bool | None = None):
         """An episode of N worlds: ``actions (N, T, 9)``, each held for ``substeps`` MuJoCo steps (a control
         step), in one ``lax.scan`` over the T control steps. Returns ``(qpos, qvel, thrust)`` at the end and
-        ``qpos_path (N, T, 11)`` after each control step."""
-        validation.check_shape("actions", actions, (None, None, ACTION_SIZE))
-        if validation.shape_of("actions", actions)[1] == 0:
-            raise ValueError("actions: expected at least one control step, got T = 0")
+        ``qpos_path (N, T, 11)`` after each control step. ``FloatingPointError`` as :meth:`rollout`."""
         args = self._checked(qpos, qvel, thrust, actions, health, (None, ACTION_SIZE), backend, block_size, interpret)
-        return self._episode_jit(*args, substeps=validation.check_int("substeps", substeps, 1), backend=backend,
-                                 block_size=block_size, interpret=interpret)
+        if args[3].shape[1] == 0:
+            raise ValueError("actions: expected at least one control step, got T = 0")
+        return _finite(self._episode_jit(*args, substeps=validation.check_int("substeps", substeps, 1),
+                                         backend=backend, block_size=block_size, interpret=interpret))
+
+
+def _finite(outputs):
+    """``outputs`` (arrays with the worlds on axis 0) unchanged, or ``FloatingPointError`` naming the worlds whose
+    state became non-finite (outside a trace only: one reduction and a host read per call)."""
+    if validation.is_traced(outputs):
+        return outputs
+    bad = np.zeros(outputs[0].shape[0], bool)
+    for x in outputs:
+        bad |= ~np.asarray(jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=1))
+    if bad.any():
+        raise FloatingPointError(f"the state of {int(bad.sum())} world(s) became non-finite (first: world "
+                                 f"{int(np.argmax(bad))}); check their inputs (speeds, commands) and the time step")
+    return outputs

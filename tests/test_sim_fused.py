@@ -12,7 +12,7 @@ import pytest
 
 from vjax.sim import mjcf
 from vjax.sim.env import World, make_params_batch
-from vjax.sim.fused import ACTION_SIZE, FusedArmWorld, fused_arm_model
+from vjax.sim.fused import ACTION_SIZE, FusedArmWorld, fused_arm_model, make_step
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -147,6 +147,8 @@ def test_bad_input_raises(world, fused, worlds):
         fused.rollout(qpos, qvel.at[1, 0].set(1e200), thrust, action, health, 3)
     with pytest.raises(ValueError, match="control step"):
         fused.episode(qpos, qvel, thrust, action[:, None][:, :0], health, 1)
+    with pytest.raises(TypeError, match="model"):
+        make_step(world)
     with pytest.raises(ValueError, match="panel"):
         fused_arm_model(World(config=mjcf.WorldConfig(arm="actuated", panel=True)))
     with pytest.raises(ValueError, match="health"):

@@ -435,7 +435,9 @@ def _impedance(pos, dmin, dmax, width, mid, power):
 def make_step(model: FusedArmModel):
     """``step(qpos, qvel, thrust, action, health) -> (qpos, qvel, thrust)`` over lists of lanes
     (11, 10, 5, 9 and 5 scalars, each an array of one shape, e.g. ``(N,)``): one MuJoCo step of the
-    vehicle + arm world (module docstring). ``action``: 5 thruster commands [N], 4 joint targets [rad]."""
+    vehicle + arm world (module docstring). ``action``: 5 thruster commands [N], 4 joint targets [rad].
+    TypeError unless ``model`` is a :class:`FusedArmModel` (:func:`fused_arm_model`)."""
+    validation.check_instance("model", model, FusedArmModel)
     h = model.timestep
     groups = model.groups
     chain = []

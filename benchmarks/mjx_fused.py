@@ -1,8 +1,10 @@
 """Benchmark of the model-specific step of the vehicle + arm world (:mod:`vjax.sim.fused`) beside the MJX
 world's own step, MuJoCo C, and one generation of the population search (issue 11's goals).
 
-The world is ``vehicle+arm`` of :mod:`benchmarks.mjx` (the Girona 500 with the actuated ECA arm, its
-joint-limit rows, 2 ms MuJoCo steps, float32), with the same random worlds (:func:`benchmarks.mjx.world_inputs`).
+The world (``--world``) is ``vehicle+arm`` of :mod:`benchmarks.mjx` (the Girona 500 with the actuated ECA
+arm, its joint-limit rows, 2 ms MuJoCo steps, float32) or ``vehicle+arm+panel`` (every end-effector pressed
+on valve handle 1: the contact, valve friction and limit rows live, solved by the fused step's Newton
+iterations), with the same random worlds (:func:`benchmarks.mjx.world_inputs`).
 Rows, measured in the same run so that the ratios are honest:
 
 * ``MuJoCo C`` on this host (one thread and all cores; :func:`benchmarks.mjx.measure_c`);
@@ -17,7 +19,7 @@ Rows, measured in the same run so that the ratios are honest:
 Agreement: the fused step's state after S steps against the MJX world's on the same N worlds (float32
 both; the float64 agreement is tests/test_sim_fused.py's) is reported in the notes.
 
-    python -m benchmarks.mjx_fused [--quick] [--sizes N ...] [--no-report] [--out DIR]
+    python -m benchmarks.mjx_fused [--quick] [--world vehicle+arm+panel] [--sizes N ...] [--no-report] [--out DIR]
 """
 
 from __future__ import annotations
@@ -36,8 +38,11 @@ from benchmarks import mjx as bench_mjx
 from benchmarks.common import add_row, append_report, goal_device_note, report_failure, time_call
 from vjax.sim.fused import FusedArmWorld
 
-WORLD = "vehicle+arm"
-GOAL = bench_mjx.GOALS[WORLD]
+WORLDS = ("vehicle+arm", "vehicle+arm+panel")
+
+
+def world_name(fused: FusedArmWorld) -> str:
+    return WORLDS[1] if fused.model.panel else WORLDS[0]
 
 
 def measure_fused(bench, fused: FusedArmWorld, backend: str, n: int) -> None:
@@ -53,8 +58,9 @@ def measure_fused(bench, fused: FusedArmWorld, backend: str, n: int) -> None:
     if not bool(jnp.all(jnp.isfinite(qpos))):
         raise FloatingPointError(f"fused {backend} N={n}: non-finite state after {bench.steps} steps")
     rate = n * bench.steps / seconds
-    one, every = bench.c_rates.get((WORLD, "1"), float("nan")), bench.c_rates.get((WORLD, "all"), float("nan"))
-    add_row(bench.rows, [WORLD, f"fused {backend} (vjax.sim.fused)", n, bench.steps, seconds, rate, rate / one,
+    name = world_name(fused)
+    one, every = bench.c_rates.get((name, "1"), float("nan")), bench.c_rates.get((name, "all"), float("nan"))
+    add_row(bench.rows, [name, f"fused {backend} (vjax.sim.fused)", n, bench.steps, seconds, rate, rate / one,
                          rate / every, compile_s, ""])
 
 
@@ -90,16 +96,22 @@ def measure_generation(bench, fused: FusedArmWorld, backend: str, episodes: int,
     qpos = jax.block_until_ready(compiled(*args))
     seconds = time.perf_counter() - start
     world_steps = episodes * control_steps * substeps
-    one, every = bench.c_rates.get((WORLD, "1"), float("nan")), bench.c_rates.get((WORLD, "all"), float("nan"))
+    name = world_name(fused)
+    one, every = bench.c_rates.get((name, "1"), float("nan")), bench.c_rates.get((name, "all"), float("nan"))
     rate = world_steps / seconds
-    add_row(bench.rows, [WORLD, f"generation: {episodes} episodes x {duration_s:g} s, fused {backend} episode",
+    add_row(bench.rows, [name, f"generation: {episodes} episodes x {duration_s:g} s, fused {backend} episode",
                          episodes, control_steps * substeps, seconds, rate, rate / one, rate / every, compile_s, ""])
     return dict(backend=backend, episodes=episodes, duration_s=duration_s, substeps=substeps, world_steps=world_steps,
                 wall_s=seconds, compile_s=compile_s, rate=rate, finite=bool(jnp.all(jnp.isfinite(qpos))))
 
 
-def notes(bench, generations: list, checks: list, quick: bool) -> str:
-    lines = [f"{WORLD} world of benchmarks/mjx.py (actuated arm, joint-limit rows, MuJoCo step 2 ms, float32). hydro: "
+def notes(bench, fused: FusedArmWorld, generations: list, checks: list, quick: bool) -> str:
+    name = world_name(fused)
+    goal = bench_mjx.GOALS[name]
+    what = (f"every end-effector pressed on valve handle 1 (contact, valve friction and limit rows live; the fused "
+            f"step's {fused.model.solver_iterations} Newton iterations with {fused.model.ls_iterations}-step exact line "
+            f"searches in every world)" if fused.model.panel else "joint-limit rows")
+    lines = [f"{name} world of benchmarks/mjx.py (actuated arm, {what}, MuJoCo step 2 ms, float32). hydro: "
              "the MJX world's World.physics_step (baseline); fused: vjax.sim.fused.FusedArmWorld.rollout, the same "
              "physics written out for this tree (backend xla: a fori_loop of the component step; pallas: one kernel, "
              "every step in registers); no sensors are evaluated by the fused step. x C: over MuJoCo C (stock "
@@ -108,8 +120,8 @@ def notes(bench, generations: list, checks: list, quick: bool) -> str:
     hydro = {r[2]: r[5] for r in bench.rows if r[1].startswith("hydro (")}
     if fused_rows:
         best = max(fused_rows, key=lambda r: r[5])
-        verdict = "met" if best[5] >= GOAL else "MISSED"
-        lines.append(f"Goal {WORLD} >= {GOAL:.0e} world-steps/s at N >= {bench_mjx.GOAL_N}: {best[5]:.3g} ({best[1]}, "
+        verdict = "met" if best[5] >= goal else "MISSED"
+        lines.append(f"Goal {name} >= {goal:.0e} world-steps/s at N >= {bench_mjx.GOAL_N}: {best[5]:.3g} ({best[1]}, "
                      f"N = {best[2]}; {verdict}{'; quick sizes, not the goal run' if quick else ''}){goal_device_note()}.")
         for r in fused_rows:
             if r[2] in hydro:
@@ -137,6 +149,9 @@ def notes(bench, generations: list, checks: list, quick: bool) -> str:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="tiny sizes (a CPU smoke run)")
+    parser.add_argument("--world", choices=WORLDS, default=WORLDS[0])
+    parser.add_argument("--solver-iterations", type=int, default=8, help="the panel world's Newton iterations")
+    parser.add_argument("--ls-iterations", type=int, default=8, help="the panel world's line-search steps")
     parser.add_argument("--no-report", action="store_true", help="do not append to docs/benchmarks.md")
     parser.add_argument("--sizes", type=int, nargs="+", default=None,
                         help="numbers of parallel worlds (default 1024 4096 16384 32768 65536; quick 4)")
@@ -150,7 +165,7 @@ def main(argv=None):
                              "reuses its compiled programs through a persistent compilation cache)")
     parser.add_argument("--steps", type=int, default=None, help="MuJoCo steps per timed call (default 50; quick 3)")
     parser.add_argument("--generation", type=int, nargs=2, default=None, metavar=("EPISODES", "SECONDS"),
-                        help="the generation (default 4096 60; quick 4 0.2; 0 0: skip)")
+                        help="the generation (default 4096 60, none for the panel world; quick 4 0.2; 0 0: skip)")
     parser.add_argument("--generation-backends", nargs="*", default=None, choices=("pallas", "xla"),
                         help="the backends of the generation rows (default: --backends)")
     parser.add_argument("--mjx-generation", action="store_true", help="also time the MJX world's generation")
@@ -160,15 +175,17 @@ def main(argv=None):
     args = parser.parse_args(argv)
     sizes = args.sizes or ([4] if args.quick else [1024, 4096, 16_384, 32_768, 65_536])
     hydro_sizes = args.hydro_sizes if args.hydro_sizes is not None else ([4] if args.quick else [32_768])
-    episodes, duration = args.generation or ((4, 0.2) if args.quick else (4096, 60.0))
+    episodes, duration = args.generation or ((4, 0.2) if args.quick else (0, 0.0) if args.world == WORLDS[1]
+                                             else (4096, 60.0))
     budget = args.budget_s if args.budget_s is not None else (float("inf") if args.quick else 400.0)
     bench = bench_mjx.Bench(steps=args.steps or (3 if args.quick else 50), budget_s=budget)
-    world = bench_mjx.make_world(WORLD, args.timestep)
-    fused = FusedArmWorld(world)
+    name = args.world
+    world = bench_mjx.make_world(name, args.timestep)
+    fused = FusedArmWorld(world, solver_iterations=args.solver_iterations, ls_iterations=args.ls_iterations)
     try:
-        bench_mjx.measure_c(bench, WORLD, world, nstep=200 if args.quick else 2000)
+        bench_mjx.measure_c(bench, name, world, nstep=200 if args.quick else 2000)
     except Exception as error:  # noqa: BLE001 (a failed baseline must not end the benchmark)
-        report_failure(bench.failures, f"MuJoCo C {WORLD}", error)
+        report_failure(bench.failures, f"MuJoCo C {name}", error)
     xla_sizes = set(sizes if args.xla_sizes is None else args.xla_sizes)
     backends_at = lambda n: [b for b in args.backends if b != "xla" or n in xla_sizes]  # noqa: E731
     check_n = args.check_n or (4 if args.quick else 1024)
@@ -191,24 +208,25 @@ def main(argv=None):
             if kind == "fused":
                 measure_fused(bench, fused, backend, n)
             elif kind == "hydro":
-                bench_mjx.measure_mjx(bench, WORLD, world, "hydro", n)
+                bench_mjx.measure_mjx(bench, name, world, "hydro", n)
             elif kind == "generation":
                 generations.append(measure_generation(bench, fused, backend, episodes, duration, args.timestep))
             elif kind == "check":
                 checks.append(agreement(bench, fused, backend, n))
             else:
-                bench_mjx.measure_generation(bench, WORLD, args.timestep, episodes, duration)
+                bench_mjx.measure_generation(bench, name, args.timestep, episodes, duration)
         except Exception as error:  # noqa: BLE001 (one failed row must not end the run)
             report_failure(bench.failures, label, error)
     bench.rows.sort(key=lambda r: (not r[1].startswith("MuJoCo"), r[1].startswith("generation"), r[1], r[2]))
-    text = append_report("mjx_fused: the model-specific vehicle + arm step (vjax.sim.fused)" + (" [quick]" if args.quick else ""),
-                         bench_mjx.HEADER, bench.rows, notes(bench, generations, checks, args.quick),
+    text = append_report(f"mjx_fused: the model-specific {name} step (vjax.sim.fused)" + (" [quick]" if args.quick else ""),
+                         bench_mjx.HEADER, bench.rows, notes(bench, fused, generations, checks, args.quick),
                          write=not args.no_report)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "mjx_fused.md").write_text(text)
     (args.out / "mjx_fused.json").write_text(json.dumps(
-        {"header": bench_mjx.HEADER, "rows": bench.rows, "generations": generations, "checks": checks,
+        {"world": name, "solver_iterations": fused.model.solver_iterations,
+         "ls_iterations": fused.model.ls_iterations, "header": bench_mjx.HEADER, "rows": bench.rows, "generations": generations, "checks": checks,
          "mjx_generation": bench.generation, "skipped": bench.skipped, "failures": bench.failures,
          "device": jax.devices()[0].device_kind, "wall_s": time.perf_counter() - bench.start}, indent=1, default=str))
     return bench, generations, checks

@@ -149,7 +149,7 @@ def test_bad_input_raises(world, fused, worlds):
         fused.episode(qpos, qvel, thrust, action[:, None][:, :0], health, 1)
     with pytest.raises(TypeError, match="model"):
         make_step(world)
-    with pytest.raises(ValueError, match="panel"):
-        fused_arm_model(World(config=mjcf.WorldConfig(arm="actuated", panel=True)))
+    with pytest.raises(ValueError, match="actuated"):
+        fused_arm_model(World(config=mjcf.WorldConfig(arm="locked", panel=False)))
     with pytest.raises(ValueError, match="health"):
         fused_arm_model(world, world.default_params().replace(health=jnp.full(5, -0.1)))

@@ -1,13 +1,14 @@
-"""A model-specific step of the MJX I-AUV world's vehicle + actuated arm (no panel), written out
-component-wise so that a batch of worlds steps in a few fused XLA kernels or in one Pallas kernel a
-rollout (:func:`vjax.auv.fused.elementwise_rollout`).
+"""A model-specific step of the MJX I-AUV world's vehicle + actuated arm, with or without the valve panel,
+written out component-wise so that a batch of worlds steps in a few fused XLA kernels or in one Pallas
+kernel a rollout (:func:`vjax.auv.fused.elementwise_rollout`).
 
-Why: MJX's generic step of this world (8 bodies, nv = 10, 3 joint-limit rows) runs a few hundred
-small per-world kernels a step (10 x 10 mass matrix, 6-vectors per body, a Newton solver loop) and
-reached 1.47e7 world-steps/s on an H100 against issue 11's goal of 4e7 (docs/benchmarks.md: stock
-``mjx.step`` itself reaches 1.68e7, so no setting of the world closes the gap). Here every quantity
-of one world is a list of scalars, each an array over the worlds (``(N,)``), and every product with a
-number of the compiled model (a zero, a one of a rotation by pi) is folded at trace time.
+Why: MJX's generic step of this world (8 bodies, nv = 10, 3 joint-limit rows; with the panel 13 bodies,
+nv = 14, 31 constraint rows) runs a few hundred small per-world kernels a step (mass matrix, 6-vectors per
+body, a Newton solver ``while`` loop that runs until the batch's slowest world converges) and reached
+1.47e7 and 3.25e6 world-steps/s on an H100 against issue 11's goals of 4e7 and 1e7 (docs/benchmarks.md:
+stock ``mjx.step`` is as slow, so no setting of the world closes the gap). Here every quantity of one
+world is a list of scalars, each an array over the worlds (``(N,)``), and every product with a number of
+the compiled model (a zero, a one of a rotation by pi) is folded at trace time.
 
 The physics are those of :func:`vjax.sim.hydro.step` followed by ``mjx.euler`` (MuJoCo
 documentation, "Computation"; Featherstone, "Rigid Body Dynamics Algorithms", 2008, ch. 5-6 for the
@@ -15,36 +16,48 @@ tree's kinematics and bias forces), read from the compiled ``MjModel`` so the tw
 
 1. Kinematics: the free joint's pose (its quaternion normalised, as MJX does), each hinge a rotation
    about its axis at its anchor; welded bodies (the arm base, the gripper) merged into their parents
-   as one rigid inertia (exact; only the rounding differs).
+   as one rigid inertia (exact; only the rounding differs). The valves turn about axes fixed on the
+   static panel, their centres of mass on the axes (checked): no bias force.
 2. Mass matrix M(q) = sum over rigid groups of m Jv^T Jv + Jw^T I Jw at the group's centre of mass,
    plus the dofs' armature, plus the added mass J^T M_A J on the free joint's block
-   (:func:`vjax.sim.hydro.added_mass_block`).
+   (:func:`vjax.sim.hydro.added_mass_block`), plus each valve's inertia about its axis.
 3. Generalised forces: bias (gravity, Coriolis and centrifugal) from the velocity-product accelerations
    of each group (Jacobian-transpose form of recursive Newton-Euler), the hull's hydrodynamics and
    thrusters (:func:`vjax.sim.hydro.vehicle_force`), buoyancy of hull and links and the links' drag
    (:func:`vjax.sim.hydro.body_wrenches`), the position servos (gain kp, bias -kp q, the control
-   clamped to ``ctrlrange``) and the joint damping.
-4. Joint limits: MuJoCo's soft limit rows (``solref``, ``solimp``, ``dof_invweight0``, reference
-   safety ``timeconst >= 2 h``) and the exact minimiser of the convex problem MuJoCo's Newton solver
-   minimises, 0.5 (a - a0)^T M (a - a0) + sum_active 0.5 D (J a - aref)^2: with 3 rows, the linear
-   complementarity problem (A + R) f + (J a0 - aref) >= 0, f >= 0 is solved by trying all 8 active
-   sets and keeping the one that satisfies it (the problem is strictly convex: exactly one does, up
-   to rounding at a boundary, where neighbouring sets give the same forces).
-5. Euler, semi-implicit in velocity, with the joint damping implicit: a = (M + h D)^-1 (qfrc_smooth +
+   clamped to ``ctrlrange``) and the joint and valve damping.
+4. Constraints: MuJoCo's soft rows (``solref``, ``solimp``, ``invweight0``, reference safety
+   ``timeconst >= 2 h``; MJX constraint.py) and the minimiser of the convex problem MuJoCo's Newton solver
+   minimises, 0.5 (a - a0)^T M (a - a0) + sum_rows cost(J a - aref).
+   Without the panel: the 3 joint-limit rows; the linear complementarity problem (A + R) f + (J a0 - aref)
+   >= 0, f >= 0 is solved exactly by trying all 8 active sets and keeping the one that satisfies it (the
+   problem is strictly convex: exactly one does, up to rounding at a boundary, where neighbouring sets
+   give the same forces).
+   With the panel (31 rows: the valves' friction loss (Huber cost) and limits, a blocked valve's range
+   collapsed to [0, 0], the arm's limits, and 5 condim-3 contacts of the end-effector sphere with the 4
+   handle capsules and the panel plane, each 4 rows of a pyramidal friction cone in MJX's contact frame:
+   ``collision_primitive.sphere_capsule`` / ``plane_sphere``, ``math.make_frame``): a fixed number of Newton
+   iterations from a0 with MuJoCo's Hessian M + sum D J J^T over the quadratic rows, each along an exact
+   line search of the piecewise-quadratic cost (bracketed Newton steps on its derivative). Every world
+   runs every iteration (no ``while`` loop), so a batch costs the same whatever its slowest world.
+5. Euler, semi-implicit in velocity, with the damping implicit: a = (M + h D)^-1 (qfrc_smooth +
    qfrc_constraint) (``mjx.euler``), then MuJoCo's quaternion integration; the thrusters' exact
    first-order lag (:func:`vjax.auv.thrusters.lag_step`, as :meth:`vjax.sim.env.World.physics_step`).
 
 Use it where speed matters and no gradient is needed (population search, Monte Carlo); the MJX world
-stays the reference, the differentiable path and the only one with the panel's contacts.
+stays the reference and the differentiable path.
 
 Not computed: sensors (the force-torque reading does not act on the dynamics; evaluate the MJX world's
-forward on a state to read it) and contacts (the world has no panel). tests/test_sim_fused.py ties
-the step to :meth:`vjax.sim.env.World.physics_step` in float64 over random states with active limits,
-a current and degraded thrusters.
+forward on a state to read it), MJX's warm start (the Newton iterations start from a0, which changes
+only how fast they converge) and the degenerate case of the sphere's centre within 1e-8 m of a handle's
+axis (MJX's ``norm`` rounds that distance to 0; 3 cm of penetration). tests/test_sim_fused.py ties the
+step to :meth:`vjax.sim.env.World.physics_step` in float64 over random states with active limits, a
+current and degraded thrusters; tests/test_sim_fused_panel.py with the end-effector pressed on a locked
+and a free valve's handle and on the panel face.
 
-The per-world parameters other than thruster health (added mass, damping, buoyancy, current, arm drag)
-are compiled in as numbers (a :class:`~vjax.sim.hydro.WorldParams` of one world); health is a lane
-input, like :mod:`vjax.auv.fused`'s.
+The per-world parameters other than thruster health (added mass, damping, buoyancy, current, arm drag,
+the valves' friction, damping and locks) are compiled in as numbers (a :class:`~vjax.sim.hydro.WorldParams`
+of one world); health is a lane input, like :mod:`vjax.auv.fused`'s.
 """
 
 from __future__ import annotations
@@ -60,11 +73,10 @@ from vjax import validation
 from vjax.auv import fused as auv_fused
 from vjax.auv.fleet import _coriolis_times_velocity  # Fossen's C(nu) nu component-wise: one implementation
 from vjax.auv.params import GRAVITY
-from vjax.sim import frames
+from vjax.sim import frames, mjcf
 from vjax.sim.hydro import WorldParams
 
 NQ, NV, NU, NTHRUST = 11, 10, 4, 5  # vehicle (7 qpos, 6 dofs) + 4 hinges; 4 servos; 5 thrusters
-STATE_SIZE = NQ + NV + NTHRUST
 ACTION_SIZE = NTHRUST + NU
 _ZERO_TOLERANCE = 1e-12  # constants of the model smaller than this are folded as exact zeros (cos(pi/2))
 
@@ -200,6 +212,49 @@ class _Point:
 
 
 @dataclasses.dataclass(frozen=True)
+class _Valve:
+    """A valve hinge on the static panel: its axis and anchor are fixed in the world (MuJoCo frame)."""
+
+    dof: int
+    qpos: int
+    axis: list  # (3,) world
+    anchor: list  # (3,) world
+    inertia: float  # [kg m^2] about the axis (the armature is added with the other dofs')
+
+
+@dataclasses.dataclass(frozen=True)
+class _Contact:
+    """MuJoCo's parameters of one contact pair (condim 3, pyramidal cone; MJX collision_driver.py)."""
+
+    friction: tuple  # (mu1, mu2) tangential
+    solref: tuple
+    solimp: tuple
+    margin: float  # MJX's includemargin (the pair's margin; gap 0: checked)
+    invweight: float  # body_invweight0[body1, 0] + body_invweight0[body2, 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Handle:
+    """A capsule on a valve (geom order: ee sphere first, MJX's sphere_capsule)."""
+
+    valve: int  # index into FusedArmModel.valves
+    centre: list  # (3,) the capsule's centre minus the valve's anchor at angle 0 (world)
+    direction: list  # (3,) its axis at angle 0 (world)
+    half_length: float
+    radius: float
+    contact: _Contact
+
+
+@dataclasses.dataclass(frozen=True)
+class _Plane:
+    """A static plane (geom order: plane first, MJX's plane_sphere)."""
+
+    frame: list  # (3, 3) MJX's contact frame rows: the normal and its two orthogonals
+    point: list  # (3,)
+    contact: _Contact
+
+
+@dataclasses.dataclass(frozen=True)
 class FusedArmModel:
     """The numbers a fused step needs: the vehicle + arm world's tree and one world's parameters.
 
@@ -224,6 +279,19 @@ class FusedArmModel:
     hull_force_n: float
     hull_centre: list  # (3,) FLU
     current_mj: list  # (3,) MuJoCo world axes
+    nq: int = NQ
+    nv: int = NV
+    valves: tuple = ()  # _Valve per valve hinge (the panel world)
+    frictions: tuple = ()  # (dof, frictionloss [N m], invweight, solref (2,), solimp (5,)) per valve
+    ee: tuple | None = None  # (group, local (3,), radius [m]) of the end-effector sphere
+    handles: tuple = ()  # _Handle per ee-handle contact pair
+    planes: tuple = ()  # _Plane per ee-plane contact pair
+    solver_iterations: int = 0  # Newton iterations of the panel world's constraint solve (exact line search)
+    ls_iterations: int = 0  # bracketed Newton steps of each line search
+
+    @property
+    def panel(self) -> bool:
+        return bool(self.valves)
 
 
 def _composite(parts):
@@ -242,12 +310,13 @@ def _check_world(world) -> None:
 
     validation.check_instance("world", world, World)
     config = world.config
-    if config.arm != "actuated" or config.panel:
-        raise ValueError(f"the fused step is written for the vehicle + actuated arm without the panel "
-                         f"(WorldConfig(arm='actuated', panel=False)); got arm={config.arm!r}, panel={config.panel}")
+    if config.arm != "actuated":
+        raise ValueError(f"the fused step is written for the vehicle + actuated arm (WorldConfig(arm='actuated'), "
+                         f"with or without the panel); got arm={config.arm!r}")
     m = world.mj_model
-    if (m.nq, m.nv, m.nu) != (NQ, NV, NU):
-        raise ValueError(f"expected nq, nv, nu = {(NQ, NV, NU)}, got {(m.nq, m.nv, m.nu)}")
+    n_valves = len(world.layout.valve_dofs)
+    if (m.nq, m.nv, m.nu) != (NQ + n_valves, NV + n_valves, NU):
+        raise ValueError(f"expected nq, nv, nu = {(NQ + n_valves, NV + n_valves, NU)}, got {(m.nq, m.nv, m.nu)}")
     if m.opt.disableflags or m.opt.enableflags or m.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
         raise ValueError("the fused step implements MuJoCo's Euler integrator with the default flags")
     hinge = mujoco.mjtJoint.mjJNT_HINGE
@@ -255,17 +324,99 @@ def _check_world(world) -> None:
         raise ValueError("expected a free joint and hinges")
     if np.any(m.jnt_pos[1:] != 0) or np.any(m.qpos0[7:] != 0) or np.any(m.jnt_stiffness != 0):
         raise ValueError("expected hinges at their body origins, with qpos0 = 0 and no springs")
-    if np.any(m.dof_frictionloss != 0) or np.any(m.body_gravcomp != 0) or m.ngeom and np.any(
-            (m.geom_contype | m.geom_conaffinity) != 0) or m.npair or m.neq or m.ntendon:
-        raise ValueError("expected no friction loss, gravity compensation, contacts, equalities or tendons")
+    valve_dofs = set(int(x) for x in world.layout.valve_dofs)
+    others = [i for i in range(m.nv) if i not in valve_dofs]
+    if np.any(m.dof_frictionloss[others] != 0) or np.any(m.body_gravcomp != 0) or m.neq or m.ntendon:
+        raise ValueError("expected friction loss on the valves only, no gravity compensation, equalities or tendons")
+    if m.ngeom and np.any((m.geom_contype | m.geom_conaffinity) != 0):
+        raise ValueError("expected contacts from explicit <pair>s only (every geom's contype = conaffinity = 0)")
+    if config.panel:
+        if m.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL or m.opt.noslip_iterations:
+            raise ValueError("the fused panel step implements MuJoCo's pyramidal friction cone without noslip")
+        if np.any(m.pair_dim != 3) or np.any(m.pair_gap != 0):
+            raise ValueError("expected condim-3 contact pairs without gap")
+    elif m.npair:
+        raise ValueError("expected no contact pairs in the world without the panel")
 
 
-def fused_arm_model(world, params: WorldParams | None = None) -> FusedArmModel:
+def _make_frame(normal) -> list:
+    """MJX's contact frame of a constant normal (math.make_frame: the normal, then its orthogonals)."""
+    a = np.asarray(normal, float) / np.linalg.norm(normal)
+    b = np.array([0.0, 1.0, 0.0]) if -0.5 < a[1] < 0.5 else np.array([0.0, 0.0, 1.0])
+    b = b - a * (a @ b)
+    b = b / np.linalg.norm(b)
+    return _numbers(np.stack([a, b, np.cross(a, b)]))
+
+
+def _panel_parts(world, leaves, d, body_group, frame):
+    """(valves, frictions, valve limits, ee, handles, planes) of the panel world (module docstring)."""
+    m = world.mj_model
+    valves, frictions, limits = [], [], []
+    locked = np.asarray(leaves["valve_locked"], float) > 0.5
+    for k, (j, dof) in enumerate(zip(world.layout.valve_joints, world.layout.valve_dofs)):
+        j, dof, b = int(j), int(dof), int(m.jnt_bodyid[j])
+        axis, anchor = d.xaxis[j].copy(), d.xanchor[j].copy()
+        if m.body_weldid[m.body_parentid[b]] != 0 or np.any(m.body_parentid == b):
+            raise ValueError("expected each valve body on a static panel, without children")
+        if np.linalg.norm(np.cross(axis, d.xipos[b] - anchor)) > 1e-9:
+            raise ValueError("expected each valve's centre of mass on its hinge axis (no gravity torque)")
+        ri = d.ximat[b].reshape(3, 3)
+        inertia = float(axis @ ri @ np.diag(m.body_inertia[b]) @ ri.T @ axis)
+        valves.append(_Valve(dof=dof, qpos=int(m.jnt_qposadr[j]), axis=_numbers(axis), anchor=_numbers(anchor),
+                             inertia=inertia))
+        frictions.append((dof, float(leaves["valve_friction_nm"][k]), float(m.dof_invweight0[dof]),
+                          tuple(map(float, m.dof_solref[dof])), tuple(map(float, m.dof_solimp[dof]))))
+        lo, hi = (0.0, 0.0) if locked[k] else (-mjcf.VALVE_FREE_RANGE, mjcf.VALVE_FREE_RANGE)
+        limits.append((dof, int(m.jnt_qposadr[j]), lo, hi, float(m.jnt_margin[j]), float(m.dof_invweight0[dof]),
+                       tuple(map(float, m.jnt_solref[j])), tuple(map(float, m.jnt_solimp[j]))))
+    valve_of_body = {int(m.jnt_bodyid[j]): k for k, j in enumerate(world.layout.valve_joints)}
+    sphere, capsule, plane = (mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_PLANE)
+    ee, handles, planes = None, [], []
+    for i in range(m.npair):
+        g1, g2 = int(m.pair_geom1[i]), int(m.pair_geom2[i])
+        if m.geom_type[g1] > m.geom_type[g2]:
+            g1, g2 = g2, g1  # MJX orders a pair by geom type (collision_driver.geom_pairs)
+        spheres = [g for g in (g1, g2) if m.geom_type[g] == sphere]
+        if len(spheres) != 1 or m.geom_bodyid[spheres[0]] not in body_group or (ee is not None and ee[3] != spheres[0]):
+            raise ValueError("expected every contact pair between one end-effector sphere on the arm and a handle or plane")
+        if ee is None:
+            g = spheres[0]
+            group = body_group[int(m.geom_bodyid[g])]
+            gp, gr = frame(group)
+            ee = (group, _numbers(gr.T @ (d.geom_xpos[g] - gp)), float(m.geom_size[g, 0]), g)
+        mu = np.maximum(m.pair_friction[i, :2], mujoco.mjMINVAL)
+        invweight = float(m.body_invweight0[m.geom_bodyid[g1], 0] + m.body_invweight0[m.geom_bodyid[g2], 0])
+        contact = _Contact(friction=tuple(map(float, mu)), solref=tuple(map(float, m.pair_solref[i])),
+                           solimp=tuple(map(float, m.pair_solimp[i])), margin=float(m.pair_margin[i]),
+                           invweight=invweight * (1 + mu[0] ** 2) * 2 * mu[0] ** 2 / float(m.opt.impratio))
+        other = g2 if g1 == spheres[0] else g1
+        if m.geom_type[other] == capsule and g1 == spheres[0] and int(m.geom_bodyid[other]) in valve_of_body:
+            k = valve_of_body[int(m.geom_bodyid[other])]
+            anchor = d.xanchor[int(world.layout.valve_joints[k])]
+            handles.append(_Handle(valve=k, centre=_numbers(d.geom_xpos[other] - anchor),
+                                   direction=_numbers(d.geom_xmat[other].reshape(3, 3)[:, 2]),
+                                   half_length=float(m.geom_size[other, 1]), radius=float(m.geom_size[other, 0]),
+                                   contact=contact))
+        elif m.geom_type[other] == plane and g2 == spheres[0] and m.body_weldid[m.geom_bodyid[other]] == 0:
+            planes.append(_Plane(frame=_make_frame(d.geom_xmat[other].reshape(3, 3)[:, 2]),
+                                 point=_numbers(d.geom_xpos[other]), contact=contact))
+        else:
+            raise ValueError("expected the end-effector sphere paired with valve handles (capsules) and static planes")
+    return tuple(valves), tuple(frictions), limits, ee[:3], tuple(handles), tuple(planes)
+
+
+def fused_arm_model(world, params: WorldParams | None = None, solver_iterations: int = 8,
+                    ls_iterations: int = 8) -> FusedArmModel:
     """The :class:`FusedArmModel` of ``world`` (a :class:`vjax.sim.env.World` with
-    ``WorldConfig(arm="actuated", panel=False)``) with the parameters ``params`` of one world (default
-    :meth:`~vjax.sim.env.World.default_params`; concrete numbers; ``health`` is ignored here: it is a
-    lane input of the step). Raises ``ValueError`` for another world or invalid parameters."""
+    ``WorldConfig(arm="actuated")``, with or without the panel) with the parameters ``params`` of one world
+    (default :meth:`~vjax.sim.env.World.default_params`; concrete numbers; ``health`` is ignored here: it is
+    a lane input of the step). ``solver_iterations``, ``ls_iterations``: the panel world's Newton
+    iterations and the bracketed Newton steps of each exact line search (every world runs them all; the
+    world without the panel solves its 3 limit rows exactly and ignores them). Raises ``ValueError`` for
+    another world or invalid parameters."""
     _check_world(world)
+    solver_iterations = validation.check_int("solver_iterations", solver_iterations, 1)
+    ls_iterations = validation.check_int("ls_iterations", ls_iterations, 1)
     params = world.default_params() if params is None else params
     world._check_single(params)
     leaves = {f.name: validation.concrete(getattr(params, f.name)) for f in dataclasses.fields(params)}
@@ -282,7 +433,8 @@ def fused_arm_model(world, params: WorldParams | None = None) -> FusedArmModel:
     def frame(b):
         return d.xpos[b].copy(), d.xmat[b].reshape(3, 3).copy()
 
-    for b in range(1, m.nbody):
+    tree = [b for b in range(1, m.nbody) if m.body_rootid[b] == world.layout.vehicle_body]
+    for b in tree:
         if b in joint_of_body:
             j = joint_of_body[b]
             parent = -1 if m.body_parentid[b] == 0 else body_group[int(m.body_parentid[b])]
@@ -297,7 +449,7 @@ def fused_arm_model(world, params: WorldParams | None = None) -> FusedArmModel:
                                dof=int(m.jnt_dofadr[j]) if j else -1, qpos=int(m.jnt_qposadr[j]), parts=[]))
         else:
             body_group[b] = body_group[int(m.body_parentid[b])]
-    for b in range(1, m.nbody):
+    for b in tree:
         g = groups[body_group[b]]
         gp, gr = frame(g["body"])
         ri = d.ximat[b].reshape(3, 3)
@@ -319,7 +471,7 @@ def fused_arm_model(world, params: WorldParams | None = None) -> FusedArmModel:
                              inertia=_numbers(0.5 * (inertia + inertia.T))))
     limits = []
     for j in range(1, m.njnt):
-        if m.jnt_limited[j]:
+        if m.jnt_limited[j] and int(m.jnt_bodyid[j]) in body_group:  # the valves' limits: _panel_parts
             limits.append((int(m.jnt_dofadr[j]), int(m.jnt_qposadr[j]), float(m.jnt_range[j, 0]),
                            float(m.jnt_range[j, 1]), float(m.jnt_margin[j]), float(m.dof_invweight0[m.jnt_dofadr[j]]),
                            tuple(map(float, m.jnt_solref[j])), tuple(map(float, m.jnt_solimp[j]))))
@@ -331,6 +483,14 @@ def fused_arm_model(world, params: WorldParams | None = None) -> FusedArmModel:
             raise ValueError("expected position servos (gain kp, bias -kp q) on hinges 1-4, without force limits")
         servo_kp.append(float(gain[0]))
         ctrl_range.append(tuple(map(float, m.actuator_ctrlrange[a])) if m.actuator_ctrllimited[a] else None)
+    damping = np.asarray(m.dof_damping, float).copy()
+    panel = dict(valves=(), frictions=(), ee=None, handles=(), planes=())
+    if world.config.panel:
+        valves, frictions, valve_limits, ee, handles, planes = _panel_parts(
+            world, leaves, d, body_group, lambda g: frame(groups[g]["body"]))
+        limits += valve_limits
+        damping[np.asarray(world.layout.valve_dofs)] = leaves["valve_damping_nms"]
+        panel = dict(valves=valves, frictions=frictions, ee=ee, handles=handles, planes=planes)
     vehicle = world.vehicle
     flip6 = frames.FLIP6
     hull_centre = frames.FLIP @ leaves["cob_m"]
@@ -341,7 +501,7 @@ def fused_arm_model(world, params: WorldParams | None = None) -> FusedArmModel:
     tau = float(vehicle.thruster_time_constant_s)
     return FusedArmModel(
         groups=tuple(packed), points=tuple(points), timestep=float(m.opt.timestep), gravity=_numbers(m.opt.gravity),
-        armature=_numbers(m.dof_armature), damping=_numbers(m.dof_damping), servo_kp=servo_kp,
+        armature=_numbers(m.dof_armature), damping=_numbers(damping), servo_kp=servo_kp,
         ctrl_range=ctrl_range, limits=tuple(limits), added_mass=_numbers(flip6 @ leaves["added_mass"] @ flip6),
         linear_damping=_numbers(leaves["linear_damping"]), quadratic_damping=_numbers(leaves["quadratic_damping"]),
         configuration=_numbers(np.asarray(vehicle.configuration, float)),
@@ -349,7 +509,8 @@ def fused_arm_model(world, params: WorldParams | None = None) -> FusedArmModel:
         thrust_max=_numbers(np.asarray(vehicle.thrust_max_n, float)),
         lag_blend=float(1.0 - np.exp(-m.opt.timestep / tau)) if tau > 0 else 1.0,
         hull_force_n=hull_force, hull_centre=_numbers(hull_centre),
-        current_mj=_numbers(frames.FLIP @ leaves["current_ned"]))
+        current_mj=_numbers(frames.FLIP @ leaves["current_ned"]), nq=int(m.nq), nv=int(m.nv),
+        solver_iterations=solver_iterations, ls_iterations=ls_iterations, **panel)
 
 
 # -- the step ------------------------------------------------------------------------------------
@@ -432,10 +593,150 @@ def _impedance(pos, dmin, dmax, width, mid, power):
     return jnp.where(x > 1.0, dmax, imp)
 
 
+def _limit_row(qpos, qvel, limit, constants):
+    """MJX's row of a limited hinge (constraint.py ``_efc_limit_slide_hinge``): ``(dof, sign, R, aref)``,
+    ``sign`` = +-1 when active (the nearer limit's side), 0 when not."""
+    dof, qadr, lo, hi, margin, invweight, _, _ = limit
+    k, b, dmin, dmax, width, mid, power = constants
+    dist_lo, dist_hi = qpos[qadr] - lo, hi - qpos[qadr]
+    pos = jnp.minimum(dist_lo, dist_hi) - margin
+    active = jnp.where(pos < 0, 1.0, 0.0)
+    sign = jnp.where(dist_lo < dist_hi, 1.0, -1.0) * active
+    imp = _impedance(pos, dmin, dmax, width, mid, power)
+    reg = jnp.maximum(invweight * (1 - imp) / imp, mujoco.mjMINVAL)
+    return dof, sign, reg, -b * (sign * qvel[dof]) - k * imp * (pos * active)
+
+
+def _frame(normal):
+    """MJX's contact frame (math.make_frame) of a lane unit vector: rows the normal and its orthogonals."""
+    length = jnp.sqrt(_dot(normal, normal))
+    a = [x / (length + 1e-6 * jnp.where(length == 0, 1.0, 0.0)) for x in normal]
+    use_y = jnp.where((-0.5 < a[1]) & (a[1] < 0.5), 1.0, 0.0)
+    b = [0.0, use_y, 1.0 - use_y]
+    along = _dot(a, b)
+    b = _vsub(b, _scale(along, a))
+    length = jnp.sqrt(_dot(b, b))
+    b = [x / (length + 1e-6 * jnp.where(length == 0, 1.0, 0.0)) for x in b]
+    return [a, b, _cross(a, b)]
+
+
+def _contact_rows(contact: _Contact, h: float, dist, frame, columns, qvel, nv: int):
+    """The 4 pyramidal rows ``(J (nv,), aref, D, None)`` of one condim-3 contact (constraint.py
+    ``_efc_contact_pyramidal``): J = n + mu_i t_i and n - mu_i t_i with n, t_1, t_2 the frame's rows
+    applied to ``columns``, the (dof, linear Jacobian column (3,)) pairs of body2 minus body1 at the point;
+    rows of a contact farther than its margin are zero."""
+    k, b, dmin, dmax, width, mid, power = _limit_constants(h, contact.solref, contact.solimp)
+    pos = _sub(dist, contact.margin)
+    active = jnp.where(pos < 0, 1.0, 0.0)
+    diff = [[0.0] * nv for _ in range(3)]
+    for dof, jv in columns:
+        for r in range(3):
+            diff[r][dof] = _add(diff[r][dof], _dot(frame[r], jv))
+    imp = _impedance(pos, dmin, dmax, width, mid, power)
+    d = 1.0 / jnp.maximum(contact.invweight * (1 - imp) / imp, mujoco.mjMINVAL)
+    rows = []
+    for t, mu in ((1, contact.friction[0]), (2, contact.friction[1])):
+        for sign in (1.0, -1.0):
+            jac = [_mul(active, _add(n, _mul(sign * mu, x))) for n, x in zip(diff[0], diff[t])]
+            rows.append((jac, -b * _dot(jac, qvel) - k * imp * (pos * active), d, None))
+    return rows
+
+
+def _row_force(x, d, friction):
+    """(force, quadratic?) of a row at ``x`` = J qacc - aref (solver.py ``_update_constraint``): a limit
+    or contact row pushes (-D x) while x < 0; a friction-loss row is quadratic within |x| < R f and gives
+    -+f beyond (MJX treats f = 0 as quadratic everywhere)."""
+    if friction is None:
+        quadratic = jnp.where(x < 0, 1.0, 0.0)
+        return -d * x * quadratic, quadratic
+    if friction == 0:
+        return -d * x, 1.0
+    rf = friction / d
+    neg, pos = x <= -rf, x >= rf
+    quadratic = jnp.where(neg | pos, 0.0, 1.0)
+    return jnp.where(neg, friction, jnp.where(pos, -friction, -d * x)), quadratic
+
+
+def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int):
+    """``qfrc_constraint`` (list of nv lanes) minimising MuJoCo's primal problem
+    0.5 (a - a0)^T M (a - a0) + sum_rows cost_r(J_r a - aref_r), a0 = M^-1 qfrc (MuJoCo documentation,
+    "Computation: Newton"; MJX solver.py): ``iterations`` Newton steps from a0 with the Hessian
+    M + sum_quadratic D J J^T, each along an exact line search of the piecewise-quadratic, convex cost:
+    ``ls_iterations`` bracketed Newton steps on its derivative (a bisection wherever a step leaves the
+    bracket), the point of least |derivative| kept. ``mass``: lower triangle; ``rows``: (J, aref, D,
+    friction or None)."""
+    nv = len(qfrc)
+
+    def m_times(v):
+        return [_sum(_mul(mass[max(i, j)][min(i, j)], v[j]) for j in range(nv)) for i in range(nv)]
+
+    def forces(jaref):
+        return [_row_force(x, d, f) for x, (_, _, d, f) in zip(jaref, rows)]
+
+    def constraint_force(fq):
+        return [_sum(_mul(jac[i], f) for (jac, _, _, _), (f, _) in zip(rows, fq)) for i in range(nv)]
+
+    qacc = _cho_solve(factor, qfrc)
+    lane = qacc[0]
+    as_lane = lambda x: x + jnp.zeros_like(lane)  # noqa: E731 (loop carries are arrays)
+    carry = ([as_lane(x) for x in qacc], [as_lane(x) for x in m_times(qacc)],
+             [as_lane(_sub(_dot(jac, qacc), aref)) for jac, aref, _, _ in rows])
+
+    def newton(_, carry):
+        qacc, ma, jaref = carry
+        fq = forces(jaref)
+        qc = constraint_force(fq)
+        grad = [_sub(_sub(a, f), c) for a, f, c in zip(ma, qfrc, qc)]
+        hess = [row[:i + 1] for i, row in enumerate(mass)]
+        for (jac, _, d, _), (_, quadratic) in zip(rows, fq):
+            weight = _mul(d, quadratic)
+            for i in range(nv):
+                if _const(jac[i]) and jac[i] == 0:
+                    continue
+                wi = _mul(weight, jac[i])
+                for j in range(i + 1):
+                    hess[i][j] = _add(hess[i][j], _mul(wi, jac[j]))
+        search = [-x for x in _cho_solve(_cholesky(hess), grad)]
+        mv = m_times(search)
+        jv = [_dot(jac, search) for jac, _, _, _ in rows]
+        slope = _dot(search, [_sub(a, f) for a, f in zip(ma, qfrc)])
+        curvature = _dot(search, mv)
+
+        def derivatives(alpha):
+            first, second = _add(slope, _mul(alpha, curvature)), curvature
+            for x, v, (_, _, d, f) in zip(jaref, jv, rows):
+                force, quadratic = _row_force(_add(x, _mul(alpha, v)), d, f)
+                first = _sub(first, _mul(force, v))
+                second = _add(second, _mul(_mul(d, quadratic), _mul(v, v)))
+            return first, second
+
+        d0, dd0 = derivatives(0.0)
+        zero = jnp.zeros_like(d0)
+        inf = zero + jnp.inf
+
+        def line(_, state):
+            lo, hi, alpha, d, dd, best, best_abs = state
+            step = alpha - d / jnp.maximum(dd, mujoco.mjMINVAL)
+            step = jnp.where(((step <= lo) | (step >= hi)) & jnp.isfinite(hi), 0.5 * (lo + hi), step)
+            d, dd = derivatives(step)
+            lo, hi = jnp.where(d < 0, step, lo), jnp.where(d < 0, hi, step)
+            better = jnp.abs(d) < best_abs
+            return lo, hi, step, d, dd, jnp.where(better, step, best), jnp.where(better, jnp.abs(d), best_abs)
+
+        state = jax.lax.fori_loop(0, ls_iterations, line, (zero, inf, zero, d0, dd0 + zero, zero, jnp.abs(d0)))
+        alpha = jnp.where(d0 < 0, state[5], 0.0)
+        return ([a + alpha * s for a, s in zip(qacc, search)], [a + alpha * s for a, s in zip(ma, mv)],
+                [a + alpha * s for a, s in zip(jaref, jv)])
+
+    _, _, jaref = jax.lax.fori_loop(0, iterations, newton, carry)
+    return constraint_force(forces(jaref))
+
+
 def make_step(model: FusedArmModel):
     """``step(qpos, qvel, thrust, action, health) -> (qpos, qvel, thrust)`` over lists of lanes
-    (11, 10, 5, 9 and 5 scalars, each an array of one shape, e.g. ``(N,)``): one MuJoCo step of the
-    vehicle + arm world (module docstring). ``action``: 5 thruster commands [N], 4 joint targets [rad].
+    (``model.nq``, ``model.nv``, 5, 9 and 5 scalars, each an array of one shape, e.g. ``(N,)``): one MuJoCo
+    step of the vehicle + arm world, with the panel's valves and contacts where the model has them (module
+    docstring). ``action``: 5 thruster commands [N], 4 joint targets [rad].
     TypeError unless ``model`` is a :class:`FusedArmModel` (:func:`fused_arm_model`)."""
     validation.check_instance("model", model, FusedArmModel)
     h = model.timestep
@@ -449,7 +750,10 @@ def make_step(model: FusedArmModel):
     # J^T M_A J on the free joint's block, lower triangle: R Am11 R^T, Am21 R^T, Am22 (Am = P M_A P)
     am11, am21, am22 = _numbers(added[:3, :3]), _numbers(added[3:, :3]), _numbers(added[3:, 3:])
     limits = [(lim, _limit_constants(h, lim[6], lim[7])) for lim in model.limits]
-    first_damped = min([i for i, c in enumerate(model.damping) if c != 0] or [NV])
+    nv = model.nv
+    first_damped = min([i for i, c in enumerate(model.damping) if c != 0] or [nv])
+    frictions = [(dof, f, _limit_constants(h, solref, solimp), invweight)
+                 for dof, f, invweight, solref, solimp in model.frictions]
 
     def step(qpos, qvel, thrust, action, health):
         qpos, qvel = list(qpos), list(qvel)
@@ -483,7 +787,7 @@ def make_step(model: FusedArmModel):
                 out.append((groups[hi].dof, _cross(axes[hi], _vsub(x, origin[hi])), axes[hi]))
             return out
 
-        mass = [[0.0] * NV for _ in range(NV)]
+        mass = [[0.0] * nv for _ in range(nv)]
         force = [[0.0] * 3 for _ in groups]  # per group: force (world) and moment about its COM
         moment = [[0.0] * 3 for _ in groups]
         com = []
@@ -502,7 +806,9 @@ def make_step(model: FusedArmModel):
             acc_com = _vadd(acc[gi], _vadd(_cross(alpha[gi], lever), _cross(w, _cross(w, lever))))
             force[gi] = [-_mul(g.mass, _sub(a, gv)) for a, gv in zip(acc_com, model.gravity)]
             moment[gi] = [-x for x in _vadd(_matvec(inertia, alpha[gi]), _cross(w, _matvec(inertia, w)))]
-        for i in range(NV):
+        for valve in model.valves:
+            mass[valve.dof][valve.dof] = valve.inertia
+        for i in range(nv):
             mass[i][i] = _add(mass[i][i], model.armature[i])
         r0t = [[r0[j][i] for j in range(3)] for i in range(3)]
         linear, cross = _matmul(_matmul(r0, am11), r0t), _matmul(am21, r0t)
@@ -525,7 +831,7 @@ def make_step(model: FusedArmModel):
             speed = jnp.sqrt(_dot(relative, relative) + 1e-12)
             apply(pt.group, x, _vadd(_scale(_mul(-pt.drag, speed), relative), _scale(pt.lift_n, up)))
 
-        qfrc = [0.0] * NV
+        qfrc = [0.0] * nv
         sub_force, sub_moment = [None] * len(groups), [None] * len(groups)  # moment about the group's origin
         for gi in reversed(range(len(groups))):
             sub_force[gi] = force[gi]
@@ -555,24 +861,55 @@ def make_step(model: FusedArmModel):
             dof = 6 + a
             target = action[NTHRUST + a] if bounds is None else jnp.clip(action[NTHRUST + a], bounds[0], bounds[1])
             qfrc[dof] = _add(qfrc[dof], _mul(kp, _sub(target, qpos[1 + dof])))
-        for i in range(NV):
+        for i in range(nv):
             qfrc[i] = _sub(qfrc[i], _mul(model.damping[i], qvel[i]))
 
         factor = _cholesky(mass)
         qfrc_total = qfrc
-        if limits:
+        if model.panel:
+            rows = []
+            for lim, constants in limits:
+                dof, sign, reg, aref = _limit_row(qpos, qvel, lim, constants)
+                rows.append(([sign if i == dof else 0.0 for i in range(nv)], aref, 1.0 / reg, None))
+            for dof, f, (k, b, dmin, dmax, width, mid, power), invweight in frictions:
+                imp = _impedance(jnp.zeros_like(qvel[dof]), dmin, dmax, width, mid, power)  # at distance 0
+                reg = jnp.maximum(invweight * (1 - imp) / imp, mujoco.mjMINVAL)
+                rows.append(([1.0 if i == dof else 0.0 for i in range(nv)], -b * qvel[dof], 1.0 / reg, f))
+            group, local, radius = model.ee
+            centre = _vadd(origin[group], _matvec(rot[group], local))
+            for handle in model.handles:
+                valve = model.valves[handle.valve]
+                turn = _axis_rotation(valve.axis, qpos[valve.qpos])
+                mid_point = _vadd(valve.anchor, _matvec(turn, handle.centre))
+                segment = _scale(handle.half_length, _matvec(turn, handle.direction))
+                a, b_end = _vsub(mid_point, segment), _vadd(mid_point, segment)
+                ab = _vsub(b_end, a)
+                t = jnp.clip(_dot(_vsub(centre, a), ab) / (_dot(ab, ab) + 1e-6), 0.0, 1.0)  # MJX's closest point
+                gap = _vsub(_vadd(a, _scale(t, ab)), centre)
+                length = jnp.sqrt(_dot(gap, gap))
+                normal = [x / (length + 1e-6 * jnp.where(length == 0, 1.0, 0.0)) for x in gap]
+                normal = [jnp.where(length == 0, e, x) for x, e in zip(normal, (1.0, 0.0, 0.0))]
+                dist = length - (radius + handle.radius)
+                point = _vadd(centre, _scale(radius + 0.5 * dist, normal))
+                # body2 (the valve) minus body1 (the end-effector's group) at the contact point
+                relative = [(dof, _scale(-1.0, jv)) for dof, jv, _ in columns(group, point)]
+                relative.append((valve.dof, _cross(valve.axis, _vsub(point, valve.anchor))))
+                rows += _contact_rows(handle.contact, h, dist, _frame(normal), relative, qvel, nv)
+            for plane in model.planes:
+                normal = plane.frame[0]
+                dist = _sub(_dot(_vsub(centre, plane.point), normal), radius)
+                point = _vsub(centre, _scale(_add(radius, _mul(0.5, dist)), normal))
+                tip = [(dof, jv) for dof, jv, _ in columns(group, point)]  # body2; body1 (the panel) is static
+                rows += _contact_rows(plane.contact, h, dist, plane.frame, tip, qvel, nv)
+            constraint = _newton_solve(mass, factor, qfrc, rows, model.solver_iterations, model.ls_iterations)
+            qfrc_total = [_add(a, c) for a, c in zip(qfrc, constraint)]
+        elif limits:
             qacc0 = _cho_solve(factor, qfrc)
             rows = []
-            for (dof, qadr, lo, hi, margin, invweight, _, _), (k, b, dmin, dmax, width, mid, power) in limits:
-                dist_lo, dist_hi = qpos[qadr] - lo, hi - qpos[qadr]
-                pos = jnp.minimum(dist_lo, dist_hi) - margin
-                active = jnp.where(pos < 0, 1.0, 0.0)
-                sign = jnp.where(dist_lo < dist_hi, 1.0, -1.0) * active
-                imp = _impedance(pos, dmin, dmax, width, mid, power)
-                reg = jnp.maximum(invweight * (1 - imp) / imp, mujoco.mjMINVAL)
-                aref = -b * (sign * qvel[dof]) - k * imp * (pos * active)
+            for lim, constants in limits:
+                dof, sign, reg, aref = _limit_row(qpos, qvel, lim, constants)
                 rows.append((dof, sign, reg, sign * qacc0[dof] - aref))
-            inverse = [_cho_solve(factor, [float(i == dof) for i in range(NV)]) for dof, *_ in rows]
+            inverse = [_cho_solve(factor, [float(i == dof) for i in range(nv)]) for dof, *_ in rows]
             n = len(rows)
             delassus = [[rows[r][1] * rows[s][1] * inverse[s][rows[r][0]] for s in range(n)] for r in range(n)]
             best, best_violation = [0.0] * n, None
@@ -600,7 +937,7 @@ def make_step(model: FusedArmModel):
             for (dof, sign, _, _), f in zip(rows, best):
                 qfrc_total[dof] = _add(qfrc_total[dof], _mul(sign, f))
         damped = [row[:] for row in mass]
-        for i in range(NV):
+        for i in range(nv):
             damped[i][i] = _add(damped[i][i], h * model.damping[i])
         qacc = _cho_solve(_cholesky(damped, factor, first_damped), qfrc_total)
 
@@ -616,7 +953,7 @@ def make_step(model: FusedArmModel):
                qw * ry - qx * rz + qy * rw + qz * rx, qw * rz + qx * ry - qy * rx + qz * rw]
         norm = jnp.sqrt(_sum(_mul(x, x) for x in new))
         qpos = [_add(qpos[i], _mul(h, qvel[i])) for i in range(3)] + [x / norm for x in new] + [
-            _add(qpos[1 + dof], _mul(h, qvel[dof])) for dof in range(6, NV)]
+            _add(qpos[1 + dof], _mul(h, qvel[dof])) for dof in range(6, nv)]
         thrust = [_add(t, _mul(model.lag_blend, _sub(jnp.clip(c, lo, hi), t)))
                   for t, c, lo, hi in zip(thrust, action[:NTHRUST], model.thrust_min, model.thrust_max)]
         return qpos, qvel, thrust
@@ -642,8 +979,9 @@ class FusedArmWorld:
     commands [N] and 4 arm joint targets [rad]; ``health (N, 5)`` in [0, 1].
     """
 
-    def __init__(self, world, params: WorldParams | None = None):
-        self.model = fused_arm_model(world, params)
+    def __init__(self, world, params: WorldParams | None = None, solver_iterations: int = 8, ls_iterations: int = 8):
+        self.model = fused_arm_model(world, params, solver_iterations, ls_iterations)
+        self.nq, self.nv = self.model.nq, self.model.nv
         self.world = world
         self.step_components = make_step(self.model)
         self._rollout_jit = jax.jit(self._rollout, static_argnames=("num_steps", "backend", "block_size",
@@ -653,10 +991,10 @@ class FusedArmWorld:
 
     # -- checks ---------------------------------------------------------------------------------
     def _check(self, qpos, qvel, thrust, health, actions, action_shape):
-        n = validation.check_shape("qpos", qpos, (None, NQ), "N worlds x 11 (MuJoCo qpos)")[0]
+        n = validation.check_shape("qpos", qpos, (None, self.nq), f"N worlds x {self.nq} (MuJoCo qpos)")[0]
         if n == 0:
             raise ValueError("qpos: expected at least one world, got 0 rows")
-        validation.check_shape("qvel", qvel, (n, NV), "N worlds x 10 (MuJoCo qvel)")
+        validation.check_shape("qvel", qvel, (n, self.nv), f"N worlds x {self.nv} (MuJoCo qvel)")
         validation.check_shape("thrust", thrust, (n, NTHRUST), "N worlds x 5 thruster lag states [N]")
         validation.check_shape("health", health, (n, NTHRUST), "N worlds x 5 thruster healths in [0, 1]")
         validation.check_shape("action" if len(action_shape) == 1 else "actions", actions, (n, *action_shape),
@@ -687,10 +1025,12 @@ class FusedArmWorld:
 
     # -- rollouts -------------------------------------------------------------------------------
     def _steps(self, state, held, num_steps, backend, block_size, interpret):
-        """``num_steps`` steps of the 26 state lanes with the 14 lanes ``held`` (action, health) fixed."""
+        """``num_steps`` steps of the nq + nv + 5 state lanes with the 14 lanes ``held`` (action, health) fixed."""
+        nq, nv = self.nq, self.nv
+
         def run(lanes, held_lanes):
             def advance(_, s):
-                qpos, qvel, thrust = self.step_components(s[:NQ], s[NQ:NQ + NV], s[NQ + NV:],
+                qpos, qvel, thrust = self.step_components(s[:nq], s[nq:nq + nv], s[nq + nv:],
                                                           held_lanes[:ACTION_SIZE], held_lanes[ACTION_SIZE:])
                 return [*qpos, *qvel, *thrust]
 
@@ -698,15 +1038,16 @@ class FusedArmWorld:
 
         if backend == "xla":
             return run(state, held)
-        return auv_fused.elementwise_rollout(lambda inputs: run(inputs[:STATE_SIZE], inputs[STATE_SIZE:]),
-                                             list(state) + list(held), STATE_SIZE, block_size, interpret)
+        return auv_fused.elementwise_rollout(lambda inputs: run(inputs[:len(state)], inputs[len(state):]),
+                                             list(state) + list(held), len(state), block_size, interpret)
 
     def _rollout(self, qpos, qvel, thrust, action, health, num_steps, backend, block_size, interpret):
         state = [x for a in (qpos, qvel, thrust) for x in jnp.moveaxis(a, -1, 0)]
         held = [x for a in (action, health) for x in jnp.moveaxis(a, -1, 0)]
         out = self._steps(state, held, num_steps, backend, block_size, interpret)
         out = jnp.stack(out, axis=-1)
-        return out[:, :NQ], out[:, NQ:NQ + NV], out[:, NQ + NV:]
+        nq, nv = self.nq, self.nv
+        return out[:, :nq], out[:, nq:nq + nv], out[:, nq + nv:]
 
     def rollout(self, qpos, qvel, thrust, action, health, num_steps: int, backend: str = "xla",
                 block_size: int | None = None, interpret: bool | None = None):
@@ -730,11 +1071,12 @@ class FusedArmWorld:
         def control_step(lanes, action):
             out = self._steps(lanes, list(jnp.moveaxis(action, -1, 0)) + health_lanes, substeps, backend,
                               block_size, interpret)
-            return out, jnp.stack(out[:NQ], axis=-1)
+            return out, jnp.stack(out[:self.nq], axis=-1)
 
         final, qpos_path = jax.lax.scan(control_step, state, jnp.moveaxis(actions, 1, 0))
         final = jnp.stack(final, axis=-1)
-        return final[:, :NQ], final[:, NQ:NQ + NV], final[:, NQ + NV:], jnp.moveaxis(qpos_path, 0, 1)
+        nq, nv = self.nq, self.nv
+        return final[:, :nq], final[:, nq:nq + nv], final[:, nq + nv:], jnp.moveaxis(qpos_path, 0, 1)
 
     def episode(self, qpos, qvel, thrust, actions, health, substeps: int, backend: str = "xla",
                 block_size: int | None = None, interpret: bool | None = None):

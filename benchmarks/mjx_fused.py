@@ -189,11 +189,15 @@ def main(argv=None):
     xla_sizes = set(sizes if args.xla_sizes is None else args.xla_sizes)
     backends_at = lambda n: [b for b in args.backends if b != "xla" or n in xla_sizes]  # noqa: E731
     check_n = args.check_n or (4 if args.quick else 1024)
-    jobs = [("fused", b, n) for n in sizes if n >= bench_mjx.GOAL_N or args.quick for b in backends_at(n)]
+    # the first size's rows, the baseline and the agreement check first (a run cut short by its budget keeps
+    # the goal rows with their baseline), then the other sizes, the generation and the sizes below the goal's N
+    goal_sizes = [n for n in sizes if n >= bench_mjx.GOAL_N or args.quick]
+    jobs = [("fused", b, n) for n in goal_sizes[:1] for b in backends_at(n)]
     jobs += [("hydro", None, n) for n in hydro_sizes]
+    jobs += [("check", b, check_n) for b in backends_at(check_n)]
+    jobs += [("fused", b, n) for n in goal_sizes[1:] for b in backends_at(n)]
     generation_backends = args.backends if args.generation_backends is None else args.generation_backends
     jobs += [("generation", b, episodes) for b in generation_backends if episodes > 0]
-    jobs += [("check", b, check_n) for b in backends_at(check_n)]
     jobs += [("fused", b, n) for n in sizes if n < bench_mjx.GOAL_N and not args.quick for b in backends_at(n)]
     if args.mjx_generation and episodes > 0:
         jobs.append(("mjx-generation", None, episodes))

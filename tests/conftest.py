@@ -26,6 +26,28 @@ def pytest_configure(config):
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
+# The files that take a minute or more of one xdist worker, longest first (JUnit times of a clean-clone run of
+# .ci/run, 2026-12-25; the panel world's fused step estimated from a single-process run). A scheduling hint only:
+# a stale entry costs time, never a result.
+LONGEST_FIRST = (
+    "tests/test_experiments.py", "tests/test_mission.py", "tests/test_optim.py", "tests/test_sim.py",
+    "tests/test_fused_adjoint.py", "tests/test_dmp.py", "tests/test_sim_fused_panel.py", "tests/test_benchmarks.py",
+    "tests/test_sim_fused.py", "tests/test_mjx_profile.py", "tests/test_fused.py", "tests/test_fused_rk4.py",
+    "tests/test_closed_loop.py", "notebooks/05_complete_mission.ipynb", "tests/test_valve_mission_run.py",
+    "tests/test_mission_layer3.py", "tests/test_sim_reach.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """xdist's ``--dist loadfile`` hands whole files to its workers in collection order: the long files go first
+    (longest-processing-time-first scheduling), so that a run does not end with one worker on a long file while the
+    other idles. Only the order of files changes; each file's tests keep theirs (a stable sort). test_mission.py
+    runs well before test_valve_mission_run.py and notebook 05, which reuse its compiled mission program through the
+    session's compilation cache."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))
+
+
 @pytest.fixture(scope="module")
 def x64():
     """Run a test module in float64 (for tight comparisons), restoring the previous setting after."""

@@ -717,7 +717,7 @@ def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int)
         def line(_, state):
             lo, hi, alpha, d, dd, best, best_abs = state
             step = alpha - d / jnp.maximum(dd, mujoco.mjMINVAL)
-            step = jnp.where(((step <= lo) | (step >= hi)) & jnp.isfinite(hi), 0.5 * (lo + hi), step)
+            step = jnp.where(((step <= lo) | (step >= hi)) & (hi < inf), 0.5 * (lo + hi), step)  # bisect
             d, dd = derivatives(step)
             lo, hi = jnp.where(d < 0, step, lo), jnp.where(d < 0, hi, step)
             better = jnp.abs(d) < best_abs

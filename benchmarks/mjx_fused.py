@@ -157,7 +157,9 @@ def main(argv=None):
                         help="numbers of parallel worlds (default 1024 4096 16384 32768 65536; quick 4)")
     parser.add_argument("--hydro-sizes", type=int, nargs="*", default=None,
                         help="N at which the MJX world's step is timed as the baseline (default 32768; quick 4)")
-    parser.add_argument("--backends", nargs="+", default=("pallas", "xla"), choices=("pallas", "xla"))
+    parser.add_argument("--backends", nargs="+", default=None, choices=("pallas", "xla"),
+                        help="default pallas and xla; the panel world xla only (its Pallas kernel's GPU compile did "
+                             "not finish in 8.5 minutes on an H200, 2026-12-25)")
     parser.add_argument("--xla-sizes", type=int, nargs="*", default=None,
                         help="the N at which the xla backend is timed (default: --sizes)")
     parser.add_argument("--check-n", type=int, default=None,
@@ -173,6 +175,8 @@ def main(argv=None):
     parser.add_argument("--budget-s", type=float, default=None, help="stop starting rows after this (default 400)")
     parser.add_argument("--out", type=Path, default=Path("results/benchmarks_mjx_fused"))
     args = parser.parse_args(argv)
+    if args.backends is None:
+        args.backends = ("xla",) if args.world == WORLDS[1] else ("pallas", "xla")
     sizes = args.sizes or ([4] if args.quick else [1024, 4096, 16_384, 32_768, 65_536])
     hydro_sizes = args.hydro_sizes if args.hydro_sizes is not None else ([4] if args.quick else [32_768])
     episodes, duration = args.generation or ((4, 0.2) if args.quick else (0, 0.0) if args.world == WORLDS[1]

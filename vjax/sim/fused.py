@@ -1055,7 +1055,10 @@ class FusedArmWorld:
 
         ``backend``: ``"xla"`` (a ``fori_loop`` of the component step) or ``"pallas"`` (one kernel: each
         program loads a block of worlds, runs every step in registers, writes once; ``block_size``,
-        ``interpret`` as :func:`vjax.auv.fused.elementwise_rollout`). ``FloatingPointError`` naming the
+        ``interpret`` as :func:`vjax.auv.fused.elementwise_rollout`). With the panel use ``"xla"``: the Pallas
+        kernel of the panel world's step (its Newton loops inside) did not finish compiling in 8.5 minutes on an
+        H200 (2026-12-25); interpreted, on the CPU, it equals the XLA form (tests/test_sim_fused_panel.py with
+        VJAX_SLOW_TESTS=1). ``FloatingPointError`` naming the
         worlds if a state became non-finite (never a NaN world returned silently). Gradients: take them through the
         MJX world (:meth:`vjax.sim.env.World.rollout`); this form is a simulator, not a differentiable
         one (Pallas has no VJP, and XLA's forward- and reverse-mode derivatives of this unrolled step

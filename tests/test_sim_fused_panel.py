@@ -141,9 +141,10 @@ def test_fused_panel_step_follows_the_mjx_world(fused_run, reference):
 
 
 @pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",
-                    reason="about 80 s on 2 CPU cores (interpret mode compiles the step again); the kernel wrapper is "
-                           "CI-tested on the arm world (test_sim_fused.py), the compiled panel kernel against the MJX "
-                           "world by benchmarks/mjx_fused.py's agreement check on the GPU; VJAX_SLOW_TESTS=1 runs it")
+                    reason="about 70-80 s on 2 CPU cores (interpret mode compiles the step a second time); the "
+                           "kernel wrapper is CI-tested on the arm world (test_sim_fused.py); with the panel the XLA "
+                           "form is the one to use (the kernel's GPU compile did not finish in 8.5 minutes, "
+                           "docs/benchmarks.md); VJAX_SLOW_TESTS=1 runs it")
 def test_pallas_kernel_equals_the_xla_form(fused, worlds, fused_run):
     qpos, qvel, thrust, action, health = worlds
     actions = jnp.broadcast_to(action[:, None], (N, 2, action.shape[1]))

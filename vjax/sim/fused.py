@@ -339,15 +339,6 @@ def _check_world(world) -> None:
         raise ValueError("expected no contact pairs in the world without the panel")
 
 
-def _make_frame(normal) -> list:
-    """MJX's contact frame of a constant normal (math.make_frame: the normal, then its orthogonals)."""
-    a = np.asarray(normal, float) / np.linalg.norm(normal)
-    b = np.array([0.0, 1.0, 0.0]) if -0.5 < a[1] < 0.5 else np.array([0.0, 0.0, 1.0])
-    b = b - a * (a @ b)
-    b = b / np.linalg.norm(b)
-    return _numbers(np.stack([a, b, np.cross(a, b)]))
-
-
 def _panel_parts(world, leaves, d, body_group, frame):
     """(valves, frictions, valve limits, ee, handles, planes) of the panel world (module docstring)."""
     m = world.mj_model
@@ -398,7 +389,8 @@ def _panel_parts(world, leaves, d, body_group, frame):
                                    half_length=float(m.geom_size[other, 1]), radius=float(m.geom_size[other, 0]),
                                    contact=contact))
         elif m.geom_type[other] == plane and g2 == spheres[0] and m.body_weldid[m.geom_bodyid[other]] == 0:
-            planes.append(_Plane(frame=_make_frame(d.geom_xmat[other].reshape(3, 3)[:, 2]),
+            normal = [float(x) for x in d.geom_xmat[other].reshape(3, 3)[:, 2]]  # constant: the step's _frame, once
+            planes.append(_Plane(frame=_numbers([[float(x) for x in row] for row in _frame(normal)]),
                                  point=_numbers(d.geom_xpos[other]), contact=contact))
         else:
             raise ValueError("expected the end-effector sphere paired with valve handles (capsules) and static planes")

@@ -288,6 +288,7 @@ class FusedArmModel:
     planes: tuple = ()  # _Plane per ee-plane contact pair
     solver_iterations: int = 0  # Newton iterations of the panel world's constraint solve (exact line search)
     ls_iterations: int = 0  # bracketed Newton steps of each line search
+    tolerance: float = 1e-8  # the solver's stop (MuJoCo's opt.tolerance, read from the model)
 
     @property
     def panel(self) -> bool:
@@ -502,7 +503,7 @@ def fused_arm_model(world, params: WorldParams | None = None, solver_iterations:
         lag_blend=float(1.0 - np.exp(-m.opt.timestep / tau)) if tau > 0 else 1.0,
         hull_force_n=hull_force, hull_centre=_numbers(hull_centre),
         current_mj=_numbers(frames.FLIP @ leaves["current_ned"]), nq=int(m.nq), nv=int(m.nv),
-        solver_iterations=solver_iterations, ls_iterations=ls_iterations, **panel)
+        solver_iterations=solver_iterations, ls_iterations=ls_iterations, tolerance=float(m.opt.tolerance), **panel)
 
 
 # -- the step ------------------------------------------------------------------------------------
@@ -649,15 +650,31 @@ def _row_force(x, d, friction):
     return jnp.where(neg, friction, jnp.where(pos, -friction, -d * x)), quadratic
 
 
-def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int):
+def _row_cost(x, d, friction):
+    """A row's cost at ``x`` (solver.py ``_update_constraint``): 0.5 D x^2 where it pushes or, for friction
+    loss, is quadratic; f |x| - 0.5 R f^2 beyond |x| = R f."""
+    quadratic = 0.5 * d * x * x
+    if friction is None:
+        return jnp.where(x < 0, quadratic, 0.0)
+    if friction == 0:
+        return quadratic
+    rf = friction / d
+    return jnp.where(x <= -rf, -0.5 * rf * friction - friction * x,
+                     jnp.where(x >= rf, -0.5 * rf * friction + friction * x, quadratic))
+
+
+def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int, tolerance: float):
     """``qfrc_constraint`` (list of nv lanes) minimising MuJoCo's primal problem
     0.5 (a - a0)^T M (a - a0) + sum_rows cost_r(J_r a - aref_r), a0 = M^-1 qfrc (MuJoCo documentation,
     "Computation: Newton"; MJX solver.py): ``iterations`` Newton steps from a0 with the Hessian
     M + sum_quadratic D J J^T, each along an exact line search of the piecewise-quadratic, convex cost:
     ``ls_iterations`` bracketed Newton steps on its derivative (a bisection wherever a step leaves the
-    bracket), the point of least |derivative| kept. ``mass``: lower triangle; ``rows``: (J, aref, D,
-    friction or None)."""
+    bracket), the point of least |derivative| kept. A world stops, as MJX's solver does, once a step lowers
+    the cost by less than ``tolerance`` trace(M) or the gradient's norm is below it (without the stop, float32
+    rounding in the gradient keeps moving the light arm joints after convergence: measured 1e-2 rad/s over 50
+    steps). ``mass``: lower triangle; ``rows``: (J, aref, D, friction or None)."""
     nv = len(qfrc)
+    scale = 1.0 / _sum(mass[i][i] for i in range(nv))  # MJX's _rescale: 1 / trace(M)
 
     def m_times(v):
         return [_sum(_mul(mass[max(i, j)][min(i, j)], v[j]) for j in range(nv)) for i in range(nv)]
@@ -672,13 +689,14 @@ def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int)
     lane = qacc[0]
     as_lane = lambda x: x + jnp.zeros_like(lane)  # noqa: E731 (loop carries are arrays)
     carry = ([as_lane(x) for x in qacc], [as_lane(x) for x in m_times(qacc)],
-             [as_lane(_sub(_dot(jac, qacc), aref)) for jac, aref, _, _ in rows])
+             [as_lane(_sub(_dot(jac, qacc), aref)) for jac, aref, _, _ in rows], jnp.zeros_like(lane, bool))
 
     def newton(_, carry):
-        qacc, ma, jaref = carry
+        qacc, ma, jaref, done = carry
         fq = forces(jaref)
         qc = constraint_force(fq)
         grad = [_sub(_sub(a, f), c) for a, f, c in zip(ma, qfrc, qc)]
+        done = done | (jnp.sqrt(_dot(grad, grad)) * scale < tolerance)
         hess = [row[:i + 1] for i, row in enumerate(mass)]
         for (jac, _, d, _), (_, quadratic) in zip(rows, fq):
             weight = _mul(d, quadratic)
@@ -716,11 +734,16 @@ def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int)
             return lo, hi, step, d, dd, jnp.where(better, step, best), jnp.where(better, jnp.abs(d), best_abs)
 
         state = jax.lax.fori_loop(0, ls_iterations, line, (zero, inf, zero, d0, dd0 + zero, zero, jnp.abs(d0)))
-        alpha = jnp.where(d0 < 0, state[5], 0.0)
+        alpha = state[5]
+        change = alpha * slope + 0.5 * alpha * alpha * curvature  # the cost's change along the step
+        for x, v, (_, _, d, f) in zip(jaref, jv, rows):
+            change = change + _row_cost(x + alpha * v, d, f) - _row_cost(x, d, f)
+        alpha = jnp.where((d0 < 0) & (change < 0) & ~done, alpha, 0.0)
+        done = done | (-change * scale < tolerance)
         return ([a + alpha * s for a, s in zip(qacc, search)], [a + alpha * s for a, s in zip(ma, mv)],
-                [a + alpha * s for a, s in zip(jaref, jv)])
+                [a + alpha * s for a, s in zip(jaref, jv)], done)
 
-    _, _, jaref = jax.lax.fori_loop(0, iterations, newton, carry)
+    _, _, jaref, _ = jax.lax.fori_loop(0, iterations, newton, carry)
     return constraint_force(forces(jaref))
 
 
@@ -893,7 +916,8 @@ def make_step(model: FusedArmModel):
                 point = _vsub(centre, _scale(_add(radius, _mul(0.5, dist)), normal))
                 tip = [(dof, jv) for dof, jv, _ in columns(group, point)]  # body2; body1 (the panel) is static
                 rows += _contact_rows(plane.contact, h, dist, plane.frame, tip, qvel, nv)
-            constraint = _newton_solve(mass, factor, qfrc, rows, model.solver_iterations, model.ls_iterations)
+            constraint = _newton_solve(mass, factor, qfrc, rows, model.solver_iterations, model.ls_iterations,
+                                       model.tolerance)
             qfrc_total = [_add(a, c) for a, c in zip(qfrc, constraint)]
         elif limits:
             qacc0 = _cho_solve(factor, qfrc)

@@ -38,8 +38,9 @@ tree's kinematics and bias forces), read from the compiled ``MjModel`` so the tw
    handle capsules and the panel plane, each 4 rows of a pyramidal friction cone in MJX's contact frame:
    ``collision_primitive.sphere_capsule`` / ``plane_sphere``, ``math.make_frame``): a fixed number of Newton
    iterations from a0 with MuJoCo's Hessian M + sum D J J^T over the quadratic rows, each along an exact
-   line search of the piecewise-quadratic cost (bracketed Newton steps on its derivative). Every world
-   runs every iteration (no ``while`` loop), so a batch costs the same whatever its slowest world.
+   line search of the piecewise-quadratic cost (bracketed Newton steps on its derivative); a world stops
+   moving once a step lowers the cost by less than MuJoCo's tolerance x trace(M), as MJX's solver stops.
+   Every world runs every iteration (no ``while`` loop), so a batch costs the same whatever its slowest world.
 5. Euler, semi-implicit in velocity, with the damping implicit: a = (M + h D)^-1 (qfrc_smooth +
    qfrc_constraint) (``mjx.euler``), then MuJoCo's quaternion integration; the thrusters' exact
    first-order lag (:func:`vjax.auv.thrusters.lag_step`, as :meth:`vjax.sim.env.World.physics_step`).

@@ -234,7 +234,8 @@ def main(argv=None):
     (args.out / "mjx_fused.md").write_text(text)
     (args.out / "mjx_fused.json").write_text(json.dumps(
         {"world": name, "solver_iterations": fused.model.solver_iterations,
-         "ls_iterations": fused.model.ls_iterations, "header": bench_mjx.HEADER, "rows": bench.rows, "generations": generations, "checks": checks,
+         "ls_iterations": fused.model.ls_iterations, "header": bench_mjx.HEADER, "rows": bench.rows,
+         "generations": generations, "checks": checks,
          "mjx_generation": bench.generation, "skipped": bench.skipped, "failures": bench.failures,
          "device": jax.devices()[0].device_kind, "wall_s": time.perf_counter() - bench.start}, indent=1, default=str))
     return bench, generations, checks

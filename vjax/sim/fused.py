@@ -371,7 +371,8 @@ def _panel_parts(world, leaves, d, body_group, frame):
             g1, g2 = g2, g1  # MJX orders a pair by geom type (collision_driver.geom_pairs)
         spheres = [g for g in (g1, g2) if m.geom_type[g] == sphere]
         if len(spheres) != 1 or m.geom_bodyid[spheres[0]] not in body_group or (ee is not None and ee[3] != spheres[0]):
-            raise ValueError("expected every contact pair between one end-effector sphere on the arm and a handle or plane")
+            raise ValueError("expected every contact pair between one end-effector sphere on the arm and a handle "
+                             "or plane")
         if ee is None:
             g = spheres[0]
             group = body_group[int(m.geom_bodyid[g])]

@@ -602,16 +602,18 @@ def _limit_row(qpos, qvel, limit, constants):
     return dof, sign, reg, -b * (sign * qvel[dof]) - k * imp * (pos * active)
 
 
+def _normalize(v):
+    """(v / |v|, |v|) as MJX's ``math.normalize_with_norm`` (a zero vector stays zero)."""
+    length = jnp.sqrt(_dot(v, v))
+    return [x / (length + 1e-6 * jnp.where(length == 0, 1.0, 0.0)) for x in v], length
+
+
 def _frame(normal):
     """MJX's contact frame (math.make_frame) of a lane unit vector: rows the normal and its orthogonals."""
-    length = jnp.sqrt(_dot(normal, normal))
-    a = [x / (length + 1e-6 * jnp.where(length == 0, 1.0, 0.0)) for x in normal]
+    a = _normalize(normal)[0]
     use_y = jnp.where((-0.5 < a[1]) & (a[1] < 0.5), 1.0, 0.0)
     b = [0.0, use_y, 1.0 - use_y]
-    along = _dot(a, b)
-    b = _vsub(b, _scale(along, a))
-    length = jnp.sqrt(_dot(b, b))
-    b = [x / (length + 1e-6 * jnp.where(length == 0, 1.0, 0.0)) for x in b]
+    b = _normalize(_vsub(b, _scale(_dot(a, b), a)))[0]
     return [a, b, _cross(a, b)]
 
 
@@ -769,8 +771,10 @@ def make_step(model: FusedArmModel):
     limits = [(lim, _limit_constants(h, lim[6], lim[7])) for lim in model.limits]
     nv = model.nv
     first_damped = min([i for i, c in enumerate(model.damping) if c != 0] or [nv])
-    frictions = [(dof, f, _limit_constants(h, solref, solimp), invweight)
-                 for dof, f, invweight, solref, solimp in model.frictions]
+    frictions = []  # (dof, f, b, D): a friction-loss row sits at distance 0, where MJX's impedance is dmin
+    for dof, f, invweight, solref, solimp in model.frictions:
+        _, b, imp = _limit_constants(h, solref, solimp)[:3]  # (x = 0 < mid in _kbi: dmin + 0 (dmax - dmin))
+        frictions.append((dof, f, b, 1.0 / max(invweight * (1 - imp) / imp, mujoco.mjMINVAL)))
 
     def step(qpos, qvel, thrust, action, health):
         qpos, qvel = list(qpos), list(qvel)
@@ -888,10 +892,8 @@ def make_step(model: FusedArmModel):
             for lim, constants in limits:
                 dof, sign, reg, aref = _limit_row(qpos, qvel, lim, constants)
                 rows.append(([sign if i == dof else 0.0 for i in range(nv)], aref, 1.0 / reg, None))
-            for dof, f, (k, b, dmin, dmax, width, mid, power), invweight in frictions:
-                imp = _impedance(jnp.zeros_like(qvel[dof]), dmin, dmax, width, mid, power)  # at distance 0
-                reg = jnp.maximum(invweight * (1 - imp) / imp, mujoco.mjMINVAL)
-                rows.append(([1.0 if i == dof else 0.0 for i in range(nv)], -b * qvel[dof], 1.0 / reg, f))
+            for dof, f, b, d in frictions:
+                rows.append(([1.0 if i == dof else 0.0 for i in range(nv)], _mul(-b, qvel[dof]), d, f))
             group, local, radius = model.ee
             centre = _vadd(origin[group], _matvec(rot[group], local))
             for handle in model.handles:
@@ -902,9 +904,7 @@ def make_step(model: FusedArmModel):
                 a, b_end = _vsub(mid_point, segment), _vadd(mid_point, segment)
                 ab = _vsub(b_end, a)
                 t = jnp.clip(_dot(_vsub(centre, a), ab) / (_dot(ab, ab) + 1e-6), 0.0, 1.0)  # MJX's closest point
-                gap = _vsub(_vadd(a, _scale(t, ab)), centre)
-                length = jnp.sqrt(_dot(gap, gap))
-                normal = [x / (length + 1e-6 * jnp.where(length == 0, 1.0, 0.0)) for x in gap]
+                normal, length = _normalize(_vsub(_vadd(a, _scale(t, ab)), centre))  # MJX's _sphere_sphere
                 normal = [jnp.where(length == 0, e, x) for x, e in zip(normal, (1.0, 0.0, 0.0))]
                 dist = length - (radius + handle.radius)
                 point = _vadd(centre, _scale(radius + 0.5 * dist, normal))

@@ -60,7 +60,8 @@ def measure_fused(bench, fused: FusedArmWorld, backend: str, n: int) -> None:
     rate = n * bench.steps / seconds
     name = world_name(fused)
     one, every = bench.c_rates.get((name, "1"), float("nan")), bench.c_rates.get((name, "all"), float("nan"))
-    add_row(bench.rows, [name, f"fused {backend} (vjax.sim.fused)", n, bench.steps, seconds, rate, rate / one,
+    variant = ", line search unrolled" if fused.model.unroll_line_search else ""
+    add_row(bench.rows, [name, f"fused {backend} (vjax.sim.fused{variant})", n, bench.steps, seconds, rate, rate / one,
                          rate / every, compile_s, ""])
 
 
@@ -110,7 +111,7 @@ def notes(bench, fused: FusedArmWorld, generations: list, checks: list, quick: b
     goal = bench_mjx.GOALS[name]
     what = (f"every end-effector pressed on valve handle 1 (contact, valve friction and limit rows live; the fused "
             f"step's {fused.model.solver_iterations} Newton iterations with {fused.model.ls_iterations}-step exact line "
-            f"searches in every world)" if fused.model.panel else "joint-limit rows")
+            f"searches{' (unrolled)' if fused.model.unroll_line_search else ''} in every world)" if fused.model.panel else "joint-limit rows")
     lines = [f"{name} world of benchmarks/mjx.py (actuated arm, {what}, MuJoCo step 2 ms, float32). hydro: "
              "the MJX world's World.physics_step (baseline); fused: vjax.sim.fused.FusedArmWorld.rollout, the same "
              "physics written out for this tree (backend xla: a fori_loop of the component step; pallas: one kernel, "
@@ -152,6 +153,8 @@ def main(argv=None):
     parser.add_argument("--world", choices=WORLDS, default=WORLDS[0])
     parser.add_argument("--solver-iterations", type=int, default=8, help="the panel world's Newton iterations")
     parser.add_argument("--ls-iterations", type=int, default=8, help="the panel world's line-search steps")
+    parser.add_argument("--unroll-line-search", action="store_true",
+                        help="the panel world's line search as straight-line code (fewer XLA:GPU loop iterations)")
     parser.add_argument("--no-report", action="store_true", help="do not append to docs/benchmarks.md")
     parser.add_argument("--sizes", type=int, nargs="+", default=None,
                         help="numbers of parallel worlds (default 1024 4096 16384 32768 65536; quick 4)")
@@ -185,7 +188,8 @@ def main(argv=None):
     bench = bench_mjx.Bench(steps=args.steps or (3 if args.quick else 50), budget_s=budget)
     name = args.world
     world = bench_mjx.make_world(name, args.timestep)
-    fused = FusedArmWorld(world, solver_iterations=args.solver_iterations, ls_iterations=args.ls_iterations)
+    fused = FusedArmWorld(world, solver_iterations=args.solver_iterations, ls_iterations=args.ls_iterations,
+                          unroll_line_search=args.unroll_line_search)
     try:
         bench_mjx.measure_c(bench, name, world, nstep=200 if args.quick else 2000)
     except Exception as error:  # noqa: BLE001 (a failed baseline must not end the benchmark)
@@ -234,7 +238,8 @@ def main(argv=None):
     (args.out / "mjx_fused.md").write_text(text)
     (args.out / "mjx_fused.json").write_text(json.dumps(
         {"world": name, "solver_iterations": fused.model.solver_iterations,
-         "ls_iterations": fused.model.ls_iterations, "header": bench_mjx.HEADER, "rows": bench.rows,
+         "ls_iterations": fused.model.ls_iterations, "unroll_line_search": fused.model.unroll_line_search,
+         "header": bench_mjx.HEADER, "rows": bench.rows,
          "generations": generations, "checks": checks,
          "mjx_generation": bench.generation, "skipped": bench.skipped, "failures": bench.failures,
          "device": jax.devices()[0].device_kind, "wall_s": time.perf_counter() - bench.start}, indent=1, default=str))

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from vjax.sim import frames, mjcf
+from vjax.sim import fused as fused_module
 from vjax.sim.env import World, make_params_batch
 from vjax.sim.fused import FusedArmWorld
 
@@ -162,3 +163,41 @@ def test_panel_world_inputs_are_checked(world, fused, worlds):
         FusedArmWorld(world, solver_iterations=0)
     with pytest.raises(ValueError, match="ls_iterations"):
         FusedArmWorld(world, ls_iterations=0)
+    with pytest.raises(ValueError, match="unroll_line_search"):
+        FusedArmWorld(world, unroll_line_search=1)
+
+
+def test_newton_solve_minimises_the_primal_cost_with_the_line_search_looped_or_unrolled():
+    """The solver alone on a 3-dof problem in 3 worlds: an inequality row pushing in each, a friction-loss row
+    beyond its quadratic zone in two and within it in one, a second inequality row pushing in one world only.
+    Its acceleration is scipy's minimiser of MuJoCo's primal cost, and unrolling the line search changes nothing."""
+    from scipy.optimize import minimize
+
+    mass = np.array([[2.0, 0.3, 0.1], [0.3, 1.0, -0.2], [0.1, -0.2, 0.5]])
+    qfrc = np.array([[1.0, -2.0, 0.5], [0.2, 0.4, -1.5], [-3.0, 1.0, 2.0]])  # (dof, world)
+    jacs = np.array([[1.0, 0.5, 0.0], [0.0, 1.0, -1.0], [0.3, 0.0, 1.0]])
+    arefs, ds, frictions = np.array([0.4, -0.1, -5.0]), np.array([50.0, 20.0, 10.0]), (None, 0.7, None)
+    lower = [[jnp.asarray(mass[i, j]) for j in range(i + 1)] for i in range(3)]
+    rows = [(list(jacs[r]), arefs[r], ds[r], frictions[r]) for r in range(3)]
+    forces = [np.asarray(fused_module._newton_solve(lower, fused_module._cholesky(lower), list(jnp.asarray(qfrc)),
+                                                    rows, 20, 20, 1e-12, unroll=unroll)) for unroll in (False, True)]
+    np.testing.assert_allclose(forces[1], forces[0], rtol=0, atol=1e-12)
+
+    def cost(a, f):
+        a0 = np.linalg.solve(mass, f)
+        total = 0.5 * (a - a0) @ mass @ (a - a0)
+        for jac, aref, d, friction in rows:
+            x = jac @ a - aref
+            if friction is None:
+                total += 0.5 * d * x * x * (x < 0)
+            else:  # quadratic within |x| < friction / d, linear beyond
+                rf = friction / d
+                total += 0.5 * d * x * x if abs(x) < rf else friction * abs(x) - 0.5 * rf * friction
+        return total
+
+    for w in range(3):
+        qacc = np.linalg.solve(mass, qfrc[:, w] + forces[0][:, w])
+        best = minimize(cost, np.linalg.solve(mass, qfrc[:, w]), args=(qfrc[:, w],), method="Nelder-Mead",
+                        options=dict(xatol=1e-12, fatol=1e-15, maxiter=20000)).x
+        np.testing.assert_allclose(qacc, best, rtol=0, atol=1e-6)
+        assert cost(qacc, qfrc[:, w]) <= cost(best, qfrc[:, w]) + 1e-12

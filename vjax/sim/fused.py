@@ -289,6 +289,7 @@ class FusedArmModel:
     planes: tuple = ()  # _Plane per ee-plane contact pair
     solver_iterations: int = 0  # Newton iterations of the panel world's constraint solve (exact line search)
     ls_iterations: int = 0  # bracketed Newton steps of each line search
+    unroll_line_search: bool = False  # the line search as straight-line code instead of a loop
     tolerance: float = 1e-8  # the solver's stop (MuJoCo's opt.tolerance, read from the model)
 
     @property
@@ -401,17 +402,22 @@ def _panel_parts(world, leaves, d, body_group, frame):
 
 
 def fused_arm_model(world, params: WorldParams | None = None, solver_iterations: int = 8,
-                    ls_iterations: int = 8) -> FusedArmModel:
+                    ls_iterations: int = 8, unroll_line_search: bool = False) -> FusedArmModel:
     """The :class:`FusedArmModel` of ``world`` (a :class:`vjax.sim.env.World` with
     ``WorldConfig(arm="actuated")``, with or without the panel) with the parameters ``params`` of one world
     (default :meth:`~vjax.sim.env.World.default_params`; concrete numbers; ``health`` is ignored here: it is
     a lane input of the step). ``solver_iterations``, ``ls_iterations``: the panel world's Newton
     iterations and the bracketed Newton steps of each exact line search (every world runs them all; the
-    world without the panel solves its 3 limit rows exactly and ignores them). Raises ``ValueError`` for
-    another world or invalid parameters."""
+    world without the panel solves its 3 limit rows exactly and ignores them). ``unroll_line_search``: the
+    line search written out as straight-line code rather than a loop (the same arithmetic; on XLA:GPU each
+    iteration of a loop is its own kernel launches and a copy of its condition to the host, which bounds the
+    step's speed at moderate N; the compile takes longer). Raises ``ValueError`` for another world or invalid
+    parameters."""
     _check_world(world)
     solver_iterations = validation.check_int("solver_iterations", solver_iterations, 1)
     ls_iterations = validation.check_int("ls_iterations", ls_iterations, 1)
+    if not isinstance(unroll_line_search, bool):
+        raise ValueError(f"unroll_line_search: expected True or False, got {unroll_line_search!r}")
     params = world.default_params() if params is None else params
     world._check_single(params)
     leaves = {f.name: validation.concrete(getattr(params, f.name)) for f in dataclasses.fields(params)}
@@ -505,7 +511,8 @@ def fused_arm_model(world, params: WorldParams | None = None, solver_iterations:
         lag_blend=float(1.0 - np.exp(-m.opt.timestep / tau)) if tau > 0 else 1.0,
         hull_force_n=hull_force, hull_centre=_numbers(hull_centre),
         current_mj=_numbers(frames.FLIP @ leaves["current_ned"]), nq=int(m.nq), nv=int(m.nv),
-        solver_iterations=solver_iterations, ls_iterations=ls_iterations, tolerance=float(m.opt.tolerance), **panel)
+        solver_iterations=solver_iterations, ls_iterations=ls_iterations,
+        unroll_line_search=unroll_line_search, tolerance=float(m.opt.tolerance), **panel)
 
 
 # -- the step ------------------------------------------------------------------------------------
@@ -667,7 +674,8 @@ def _row_cost(x, d, friction):
                      jnp.where(x >= rf, -0.5 * rf * friction + friction * x, quadratic))
 
 
-def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int, tolerance: float):
+def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int, tolerance: float,
+                  unroll: bool = False):
     """``qfrc_constraint`` (list of nv lanes) minimising MuJoCo's primal problem
     0.5 (a - a0)^T M (a - a0) + sum_rows cost_r(J_r a - aref_r), a0 = M^-1 qfrc (MuJoCo documentation,
     "Computation: Newton"; MJX solver.py): ``iterations`` Newton steps from a0 with the Hessian
@@ -676,7 +684,8 @@ def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int,
     bracket), the point of least |derivative| kept. A world stops, as MJX's solver does, once a step lowers
     the cost by less than ``tolerance`` trace(M) or the gradient's norm is below it (without the stop, float32
     rounding in the gradient keeps moving the light arm joints after convergence: measured 1e-2 rad/s over 50
-    steps). ``mass``: lower triangle; ``rows``: (J, aref, D, friction or None)."""
+    steps). ``mass``: lower triangle; ``rows``: (J, aref, D, friction or None); ``unroll``: the line search's
+    loop unrolled (:func:`fused_arm_model`)."""
     nv = len(qfrc)
     scale = 1.0 / _sum(mass[i][i] for i in range(nv))  # MJX's _rescale: 1 / trace(M)
 
@@ -737,7 +746,8 @@ def _newton_solve(mass, factor, qfrc, rows, iterations: int, ls_iterations: int,
             better = jnp.abs(d) < best_abs
             return lo, hi, step, d, dd, jnp.where(better, step, best), jnp.where(better, jnp.abs(d), best_abs)
 
-        state = jax.lax.fori_loop(0, ls_iterations, line, (zero, inf, zero, d0, dd0 + zero, zero, jnp.abs(d0)))
+        state = jax.lax.fori_loop(0, ls_iterations, line, (zero, inf, zero, d0, dd0 + zero, zero, jnp.abs(d0)),
+                                  unroll=unroll)
         alpha = state[5]
         change = alpha * slope + 0.5 * alpha * alpha * curvature  # the cost's change along the step
         for x, v, (_, _, d, f) in zip(jaref, jv, rows):
@@ -919,7 +929,7 @@ def make_step(model: FusedArmModel):
                 tip = [(dof, jv) for dof, jv, _ in columns(group, point)]  # body2; body1 (the panel) is static
                 rows += _contact_rows(plane.contact, h, dist, plane.frame, tip, qvel, nv)
             constraint = _newton_solve(mass, factor, qfrc, rows, model.solver_iterations, model.ls_iterations,
-                                       model.tolerance)
+                                       model.tolerance, model.unroll_line_search)
             qfrc_total = [_add(a, c) for a, c in zip(qfrc, constraint)]
         elif limits:
             qacc0 = _cho_solve(factor, qfrc)
@@ -988,17 +998,20 @@ class FusedArmWorld:
     """Batched rollouts of :func:`make_step` for one vehicle + arm world's parameters.
 
     Args:
-      world: a :class:`vjax.sim.env.World` with ``WorldConfig(arm="actuated", panel=False)``.
+      world: a :class:`vjax.sim.env.World` with ``WorldConfig(arm="actuated")``, with the panel or without.
       params: one world's :class:`~vjax.sim.hydro.WorldParams` (default the world's defaults); their
         ``health`` is not used (health is an input of every rollout, one row per world).
+      solver_iterations, ls_iterations, unroll_line_search: the panel world's constraint solver
+        (:func:`fused_arm_model`).
 
-    The state of N worlds is ``qpos (N, 11)``, ``qvel (N, 10)`` (MuJoCo's, as ``World``'s ``data.qpos`` /
-    ``data.qvel``) and ``thrust (N, 5)`` the thrusters' lag state [N]; ``action (N, 9)`` 5 thruster
+    The state of N worlds is ``qpos (N, nq)``, ``qvel (N, nv)`` (MuJoCo's, as ``World``'s ``data.qpos`` /
+    ``data.qvel``: 11 and 10, with the panel's 4 valves 15 and 14) and ``thrust (N, 5)`` the thrusters' lag state [N]; ``action (N, 9)`` 5 thruster
     commands [N] and 4 arm joint targets [rad]; ``health (N, 5)`` in [0, 1].
     """
 
-    def __init__(self, world, params: WorldParams | None = None, solver_iterations: int = 8, ls_iterations: int = 8):
-        self.model = fused_arm_model(world, params, solver_iterations, ls_iterations)
+    def __init__(self, world, params: WorldParams | None = None, solver_iterations: int = 8, ls_iterations: int = 8,
+                 unroll_line_search: bool = False):
+        self.model = fused_arm_model(world, params, solver_iterations, ls_iterations, unroll_line_search)
         self.nq, self.nv = self.model.nq, self.model.nv
         self.world = world
         self.step_components = make_step(self.model)

@@ -2,15 +2,7 @@ import os
 import shutil
 import tempfile
 
-# XLA:CPU's LLVM backend at -O0 for the test session (before jax makes its backend; xdist workers and the
-# notebooks' kernels inherit the environment). XLA's own HLO passes still run and IEEE arithmetic keeps its meaning:
-# the numbers are the same programs', only less optimised machine code. Most tests spend their time compiling
-# (measured on 2 cores, 2026-12-25: the panel world's float32 test 199 s -> 102 s, tests/test_experiments.py
-# 303 s -> 234 s). A level the user sets in XLA_FLAGS wins.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
-import jax  # noqa: E402 (after XLA_FLAGS)
+import jax
 import pytest
 
 CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"

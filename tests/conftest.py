@@ -32,7 +32,7 @@ def pytest_configure(config):
 LONGEST_FIRST = (
     "tests/test_experiments.py", "tests/test_mission.py", "tests/test_optim.py", "tests/test_sim.py",
     "tests/test_fused_adjoint.py", "tests/test_dmp.py", "tests/test_sim_fused_panel.py",
-    "tests/test_sim_fused_panel_f32.py", "tests/test_benchmarks.py", "tests/test_sim_fused.py",
+    "tests/test_benchmarks.py", "tests/test_sim_fused.py",
     "tests/test_mjx_profile.py", "tests/test_fused.py", "tests/test_fused_rk4.py", "tests/test_closed_loop.py",
     "notebooks/05_complete_mission.ipynb", "tests/test_valve_mission_run.py", "tests/test_mission_layer3.py",
     "tests/test_sim_reach.py",

@@ -27,6 +27,7 @@ CURRENT = np.array([0.1, -0.05, 0.0])  # [m/s] NED
 LOCKED = np.array([1.0, 0.0, 0.0, 0.0])  # valve 1 blocked
 FRICTION = np.array([1.0, 0.3, 2.0, 1.0])  # [N m]
 DEPTH = 2e-3  # [m] the sphere's initial penetration
+FAST_COMPILE = {"xla_backend_optimization_level": 0}  # 20 steps of 6 worlds: the compile is the test's time
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,7 @@ def one_world_params(world):
 
 @pytest.fixture(scope="module")
 def fused(world, one_world_params):
-    return FusedArmWorld(world, world.default_params(**one_world_params))
+    return FusedArmWorld(world, world.default_params(**one_world_params), compiler_options=FAST_COMPILE)
 
 
 def _vehicle_offsets(world):
@@ -141,6 +142,18 @@ def test_fused_panel_step_follows_the_mjx_world(fused_run, reference):
     np.testing.assert_allclose(thrust, reference["thrust"], rtol=0, atol=1e-9)
 
 
+def test_float32_step_stays_as_near_the_float64_reference_as_mjx_float32(fused, worlds, reference):
+    """float32, the GPU's dtype: a regression test. Before the solver stopped at MuJoCo's tolerance, float32
+    rounding in its gradient kept moving the light arm joints after convergence (1e-2 rad/s after 50 steps of the
+    benchmark's pressed worlds, docs/benchmarks.md, twenty-fourth session). Measured on these worlds (2026-12-25):
+    MJX's own float32 step ends within 1.9e-5 of this float64 reference in qvel (|qvel| up to 0.6) and 3.6e-7 in
+    qpos, the fused float32 step within 1.7e-5 and 4.1e-7, the solver before the stop 2.4e-4 in qvel."""
+    qpos, qvel, _ = fused.rollout(*(jnp.asarray(x, jnp.float32) for x in worlds), num_steps=STEPS)
+    assert qvel.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(qvel), reference["qvel"], rtol=0, atol=5e-5)
+    np.testing.assert_allclose(np.asarray(qpos), reference["path"][:, -1], rtol=0, atol=1.5e-6)
+
+
 @pytest.mark.skipif(os.environ.get("VJAX_SLOW_TESTS") != "1",
                     reason="about 70-80 s on 2 CPU cores (interpret mode compiles the step a second time); the "
                            "kernel wrapper is CI-tested on the arm world (test_sim_fused.py); with the panel the XLA "
@@ -165,6 +178,8 @@ def test_panel_world_inputs_are_checked(world, fused, worlds):
         FusedArmWorld(world, ls_iterations=0)
     with pytest.raises(ValueError, match="unroll_line_search"):
         FusedArmWorld(world, unroll_line_search=1)
+    with pytest.raises(ValueError, match="compiler_options"):
+        FusedArmWorld(world, compiler_options=[("xla_backend_optimization_level", 0)])
 
 
 def test_newton_solve_minimises_the_primal_cost_with_the_line_search_looped_or_unrolled():

@@ -383,7 +383,7 @@ def _panel_parts(world, leaves, d, body_group, frame):
         invweight = float(m.body_invweight0[m.geom_bodyid[g1], 0] + m.body_invweight0[m.geom_bodyid[g2], 0])
         contact = _Contact(friction=tuple(map(float, mu)), solref=tuple(map(float, m.pair_solref[i])),
                            solimp=tuple(map(float, m.pair_solimp[i])), margin=float(m.pair_margin[i]),
-                           invweight=invweight * (1 + mu[0] ** 2) * 2 * mu[0] ** 2 / float(m.opt.impratio))
+                           invweight=float(invweight * (1 + mu[0] ** 2) * 2 * mu[0] ** 2 / m.opt.impratio))
         other = g2 if g1 == spheres[0] else g1
         if m.geom_type[other] == capsule and g1 == spheres[0] and int(m.geom_bodyid[other]) in valve_of_body:
             k = valve_of_body[int(m.geom_bodyid[other])]
@@ -1003,6 +1003,9 @@ class FusedArmWorld:
         ``health`` is not used (health is an input of every rollout, one row per world).
       solver_iterations, ls_iterations, unroll_line_search: the panel world's constraint solver
         (:func:`fused_arm_model`).
+      compiler_options: XLA options for the compilation of the rollouts and episodes (``jax.jit``'s), e.g.
+        ``{"xla_backend_optimization_level": 0}``: on the CPU the panel world's step then compiles in about
+        60 % of the time (78 s -> 47 s on 2 cores), for runs short enough that compiling dominates.
 
     The state of N worlds is ``qpos (N, nq)``, ``qvel (N, nv)`` (MuJoCo's, as ``World``'s ``data.qpos`` /
     ``data.qvel``: 11 and 10, with the panel's 4 valves 15 and 14) and ``thrust (N, 5)`` the thrusters' lag state [N]; ``action (N, 9)`` 5 thruster
@@ -1010,15 +1013,18 @@ class FusedArmWorld:
     """
 
     def __init__(self, world, params: WorldParams | None = None, solver_iterations: int = 8, ls_iterations: int = 8,
-                 unroll_line_search: bool = False):
+                 unroll_line_search: bool = False, compiler_options: dict | None = None):
+        if compiler_options is not None and not isinstance(compiler_options, dict):
+            raise ValueError(f"compiler_options: expected a dict of XLA options or None, got {compiler_options!r}")
         self.model = fused_arm_model(world, params, solver_iterations, ls_iterations, unroll_line_search)
         self.nq, self.nv = self.model.nq, self.model.nv
         self.world = world
         self.step_components = make_step(self.model)
-        self._rollout_jit = jax.jit(self._rollout, static_argnames=("num_steps", "backend", "block_size",
-                                                                      "interpret"))
-        self._episode_jit = jax.jit(self._episode, static_argnames=("substeps", "backend", "block_size",
-                                                                      "interpret"))
+        static = ("backend", "block_size", "interpret")
+        self._rollout_jit = jax.jit(self._rollout, static_argnames=("num_steps", *static),
+                                    compiler_options=compiler_options)
+        self._episode_jit = jax.jit(self._episode, static_argnames=("substeps", *static),
+                                    compiler_options=compiler_options)
 
     # -- checks ---------------------------------------------------------------------------------
     def _check(self, qpos, qvel, thrust, health, actions, action_shape):

@@ -111,7 +111,8 @@ def notes(bench, fused: FusedArmWorld, generations: list, checks: list, quick: b
     goal = bench_mjx.GOALS[name]
     what = (f"every end-effector pressed on valve handle 1 (contact, valve friction and limit rows live; the fused "
             f"step's {fused.model.solver_iterations} Newton iterations with {fused.model.ls_iterations}-step exact line "
-            f"searches{' (unrolled)' if fused.model.unroll_line_search else ''} in every world)" if fused.model.panel else "joint-limit rows")
+            f"searches{' (unrolled)' if fused.model.unroll_line_search else ''} in every world)"
+            if fused.model.panel else "joint-limit rows")
     lines = [f"{name} world of benchmarks/mjx.py (actuated arm, {what}, MuJoCo step 2 ms, float32). hydro: "
              "the MJX world's World.physics_step (baseline); fused: vjax.sim.fused.FusedArmWorld.rollout, the same "
              "physics written out for this tree (backend xla: a fori_loop of the component step; pallas: one kernel, "

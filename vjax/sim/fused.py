@@ -1008,8 +1008,9 @@ class FusedArmWorld:
         60 % of the time (78 s -> 47 s on 2 cores), for runs short enough that compiling dominates.
 
     The state of N worlds is ``qpos (N, nq)``, ``qvel (N, nv)`` (MuJoCo's, as ``World``'s ``data.qpos`` /
-    ``data.qvel``: 11 and 10, with the panel's 4 valves 15 and 14) and ``thrust (N, 5)`` the thrusters' lag state [N]; ``action (N, 9)`` 5 thruster
-    commands [N] and 4 arm joint targets [rad]; ``health (N, 5)`` in [0, 1].
+    ``data.qvel``: 11 and 10, with the panel's 4 valves 15 and 14) and ``thrust (N, 5)`` the thrusters' lag
+    state [N]; ``action (N, 9)`` 5 thruster commands [N] and 4 arm joint targets [rad]; ``health (N, 5)`` in
+    [0, 1].
     """
 
     def __init__(self, world, params: WorldParams | None = None, solver_iterations: int = 8, ls_iterations: int = 8,

@@ -411,8 +411,9 @@ def fused_arm_model(world, params: WorldParams | None = None, solver_iterations:
     world without the panel solves its 3 limit rows exactly and ignores them). ``unroll_line_search``: the
     line search written out as straight-line code rather than a loop (the same arithmetic; on XLA:GPU each
     iteration of a loop is its own kernel launches and a copy of its condition to the host, which bounds the
-    step's speed at moderate N; the compile takes longer). Raises ``ValueError`` for another world or invalid
-    parameters."""
+    step's speed at moderate N). Its compile is far longer: on 2 CPU cores the panel world's rollout did not
+    finish compiling in 15 minutes (the loop's: 78 s; 2026-12-25); its GPU speed and compile are unmeasured.
+    Raises ``ValueError`` for another world or invalid parameters."""
     _check_world(world)
     solver_iterations = validation.check_int("solver_iterations", solver_iterations, 1)
     ls_iterations = validation.check_int("ls_iterations", ls_iterations, 1)
